@@ -1,0 +1,308 @@
+//! `gripper`: grasp a payload from the table and bring it back to where the hand started. The payload is
+//! always visible; the hand's start position is not, so it must be remembered from the first steps.
+//!
+//! Constants:
+//! - MuJoCo, top-down planar: the arm moves in the table plane (no gravity). Base at the origin; links of
+//!   `0.12`, `0.10` and `0.04 m` on hinges `j1..j3` (capsules of radius `0.01`, density `1000`), then a
+//!   hand: a palm and two fingers on slide joints that open and close across the hand's axis. 5 actuated
+//!   joints: torque motors on `j1..j3` (`0.3`, `0.2`, `0.1` N·m per unit action) and position servos on the
+//!   two fingers (action `+1` = open, finger centre `0.0245 m` off the axis; `-1` = closed, `0.0025 m`).
+//! - The payload is a sphere of radius `0.015 m` and mass `0.05 kg` sliding on the table on two slide
+//!   joints, with viscous damping `0.3 N·s/m` standing in for table friction. It is grasped through real
+//!   MuJoCo contacts (friction 1, elliptic-free default pyramid cone): the fingers, palm and links collide
+//!   with it, and nothing else collides.
+//! - Timestep `0.005 s`, 4 substeps: control step `0.02 s`. Horizon `T = 100`.
+//! - Start: `j1 ~ U[-pi, pi]`, `j2 ~ U[-2, 2]`, `j3 ~ U[-1.5, 1.5]`, fingers open, at rest. The payload is
+//!   drawn uniformly in the annulus `0.10 .. 0.24 m` around the base, at least `0.04 m` from every link and
+//!   `0.06 m` from the hand's grip point, redrawn until it is. The *home* is the grip point at the start.
+//! - Reward after the step: `-(0.5 |grip - payload| + |payload - home|) + 0.1 grasped`, where `grasped`
+//!   means both fingers touch the payload.
+//! - Observation (19): `cos j1..j3, sin j1..j3` (6), finger openings scaled to `[-1, 1]` (2), the five
+//!   joint velocities (5), the grip point's `x, y` and the hand's `cos psi, sin psi` (4), the payload's
+//!   `x, y` (2). `full` appends the home `x, y` (21).
+//! - Success: the payload within `0.03 m` of home at the last step.
+
+use std::f64::consts::PI;
+
+use mujoco_rs::prelude::*;
+
+use super::mj::Sim;
+use super::rng::SplitMix64;
+use super::{Clock, StepOutcome, Task, TaskError, TaskName, TaskSpec};
+
+const MJCF: &str = r#"
+<mujoco model="gripper">
+  <compiler angle="radian"/>
+  <option timestep="0.005" gravity="0 0 0" integrator="implicitfast"/>
+  <default>
+    <joint type="hinge" axis="0 0 1" damping="0.02"/>
+    <geom contype="1" conaffinity="2" friction="1 0.005 0.0001" density="1000"/>
+  </default>
+  <worldbody>
+    <body name="link1">
+      <joint name="j1"/>
+      <geom type="capsule" size="0.01" fromto="0 0 0 0.12 0 0"/>
+      <body name="link2" pos="0.12 0 0">
+        <joint name="j2"/>
+        <site name="elbow"/>
+        <geom type="capsule" size="0.01" fromto="0 0 0 0.10 0 0"/>
+        <body name="link3" pos="0.10 0 0">
+          <joint name="j3"/>
+          <site name="wrist"/>
+          <geom type="capsule" size="0.01" fromto="0 0 0 0.04 0 0"/>
+          <body name="hand" pos="0.04 0 0">
+            <site name="palm"/>
+            <site name="grip" pos="0.03 0 0"/>
+            <geom name="palm" type="box" size="0.005 0.035 0.01" pos="0.005 0 0"/>
+            <body name="finger_l" pos="0.03 0.0135 0">
+              <joint name="fl" type="slide" axis="0 1 0" range="-0.011 0.011" limited="true" damping="0.5"/>
+              <geom name="finger_l" type="box" size="0.02 0.004 0.01" mass="0.05"/>
+            </body>
+            <body name="finger_r" pos="0.03 -0.0135 0">
+              <joint name="fr" type="slide" axis="0 -1 0" range="-0.011 0.011" limited="true" damping="0.5"/>
+              <geom name="finger_r" type="box" size="0.02 0.004 0.01" mass="0.05"/>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+    <body name="payload">
+      <joint name="px" type="slide" axis="1 0 0" damping="0.3"/>
+      <joint name="py" type="slide" axis="0 1 0" damping="0.3"/>
+      <geom name="payload" type="sphere" size="0.015" mass="0.05" contype="2" conaffinity="1"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="j1" gear="0.3" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor joint="j2" gear="0.2" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor joint="j3" gear="0.1" ctrlrange="-1 1" ctrllimited="true"/>
+    <position joint="fl" kp="0.03" gear="90.9090909" ctrlrange="-1 1" ctrllimited="true"/>
+    <position joint="fr" kp="0.03" gear="90.9090909" ctrlrange="-1 1" ctrllimited="true"/>
+  </actuator>
+</mujoco>
+"#;
+
+pub const HORIZON: usize = 100;
+pub const OBS_DIM: usize = 19;
+pub const FINGER_RANGE: f64 = 0.011;
+pub const SUCCESS_DISTANCE: f64 = 0.03;
+// Site order in the model above.
+const ELBOW: usize = 0;
+const WRIST: usize = 1;
+const PALM: usize = 2;
+const GRIP: usize = 3;
+// qpos layout: j1, j2, j3, fl, fr, px, py.
+const PAYLOAD_Q: usize = 5;
+
+#[derive(Debug)]
+pub struct Gripper {
+    sim: Sim,
+    clock: Clock,
+    home: [f64; 2],
+    finger_geoms: [i32; 2],
+    payload_geom: i32,
+}
+
+impl Gripper {
+    pub fn new(full: bool) -> Result<Self, TaskError> {
+        let sim = Sim::load(TaskName::Gripper, MJCF, 4)?;
+        let geom = |name: &str| {
+            sim.data.model().name_to_id(MjtObjBase::mjOBJ_GEOM, name).map(|id| id as i32).ok_or_else(|| {
+                TaskError::Model { task: TaskName::Gripper, message: format!("no geom named {name}") }
+            })
+        };
+        let finger_geoms = [geom("finger_l")?, geom("finger_r")?];
+        let payload_geom = geom("payload")?;
+        let spec = TaskSpec {
+            name: TaskName::Gripper,
+            full,
+            obs_dim: OBS_DIM + if full { 2 } else { 0 },
+            act_dim: 5,
+            horizon: HORIZON,
+            control_dt: sim.control_dt(),
+            frame: None,
+        };
+        Ok(Gripper { sim, clock: Clock::new(spec), home: [0.0; 2], finger_geoms, payload_geom })
+    }
+
+    /// Where the grip point was at the start of the episode.
+    pub fn home(&self) -> [f64; 2] {
+        self.home
+    }
+
+    pub fn grip(&self) -> [f64; 2] {
+        let p = self.sim.site(GRIP);
+        [p[0], p[1]]
+    }
+
+    pub fn payload(&self) -> [f64; 2] {
+        let q = self.sim.qpos();
+        [q[PAYLOAD_Q], q[PAYLOAD_Q + 1]]
+    }
+
+    /// Both fingers are in contact with the payload.
+    pub fn grasped(&self) -> bool {
+        let mut touching = [false; 2];
+        for c in self.sim.data.contact() {
+            let [g1, g2] = c.geom;
+            let other = if g1 == self.payload_geom {
+                g2
+            } else if g2 == self.payload_geom {
+                g1
+            } else {
+                continue;
+            };
+            for (t, &f) in touching.iter_mut().zip(&self.finger_geoms) {
+                *t |= other == f;
+            }
+        }
+        touching == [true, true]
+    }
+
+    fn payload_clear_of_arm(&self, p: [f64; 2]) -> bool {
+        let pt = |i: usize| {
+            let s = self.sim.site(i);
+            [s[0], s[1]]
+        };
+        let segments = [([0.0, 0.0], pt(ELBOW)), (pt(ELBOW), pt(WRIST)), (pt(WRIST), pt(PALM))];
+        let grip = pt(GRIP);
+        segments.iter().all(|&(a, b)| segment_distance(p, a, b) >= 0.04)
+            && (p[0] - grip[0]).hypot(p[1] - grip[1]) >= 0.06
+    }
+
+    fn reward(&self) -> f64 {
+        let (g, p, h) = (self.grip(), self.payload(), self.home);
+        let reach = (g[0] - p[0]).hypot(g[1] - p[1]);
+        let carry = (p[0] - h[0]).hypot(p[1] - h[1]);
+        -(0.5 * reach + carry) + if self.grasped() { 0.1 } else { 0.0 }
+    }
+
+    fn observe(&self, obs: &mut [f32]) {
+        let (q, v) = (self.sim.qpos(), self.sim.qvel());
+        for j in 0..3 {
+            obs[j] = q[j].cos() as f32;
+            obs[3 + j] = q[j].sin() as f32;
+        }
+        obs[6] = (q[3] / FINGER_RANGE) as f32;
+        obs[7] = (q[4] / FINGER_RANGE) as f32;
+        for j in 0..5 {
+            obs[8 + j] = v[j] as f32;
+        }
+        let g = self.grip();
+        let psi = q[0] + q[1] + q[2];
+        obs[13] = g[0] as f32;
+        obs[14] = g[1] as f32;
+        obs[15] = psi.cos() as f32;
+        obs[16] = psi.sin() as f32;
+        let p = self.payload();
+        obs[17] = p[0] as f32;
+        obs[18] = p[1] as f32;
+        if self.clock.spec().full {
+            obs[19] = self.home[0] as f32;
+            obs[20] = self.home[1] as f32;
+        }
+    }
+}
+
+/// Distance from `p` to the segment `a`–`b`.
+fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 { (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+}
+
+impl Task for Gripper {
+    fn spec(&self) -> &TaskSpec {
+        self.clock.spec()
+    }
+
+    fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), TaskError> {
+        self.clock.reset(obs)?;
+        let mut rng = SplitMix64::new(seed);
+        let arm = [rng.uniform(-PI, PI), rng.uniform(-2.0, 2.0), rng.uniform(-1.5, 1.5)];
+        let mut qpos = [arm[0], arm[1], arm[2], FINGER_RANGE, FINGER_RANGE, 0.0, 0.0];
+        // Park the payload far away while the arm's geometry is computed.
+        qpos[PAYLOAD_Q] = 10.0;
+        self.sim.set_state(&qpos, &[0.0; 7]);
+        self.home = self.grip();
+        let payload = loop {
+            let r = (rng.uniform(0.10f64.powi(2), 0.24f64.powi(2))).sqrt();
+            let phi = rng.uniform(-PI, PI);
+            let p = [r * phi.cos(), r * phi.sin()];
+            if self.payload_clear_of_arm(p) {
+                break p;
+            }
+        };
+        qpos[PAYLOAD_Q] = payload[0];
+        qpos[PAYLOAD_Q + 1] = payload[1];
+        self.sim.set_state(&qpos, &[0.0; 7]);
+        // The servos hold the fingers open until the first action arrives.
+        self.sim.data.ctrl_mut().copy_from_slice(&[0.0, 0.0, 0.0, 1.0, 1.0]);
+        self.observe(obs);
+        Ok(())
+    }
+
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, TaskError> {
+        let mut a = [0.0; 5];
+        let a = self.clock.begin_step(action, obs, &mut a)?;
+        self.sim.advance(a);
+        let r = self.reward();
+        self.observe(obs);
+        Ok(self.clock.end_step(r, None))
+    }
+
+    fn success(&self) -> Option<bool> {
+        let (p, h) = (self.payload(), self.home);
+        Some((p[0] - h[0]).hypot(p[1] - h[1]) < SUCCESS_DISTANCE)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn start_is_clear_and_home_is_the_first_grip_point() {
+        let mut g = Gripper::new(true).unwrap();
+        let mut obs = [0.0f32; 21];
+        for seed in 0..50 {
+            g.reset(seed, &mut obs).unwrap();
+            assert!(!g.grasped());
+            assert_eq!([obs[13], obs[14]], [obs[19], obs[20]], "home is where the grip starts");
+            let p = g.payload();
+            let r = p[0].hypot(p[1]);
+            assert!((0.10..=0.24).contains(&r), "payload at radius {r}");
+        }
+    }
+
+    #[test]
+    fn closing_the_fingers_on_the_payload_grasps_it_by_contact() {
+        // Put the payload between the open fingers, close them, and check both touch it and it moves
+        // with the hand when the arm turns.
+        let mut g = Gripper::new(false).unwrap();
+        let mut obs = [0.0f32; OBS_DIM];
+        g.reset(0, &mut obs).unwrap();
+        let mut qpos = g.sim.qpos().to_vec();
+        qpos[..5].copy_from_slice(&[0.0, 0.0, 0.0, FINGER_RANGE, FINGER_RANGE]);
+        g.sim.set_state(&qpos, &[0.0; 7]);
+        let grip = g.grip();
+        qpos[PAYLOAD_Q] = grip[0];
+        qpos[PAYLOAD_Q + 1] = grip[1];
+        g.sim.set_state(&qpos, &[0.0; 7]);
+        for _ in 0..15 {
+            g.step(&[0.0, 0.0, 0.0, -1.0, -1.0], &mut obs).unwrap();
+        }
+        assert!(g.grasped(), "both fingers should touch the payload");
+        let before = g.payload();
+        for _ in 0..20 {
+            g.step(&[0.6, 0.0, 0.0, -1.0, -1.0], &mut obs).unwrap();
+        }
+        let after = g.payload();
+        let moved = (after[0] - before[0]).hypot(after[1] - before[1]);
+        let grip = g.grip();
+        assert!(moved > 0.05, "payload moved only {moved}");
+        assert!((after[0] - grip[0]).hypot(after[1] - grip[1]) < 0.02, "payload left the hand");
+        assert!(g.grasped());
+    }
+}

@@ -1,0 +1,111 @@
+//! Hand-written controllers that read a task's `full` observation. They are not agents: they exist to show
+//! that each task is solvable in principle and to give a yardstick next to random actions (`hippo-actor
+//! demo` runs them; the task tests assert they score far above random).
+
+use super::rng::SplitMix64;
+use super::{Task, TaskError, TaskName, pendulum, reacher};
+
+/// A scripted controller for `name`'s full observation, if there is an easy one.
+pub fn controller(name: TaskName) -> Option<fn(&[f32], &mut [f32])> {
+    match name {
+        TaskName::Pendulum => Some(pendulum_swing_up),
+        TaskName::PixelPendulum => Some(pixel_pendulum_swing_up),
+        TaskName::Cartpole => Some(cartpole_swing_up),
+        TaskName::Reacher => Some(reacher_jacobian_transpose),
+        TaskName::Watermaze => Some(watermaze_go_to_platform),
+        TaskName::Gripper | TaskName::PixelReacher => None,
+    }
+}
+
+/// Energy pumping until the rod is near upright, then a PD hold. Full obs `[cos, sin, theta_dot]`.
+pub fn pendulum_swing_up(obs: &[f32], action: &mut [f32]) {
+    let (c, s, w) = (f64::from(obs[0]), f64::from(obs[1]), f64::from(obs[2]));
+    let theta = s.atan2(c);
+    // E = I w^2 / 2 + m g l/2 (cos - 1): zero upright at rest; dE/dt = w * torque.
+    let energy = w * w / 6.0 + 5.0 * (c - 1.0);
+    let torque = if c > 0.85 {
+        -(12.0 * theta + 2.5 * w)
+    } else if energy < 0.0 {
+        pendulum::MAX_TORQUE * w.signum()
+    } else {
+        -0.5 * w.signum()
+    };
+    action[0] = (torque / pendulum::MAX_TORQUE).clamp(-1.0, 1.0) as f32;
+}
+
+/// [`pendulum_swing_up`] on the features that `pixel-pendulum`'s full variant appends to the frame.
+pub fn pixel_pendulum_swing_up(obs: &[f32], action: &mut [f32]) {
+    pendulum_swing_up(&obs[obs.len() - 3..], action);
+}
+
+/// Energy pumping through the cart, then a linear balance controller near upright.
+/// Full obs `[x, cos, sin, x_dot, theta_dot, L]`.
+pub fn cartpole_swing_up(obs: &[f32], action: &mut [f32]) {
+    let [x, c, s, v, w, l] = [0, 1, 2, 3, 4, 5].map(|i| f64::from(obs[i]));
+    let theta = s.atan2(c);
+    let a = if c > 0.8 {
+        // Push the cart under the pole, and gently back to the centre.
+        (2.0 * theta * 10.0 + 3.0 * w + 0.5 * x + 1.0 * v) / 10.0
+    } else {
+        // E = I w^2/2 + m g L/2 (cos - 1) per unit mass; accelerating the pivot by u changes it at
+        // -(L/2) u w cos(theta).
+        let energy = l * l * w * w / 6.0 + 9.81 * l / 2.0 * (c - 1.0);
+        let pump = if energy < 0.0 { -(w * c).signum() } else { (w * c).signum() * 0.2 };
+        pump - 0.3 * x - 0.1 * v
+    };
+    action[0] = a.clamp(-1.0, 1.0) as f32;
+}
+
+/// Jacobian-transpose control of the fingertip towards the target. Full obs as [`reacher`] documents.
+pub fn reacher_jacobian_transpose(obs: &[f32], action: &mut [f32]) {
+    let o = |i: usize| f64::from(obs[i]);
+    let err = [o(11) - o(9), o(12) - o(10)];
+    let mut phi = 0.0;
+    let mut link_dirs = [[0.0; 2]; 3];
+    for (j, dir) in link_dirs.iter_mut().enumerate() {
+        phi += o(3 + j).atan2(o(j));
+        *dir = [-phi.sin(), phi.cos()];
+    }
+    for j in 0..3 {
+        // Column j of the Jacobian: sum over the links at and after joint j of l_i * d/dphi (cos, sin).
+        let jt_err: f64 =
+            (j..3).map(|i| reacher::LINKS[i] * (link_dirs[i][0] * err[0] + link_dirs[i][1] * err[1])).sum();
+        action[j] = (60.0 * jt_err - 0.15 * o(6 + j)).clamp(-1.0, 1.0) as f32;
+    }
+}
+
+/// Steers straight at the platform and brakes on it. Full obs `[x, y, vx, vy, on, cx, cy]`.
+pub fn watermaze_go_to_platform(obs: &[f32], action: &mut [f32]) {
+    for i in 0..2 {
+        let to_goal = f64::from(obs[5 + i]) - f64::from(obs[i]);
+        action[i] = (3.0 * to_goal - 1.5 * f64::from(obs[2 + i])).clamp(-1.0, 1.0) as f32;
+    }
+}
+
+/// Uniform random actions in `[-1, 1]`, from a seeded stream.
+pub fn random_action(rng: &mut SplitMix64, action: &mut [f32]) {
+    for a in action {
+        *a = rng.uniform(-1.0, 1.0) as f32;
+    }
+}
+
+/// Return of one episode of `task` from `seed` under `policy(obs, action)`.
+pub fn episode_return(
+    task: &mut dyn Task,
+    seed: u64,
+    mut policy: impl FnMut(&[f32], &mut [f32]),
+) -> Result<f64, TaskError> {
+    let spec = task.spec().clone();
+    let mut obs = vec![0.0f32; spec.obs_dim];
+    let mut action = vec![0.0f32; spec.act_dim];
+    task.reset(seed, &mut obs)?;
+    let mut total = 0.0;
+    loop {
+        policy(&obs, &mut action);
+        let out = task.step(&action, &mut obs)?;
+        total += f64::from(out.reward);
+        if out.terminated || out.truncated {
+            return Ok(total);
+        }
+    }
+}
