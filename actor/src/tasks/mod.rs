@@ -12,17 +12,17 @@
 //! Observations are flat `f32` vectors. Pixel tasks put the grey-scale frame first (row-major, values in
 //! `[0, 1]`, `frame.height * frame.width` entries) and any extra features after it.
 
-mod cartpole;
-mod gripper;
+pub mod cartpole;
+pub mod gripper;
 mod mj;
-mod pendulum;
-mod pixel_pendulum;
-mod pixel_reacher;
+pub mod pendulum;
+pub mod pixel_pendulum;
+pub mod pixel_reacher;
 pub mod raster;
-mod reacher;
+pub mod reacher;
 pub mod rng;
 pub mod scripted;
-mod watermaze;
+pub mod watermaze;
 
 use std::fmt;
 use std::str::FromStr;
