@@ -6,4 +6,5 @@
 //! ([`bench`]). The actor process (policy snapshots, noise, episode streaming) builds on these.
 
 
+pub mod bench;
 pub mod tasks;

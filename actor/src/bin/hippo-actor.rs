@@ -1,1 +1,139 @@
-fn main() {}
+//! `hippo-actor`: the task suite from the command line.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use actor::bench;
+use actor::tasks::rng::SplitMix64;
+use actor::tasks::scripted::{self, episode_return, random_action};
+use actor::tasks::{self, TaskConfig, TaskName};
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(name = "hippo-actor", version, about = "hippo's task suite: list, demonstrate and benchmark the tasks")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List the tasks with their observation and action sizes and horizons.
+    Tasks,
+    /// Run scripted controllers (on the full variant) and random actions on each task and print returns.
+    Demo {
+        #[command(flatten)]
+        select: Select,
+        /// Episodes per task and policy.
+        #[arg(long, default_value_t = 10)]
+        episodes: u64,
+    },
+    /// Environment steps per second with random actions, one core, next to the bare MuJoCo step rate.
+    Bench {
+        #[command(flatten)]
+        select: Select,
+        /// Seconds to spend on each task.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+    },
+}
+
+/// Which tasks to run: all by default, or one by name or from a config file's `[task]` table.
+#[derive(Debug, Args)]
+struct Select {
+    /// A task name (pendulum, cartpole, reacher, gripper, watermaze, pixel-pendulum, pixel-reacher).
+    #[arg(long, conflicts_with = "config")]
+    task: Option<String>,
+    /// A TOML file with the task config (fields: name, full, frame_size).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Use the `full` oracle variant (where the command lets you choose).
+    #[arg(long)]
+    full: bool,
+}
+
+impl Select {
+    fn configs(&self) -> Result<Vec<TaskConfig>> {
+        if let Some(path) = &self.config {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            let config = TaskConfig::from_toml(&text).with_context(|| format!("in {}", path.display()))?;
+            return Ok(vec![config]);
+        }
+        if let Some(name) = &self.task {
+            let name: TaskName = name.parse()?;
+            return Ok(vec![TaskConfig::new(name).full(self.full)]);
+        }
+        Ok(TaskName::ALL.iter().map(|&n| TaskConfig::new(n).full(self.full)).collect())
+    }
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Tasks => {
+            println!("{:<16} {:>8} {:>8} {:>8} {:>8} {:>9}", "task", "obs", "obs full", "actions", "horizon", "dt (s)");
+            for name in TaskName::ALL {
+                let partial = tasks::make(&TaskConfig::new(name))?;
+                let full = tasks::make(&TaskConfig::new(name).full(true))?;
+                let s = partial.spec();
+                println!(
+                    "{:<16} {:>8} {:>8} {:>8} {:>8} {:>9}",
+                    name.as_str(),
+                    s.obs_dim,
+                    full.spec().obs_dim,
+                    s.act_dim,
+                    s.horizon,
+                    s.control_dt
+                );
+            }
+        }
+        Command::Demo { select, episodes } => {
+            println!("mean return over {episodes} episodes (seeds 0..{episodes}); scripted controllers read the full variant");
+            println!("{:<16} {:>14} {:>14} {:>16}", "task", "random", "scripted", "scripted success");
+            for config in select.configs()? {
+                let name = config.validate()?;
+                let mut task = tasks::make(&config)?;
+                let mut rng = SplitMix64::new(0);
+                let mut random = 0.0;
+                for seed in 0..episodes {
+                    random += episode_return(task.as_mut(), seed, |_, a| random_action(&mut rng, a))?;
+                }
+                let (scripted, success) = match scripted::controller(name) {
+                    Some(controller) => {
+                        let mut full = tasks::make(&config.clone().full(true))?;
+                        let (mut total, mut wins) = (0.0, 0);
+                        for seed in 0..episodes {
+                            total += episode_return(full.as_mut(), seed, controller)?;
+                            wins += u64::from(full.success() == Some(true));
+                        }
+                        (format!("{:.1}", total / episodes as f64), format!("{wins}/{episodes}"))
+                    }
+                    None => ("-".into(), "-".into()),
+                };
+                println!("{:<16} {:>14.1} {:>14} {:>16}", name.as_str(), random / episodes as f64, scripted, success);
+            }
+        }
+        Command::Bench { select, seconds } => {
+            if !(seconds.is_finite() && seconds > 0.0) {
+                bail!("--seconds must be a positive number, got {seconds}");
+            }
+            if cfg!(debug_assertions) {
+                eprintln!("warning: this is a debug build; run `./hippo bench` for release figures");
+            }
+            let budget = Duration::from_secs_f64(seconds);
+            println!("machine: {}", bench::machine());
+            println!("one thread, random actions, {seconds} s per row");
+            let bare = bench::bare_mujoco_pendulum(budget)?;
+            println!("{:<36} {:>14} {:>12}", "task", "steps/s", "vs bare");
+            println!("{:<36} {:>14.0} {:>12}", bare.label, bare.steps_per_second(), "1.00");
+            for config in select.configs()? {
+                let row = bench::task(&config, budget)?;
+                let ratio = bare.steps_per_second() / row.steps_per_second();
+                let label = if config.full { format!("{} (full)", row.label) } else { row.label.clone() };
+                println!("{:<36} {:>14.0} {:>11.2}x", label, row.steps_per_second(), ratio);
+            }
+        }
+    }
+    Ok(())
+}

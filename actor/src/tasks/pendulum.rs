@@ -19,7 +19,7 @@ use super::mj::Sim;
 use super::rng::SplitMix64;
 use super::{Clock, StepOutcome, Task, TaskError, TaskName, TaskSpec, wrap_angle};
 
-pub(crate) const MJCF: &str = r#"
+pub const MJCF: &str = r#"
 <mujoco model="pendulum">
   <compiler inertiafromgeom="false" angle="radian"/>
   <option timestep="0.05" gravity="0 0 -10" integrator="Euler">

@@ -1,0 +1,101 @@
+//! Task throughput: environment steps per second on one core with random actions, next to the bare MuJoCo
+//! step rate of the pendulum model measured in the same run. `hippo-actor bench` prints it.
+
+use std::time::{Duration, Instant};
+
+use mujoco_rs::prelude::{MjData, MjModel};
+
+use crate::tasks::rng::SplitMix64;
+use crate::tasks::scripted::random_action;
+use crate::tasks::{self, TaskConfig, TaskError, TaskName};
+
+/// One row of the benchmark table.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub label: String,
+    pub steps: u64,
+    pub seconds: f64,
+}
+
+impl Row {
+    pub fn steps_per_second(&self) -> f64 {
+        self.steps as f64 / self.seconds
+    }
+}
+
+/// Steps the bare pendulum MJCF with `mj_step` alone (no task code) for about `budget`.
+pub fn bare_mujoco_pendulum(budget: Duration) -> Result<Row, TaskError> {
+    let model = MjModel::from_xml_string(tasks::pendulum::MJCF)
+        .map_err(|e| TaskError::Model { task: TaskName::Pendulum, message: e.to_string() })?;
+    let mut data = MjData::new(&model);
+    let mut rng = SplitMix64::new(0);
+    let (steps, seconds) = timed(budget, |n| {
+        for _ in 0..n {
+            data.ctrl_mut()[0] = rng.uniform(-1.0, 1.0);
+            data.step();
+            if data.qvel()[0].abs() > 8.0 {
+                data.reset();
+            }
+        }
+    });
+    Ok(Row { label: "bare mj_step (pendulum model)".into(), steps, seconds })
+}
+
+/// Steps `config`'s task with uniform random actions, resetting at episode ends, for about `budget`.
+pub fn task(config: &TaskConfig, budget: Duration) -> Result<Row, TaskError> {
+    let mut task = tasks::make(config)?;
+    let spec = task.spec().clone();
+    let mut obs = vec![0.0f32; spec.obs_dim];
+    let mut action = vec![0.0f32; spec.act_dim];
+    let mut rng = SplitMix64::new(1);
+    let mut seed = 0;
+    task.reset(seed, &mut obs)?;
+    let mut failure = None;
+    let (steps, seconds) = timed(budget, |n| {
+        for _ in 0..n {
+            random_action(&mut rng, &mut action);
+            match task.step(&action, &mut obs) {
+                Ok(out) if out.truncated || out.terminated => {
+                    seed += 1;
+                    if let Err(e) = task.reset(seed, &mut obs) {
+                        failure = Some(e);
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => failure = Some(e),
+            }
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let mut label = spec.name.to_string();
+    if let Some(f) = spec.frame {
+        label.push_str(&format!(" ({}x{} frames)", f.height, f.width));
+    }
+    Ok(Row { label, steps, seconds })
+}
+
+/// Runs `work(n)` in growing batches until `budget` has passed; returns (iterations, seconds).
+fn timed(budget: Duration, mut work: impl FnMut(u64)) -> (u64, f64) {
+    work(1000); // warm caches and branch predictors
+    let start = Instant::now();
+    let mut total = 0;
+    let mut batch = 1000;
+    while start.elapsed() < budget {
+        work(batch);
+        total += batch;
+        batch = (batch * 2).min(1 << 20);
+    }
+    (total, start.elapsed().as_secs_f64())
+}
+
+/// A one-line description of the machine: CPU model, logical cores, OS.
+pub fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
+    format!("{cpu}, {cores} logical cores, {} {}", std::env::consts::OS, std::env::consts::ARCH)
+}
