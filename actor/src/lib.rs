@@ -7,4 +7,5 @@
 
 
 pub mod bench;
+pub mod policy;
 pub mod tasks;
