@@ -15,13 +15,13 @@ TORCH_SPEC='torch==2.11.0'
 CUDA_SPECS=('nvidia-cuda-runtime==13.0.96.*' 'nvidia-cuda-cupti==13.0.85.*')
 MUJOCO_SPEC='mujoco==3.17.0'
 MUJOCO_SO='libmujoco.so.3.17.0'
-stamp_text="$TORCH_SPEC ${CUDA_SPECS[*]} $MUJOCO_SPEC layout-1"
+stamp_text="$TORCH_SPEC ${CUDA_SPECS[*]} $MUJOCO_SPEC layout-2"
 
 say() { echo "[setup] $*" >&2; }
 
 if [[ -f "$deps/stamp" && "$(cat "$deps/stamp")" == "$stamp_text" \
       && -f "$deps/torch/lib/libtorch_cpu.so" && -f "$deps/mujoco/lib/libmujoco.so" \
-      && -f "$deps/cuda/lib/libcudart.so.13" ]]; then
+      && -f "$deps/nvidia/cu13/lib/libcudart.so.13" ]]; then
   exit 0
 fi
 
@@ -35,7 +35,7 @@ say "downloading wheels into $deps/wheels (pip reuses its cache on a second mach
   "$TORCH_SPEC" "${CUDA_SPECS[@]}" "$MUJOCO_SPEC"
 
 say "unpacking include/ and lib/ from the wheels"
-rm -rf "$deps/torch" "$deps/cuda" "$deps/mujoco"
+rm -rf "$deps/torch" "$deps/nvidia" "$deps/cuda" "$deps/mujoco"
 "$python" - "$deps" "$MUJOCO_SO" <<'PY'
 import glob, os, sys, zipfile
 deps, mujoco_so = sys.argv[1], sys.argv[2]
@@ -60,14 +60,14 @@ def unpack(pattern, prefixes, dest_of):
 unpack("torch-2.11.0-*.whl", ("torch/lib/", "torch/include/"),
        lambda n: os.path.join(deps, n))
 for pattern in ("nvidia_cuda_runtime-*.whl", "nvidia_cuda_cupti-*.whl"):
-    unpack(pattern, ("nvidia/cu13/lib/",),
-           lambda n: os.path.join(deps, "cuda", "lib", os.path.basename(n)))
+    # Keep the wheels' layout: libtorch_cpu's RPATH looks in $ORIGIN/../../nvidia/cu13/lib.
+    unpack(pattern, ("nvidia/cu13/lib/",), lambda n: os.path.join(deps, n))
 unpack("mujoco-3.17.0-*.whl", ("mujoco/" + mujoco_so, "mujoco/include/"),
        lambda n: os.path.join(deps, "mujoco", "lib" if n.endswith(mujoco_so) else "", n[len("mujoco/"):]))
 PY
 ln -sf "$MUJOCO_SO" "$deps/mujoco/lib/libmujoco.so"
 [[ -f "$deps/torch/lib/libtorch_cpu.so" ]] || { say "error: libtorch_cpu.so missing after unpacking"; exit 1; }
-[[ -f "$deps/cuda/lib/libcudart.so.13" ]] || { say "error: libcudart.so.13 missing after unpacking"; exit 1; }
+[[ -f "$deps/nvidia/cu13/lib/libcudart.so.13" ]] || { say "error: libcudart.so.13 missing after unpacking"; exit 1; }
 rm -rf "$deps/wheels"  # pip keeps its own cache; the unpacked files are what we need
 echo "$stamp_text" > "$deps/stamp"
-say "done: libtorch in .deps/torch, MuJoCo in .deps/mujoco/lib, CUDA runtime in .deps/cuda/lib"
+say "done: libtorch in .deps/torch, MuJoCo in .deps/mujoco/lib, CUDA runtime in .deps/nvidia/cu13/lib"

@@ -1,0 +1,16 @@
+//! Gives every binary of this crate (tests and benches included) an rpath to libtorch, the CUDA runtime
+//! libraries it loads, and MuJoCo, as `scripts/setup.sh` unpacked them: nothing needs `LD_LIBRARY_PATH`.
+fn main() {
+    for var in ["LIBTORCH", "HIPPO_CUDA_LIB_DIR", "MUJOCO_DYNAMIC_LINK_DIR"] {
+        println!("cargo::rerun-if-env-changed={var}");
+    }
+    let mut dirs = Vec::new();
+    if let Ok(torch) = std::env::var("LIBTORCH") {
+        dirs.push(format!("{torch}/lib"));
+    }
+    dirs.extend(std::env::var("HIPPO_CUDA_LIB_DIR"));
+    dirs.extend(std::env::var("MUJOCO_DYNAMIC_LINK_DIR"));
+    for dir in dirs {
+        println!("cargo::rustc-link-arg=-Wl,-rpath,{dir}");
+    }
+}

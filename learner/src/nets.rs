@@ -1,0 +1,262 @@
+//! The networks, in tch. Actor and critic are separate networks that share nothing (as in the paper).
+//!
+//! Both start with a *trunk* that reads the history step by step — `o_t` (through a conv encoder for
+//! pixel tasks) and `a_{t-1}` — and produces features `h_t`: the hidden state of an LSTM, GRU or tanh RNN,
+//! or for feed-forward nets (DDPG) just the embedding of `o_t`. The actor maps `h_t` to an action, the
+//! critic maps `[h_t, a_t]` to `Q(h_t, a_t)`. Whole sequences run through libtorch's fused recurrent ops
+//! from a zero initial state.
+//!
+//! The actor computes exactly the function of `actor::policy::Policy` (the plain-Rust forward pass the
+//! actors run), with the same tensor names; the parity test in `tests/` holds them together.
+
+use actor::policy::{Architecture, ConvLayer, CoreKind, NamedTensor, OutputKind, PolicySnapshot};
+use actor::tasks::TaskSpec;
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor, nn};
+
+/// Sizes of one network. Defaults are the recipe that works for recurrent off-policy agents on these tasks
+/// (BRIEF.md §6): embeddings 32 (observation) and 8 (action), a 64-unit LSTM, heads of 128×128.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetConfig {
+    /// Recurrent core: `lstm`, `gru`, `rnn` (tanh) or `none` (feed-forward, DDPG). Default `lstm`.
+    pub core: CoreKind,
+    /// Units of the recurrent core. Default 64.
+    pub hidden: usize,
+    /// Width of the observation embedding. Default 32.
+    pub obs_embed: usize,
+    /// Width of the previous-action embedding (recurrent cores). Default 8.
+    pub act_embed: usize,
+    /// Hidden layers of the head MLP. Default `[128, 128]`.
+    pub head: Vec<usize>,
+    /// Conv encoder for pixel tasks (ignored otherwise). Default: 16 channels 5×5 stride 2, then 32
+    /// channels 5×5 stride 2.
+    pub conv: Vec<ConvLayer>,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        NetConfig {
+            core: CoreKind::Lstm,
+            hidden: 64,
+            obs_embed: 32,
+            act_embed: 8,
+            head: vec![128, 128],
+            conv: vec![
+                ConvLayer { channels: 16, kernel: 5, stride: 2 },
+                ConvLayer { channels: 32, kernel: 5, stride: 2 },
+            ],
+        }
+    }
+}
+
+impl NetConfig {
+    /// The architecture description of an actor with this config on `task`.
+    pub fn actor_arch(&self, task: &TaskSpec, output: OutputKind) -> Architecture {
+        Architecture {
+            obs_dim: task.obs_dim,
+            act_dim: task.act_dim,
+            frame: task.frame,
+            conv: if task.frame.is_some() { self.conv.clone() } else { Vec::new() },
+            obs_embed: self.obs_embed,
+            act_embed: if self.core == CoreKind::None { 0 } else { self.act_embed },
+            core: self.core,
+            hidden: self.hidden,
+            head: self.head.clone(),
+            output,
+        }
+    }
+}
+
+/// The history reader shared in shape (never in weights) by actor and critic.
+#[derive(Debug)]
+struct Trunk {
+    arch: Architecture,
+    conv: Vec<nn::Conv2D>,
+    obs_embed: nn::Linear,
+    act_embed: Option<nn::Linear>,
+    /// `[w_ih, w_hh, b_ih, b_hh]` in libtorch's flat-weights order.
+    core: Vec<Tensor>,
+}
+
+impl Trunk {
+    fn new(p: &nn::Path, arch: &Architecture) -> Self {
+        let mut conv = Vec::new();
+        let mut in_ch = 1;
+        for (i, c) in arch.conv.iter().enumerate() {
+            let cfg = nn::ConvConfig { stride: c.stride as i64, ..Default::default() };
+            conv.push(nn::conv2d(p / format!("conv{i}"), in_ch, c.channels as i64, c.kernel as i64, cfg));
+            in_ch = c.channels as i64;
+        }
+        let obs_embed = nn::linear(p / "obs_embed", arch.obs_embed_input() as i64, arch.obs_embed as i64, Default::default());
+        let (act_embed, core) = if arch.core == CoreKind::None {
+            (None, Vec::new())
+        } else {
+            let act = nn::linear(p / "act_embed", arch.act_dim as i64, arch.act_embed as i64, Default::default());
+            let (g, h) = ((arch.core.gates() * arch.hidden) as i64, arch.hidden as i64);
+            // PyTorch's default recurrent init: U(-1/sqrt(H), 1/sqrt(H)) for every weight and bias.
+            let k = 1.0 / (arch.hidden as f64).sqrt();
+            let init = nn::Init::Uniform { lo: -k, up: k };
+            let core = p / "core";
+            let weights = vec![
+                core.var("weight_ih_l0", &[g, arch.core_input() as i64], init),
+                core.var("weight_hh_l0", &[g, h], init),
+                core.var("bias_ih_l0", &[g], init),
+                core.var("bias_hh_l0", &[g], init),
+            ];
+            (Some(act), weights)
+        };
+        Trunk { arch: arch.clone(), conv, obs_embed, act_embed, core }
+    }
+
+    /// Width of the features this trunk outputs.
+    fn features(&self) -> usize {
+        if self.arch.core == CoreKind::None { self.arch.obs_embed } else { self.arch.hidden }
+    }
+
+    /// `obs` `[N, T, obs_dim]`, `prev_action` `[N, T, act_dim]` → features `[N, T, F]`.
+    fn forward(&self, obs: &Tensor, prev_action: &Tensor) -> Tensor {
+        let (n, t) = (obs.size()[0], obs.size()[1]);
+        let x = match self.arch.frame {
+            None => obs.shallow_clone(),
+            Some(f) => {
+                let pixels = (f.height * f.width) as i64;
+                let mut z = obs.narrow(2, 0, pixels).reshape([n * t, 1, f.height as i64, f.width as i64]);
+                for c in &self.conv {
+                    z = z.apply(c).relu();
+                }
+                let z = z.reshape([n, t, -1]);
+                let extra = obs.size()[2] - pixels;
+                if extra > 0 { Tensor::cat(&[z, obs.narrow(2, pixels, extra)], 2) } else { z }
+            }
+        };
+        let e = x.apply(&self.obs_embed).relu();
+        let Some(act_embed) = &self.act_embed else { return e };
+        let input = Tensor::cat(&[e, prev_action.apply(act_embed).relu()], 2);
+        let h0 = Tensor::zeros([1, n, self.arch.hidden as i64], (input.kind(), input.device()));
+        let w: Vec<&Tensor> = self.core.iter().collect();
+        match self.arch.core {
+            CoreKind::Lstm => {
+                let c0 = h0.zeros_like();
+                input.lstm(&[&h0, &c0], &w, true, 1, 0.0, true, false, true).0
+            }
+            CoreKind::Gru => input.gru(&h0, &w, true, 1, 0.0, true, false, true).0,
+            CoreKind::Rnn => input.rnn_tanh(&h0, &w, true, 1, 0.0, true, false, true).0,
+            CoreKind::None => unreachable!("feed-forward trunks returned above"),
+        }
+    }
+}
+
+fn mlp(p: &nn::Path, input: usize, widths: &[usize]) -> Vec<nn::Linear> {
+    let mut layers = Vec::new();
+    let mut prev = input as i64;
+    for (i, &w) in widths.iter().enumerate() {
+        layers.push(nn::linear(p / "head" / i, prev, w as i64, Default::default()));
+        prev = w as i64;
+    }
+    layers
+}
+
+/// A final layer initialised small (U(-3e-3, 3e-3), as in DDPG) so early outputs are near zero.
+fn small_linear(p: nn::Path, input: usize, output: usize) -> nn::Linear {
+    let init = nn::Init::Uniform { lo: -3e-3, up: 3e-3 };
+    nn::linear(p, input as i64, output as i64, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
+}
+
+/// The policy network `mu(h_t)` (or the Gaussian `[mean, log_std](h_t)` of RSVG(0)).
+#[derive(Debug)]
+pub struct Actor {
+    trunk: Trunk,
+    head: Vec<nn::Linear>,
+    out: nn::Linear,
+}
+
+impl Actor {
+    pub fn new(p: &nn::Path, arch: &Architecture) -> Self {
+        let trunk = Trunk::new(p, arch);
+        let head = mlp(p, trunk.features(), &arch.head);
+        let last = arch.head.last().copied().unwrap_or(trunk.features());
+        let out = small_linear(p / "out", last, arch.out_dim());
+        Actor { trunk, head, out }
+    }
+
+    pub fn arch(&self) -> &Architecture {
+        &self.trunk.arch
+    }
+
+    /// The raw output layer over a whole sequence: `[N, T, out_dim]`.
+    pub fn forward(&self, obs: &Tensor, prev_action: &Tensor) -> Tensor {
+        let mut z = self.trunk.forward(obs, prev_action);
+        for layer in &self.head {
+            z = z.apply(layer).relu();
+        }
+        z.apply(&self.out)
+    }
+
+    /// Actions over a whole sequence. Deterministic policies: `tanh(out)`. Gaussian: `tanh(mean + std * nu)`
+    /// with the given `nu` (`[N, T, act_dim]`), re-parameterised so gradients flow through mean and std.
+    pub fn act(&self, obs: &Tensor, prev_action: &Tensor, nu: Option<&Tensor>) -> Tensor {
+        let out = self.forward(obs, prev_action);
+        let a = self.trunk.arch.act_dim as i64;
+        match (self.trunk.arch.output, nu) {
+            (OutputKind::Deterministic, _) => out.tanh(),
+            (OutputKind::Gaussian, None) => out.narrow(2, 0, a).tanh(),
+            (OutputKind::Gaussian, Some(nu)) => {
+                let mean = out.narrow(2, 0, a);
+                let log_std = out.narrow(2, a, a).clamp(
+                    f64::from(actor::policy::LOG_STD_MIN),
+                    f64::from(actor::policy::LOG_STD_MAX),
+                );
+                (mean + log_std.exp() * nu).tanh()
+            }
+        }
+    }
+}
+
+/// The critic `Q(h_t, a_t)`: its own trunk over the history, and a head over `[h_t, a_t]`.
+#[derive(Debug)]
+pub struct Critic {
+    trunk: Trunk,
+    head: Vec<nn::Linear>,
+    out: nn::Linear,
+}
+
+impl Critic {
+    pub fn new(p: &nn::Path, arch: &Architecture) -> Self {
+        let trunk = Trunk::new(p, arch);
+        let head = mlp(p, trunk.features() + arch.act_dim, &arch.head);
+        let last = arch.head.last().copied().unwrap_or(trunk.features() + arch.act_dim);
+        let out = small_linear(p / "out", last, 1);
+        Critic { trunk, head, out }
+    }
+
+    /// History features `h_t`, `[N, T, F]`.
+    pub fn features(&self, obs: &Tensor, prev_action: &Tensor) -> Tensor {
+        self.trunk.forward(obs, prev_action)
+    }
+
+    /// `Q` for features `[N, T, F]` and actions `[N, T, A]`: `[N, T]`.
+    pub fn q(&self, features: &Tensor, action: &Tensor) -> Tensor {
+        let mut z = Tensor::cat(&[features, action], 2);
+        for layer in &self.head {
+            z = z.apply(layer).relu();
+        }
+        z.apply(&self.out).squeeze_dim(2)
+    }
+}
+
+/// Copies an actor's variables into a snapshot (on the CPU, in the architecture's tensor order).
+pub fn snapshot(vs: &nn::VarStore, arch: &Architecture, version: u64, learner_step: u64) -> PolicySnapshot {
+    let vars = vs.variables();
+    let tensors = arch
+        .tensor_shapes()
+        .into_iter()
+        .map(|(name, shape)| {
+            // Every name in `tensor_shapes` is created by `Actor::new` with the same architecture.
+            let t = vars.get(&name).map(|t| t.detach().to_device(tch::Device::Cpu).to_kind(Kind::Float));
+            let data = t.map(|t| Vec::<f32>::try_from(t.flatten(0, -1)).unwrap_or_default()).unwrap_or_default();
+            NamedTensor { name, shape, data }
+        })
+        .collect();
+    PolicySnapshot { version, learner_step, arch: arch.clone(), tensors }
+}
