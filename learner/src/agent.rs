@@ -240,12 +240,7 @@ impl Agent {
         let masked_mean = |x: &Tensor| (x * &batch.mask).sum(Kind::Float) / &n_real;
 
         // 1. Targets y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}), from the target networks.
-        let y = tch::no_grad(|| {
-            let a_next = self.target_actions(batch);
-            let h_target = self.target_critic.features(&batch.obs, &batch.prev_action);
-            let q_next = self.target_critic.q(&h_target, &a_next).narrow(1, 1, t);
-            &batch.reward + self.config.gamma * &batch.not_done * q_next
-        });
+        let y = self.targets(batch);
 
         // 2. Critic: Q(h_t, a_t) for the actions taken, regressed on y_t.
         let obs = batch.obs.narrow(1, 0, t);
@@ -292,14 +287,23 @@ impl Agent {
         }
     }
 
-    /// The critic loss on `batch` without updating anything (for tests and diagnostics).
-    pub fn critic_loss(&mut self, batch: &Batch) -> f64 {
+    /// The critic targets `y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1})`, `[N, T]`, without
+    /// gradient. Padding steps get values too; the mask removes them from every loss.
+    pub fn targets(&mut self, batch: &Batch) -> Tensor {
         let t = batch.action.size()[1];
         tch::no_grad(|| {
             let a_next = self.target_actions(batch);
             let h_target = self.target_critic.features(&batch.obs, &batch.prev_action);
             let q_next = self.target_critic.q(&h_target, &a_next).narrow(1, 1, t);
-            let y = &batch.reward + self.config.gamma * &batch.not_done * q_next;
+            &batch.reward + self.config.gamma * &batch.not_done * q_next
+        })
+    }
+
+    /// The critic loss on `batch` without updating anything (for tests and diagnostics).
+    pub fn critic_loss(&mut self, batch: &Batch) -> f64 {
+        let t = batch.action.size()[1];
+        let y = self.targets(batch);
+        tch::no_grad(|| {
             let h = self.critic.features(&batch.obs.narrow(1, 0, t), &batch.prev_action.narrow(1, 0, t));
             let q = self.critic.q(&h, &batch.action);
             ((&q - y).square() * &batch.mask).sum(Kind::Float).double_value(&[]) / batch.mask.sum(Kind::Float).double_value(&[])
@@ -309,6 +313,14 @@ impl Agent {
     /// The current policy as a snapshot for the actors.
     pub fn snapshot(&self, version: u64) -> PolicySnapshot {
         nets::snapshot(&self.actor_vs, self.actor.arch(), version, self.updates)
+    }
+
+    /// Changes both learning rates (the optimiser state is kept).
+    pub fn set_learning_rates(&mut self, actor_lr: f64, critic_lr: f64) {
+        self.config.actor_lr = actor_lr;
+        self.config.critic_lr = critic_lr;
+        self.actor_opt.lr = actor_lr;
+        self.critic_opt.lr = critic_lr;
     }
 
     pub fn actor(&self) -> &Actor {

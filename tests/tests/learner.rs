@@ -1,0 +1,288 @@
+//! The learner's mathematics: snapshot parity with the plain-Rust policy, BPTT gradients against finite
+//! differences, the re-parameterisation gradient, masking of padding, and bootstrapping at episode ends.
+
+use std::sync::Arc;
+
+use actor::policy::{ConvLayer, CoreKind, OutputKind, Policy};
+use actor::tasks::rng::SplitMix64;
+use actor::tasks::{FrameShape, TaskName, TaskSpec};
+use learner::agent::{Agent, AgentConfig, Algorithm};
+use learner::batch::Batch;
+use learner::nets::{Actor, Critic, NetConfig};
+use replay::Episode;
+use tch::{Device, Kind, Tensor, nn};
+
+fn spec(obs_dim: usize, act_dim: usize, frame: Option<FrameShape>) -> TaskSpec {
+    TaskSpec { name: TaskName::Pendulum, full: false, obs_dim, act_dim, horizon: 200, control_dt: 0.05, frame }
+}
+
+fn random(rng: &mut SplitMix64, n: usize, scale: f64) -> Vec<f32> {
+    (0..n).map(|_| (rng.uniform(-1.0, 1.0) * scale) as f32).collect()
+}
+
+/// Runs the tch actor over a whole sequence and the plain-Rust policy step by step; returns the largest
+/// absolute difference of the raw outputs.
+fn parity(net: &NetConfig, task: &TaskSpec, output: OutputKind, steps: usize) -> f32 {
+    let arch = net.actor_arch(task, output);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let actor = Actor::new(&vs.root(), &arch);
+    // Larger weights than the init so every unit and gate is exercised, not just the near-linear regime.
+    tch::no_grad(|| {
+        for (_, mut v) in vs.variables() {
+            let noise = Tensor::randn(v.size(), (Kind::Float, Device::Cpu)) * 0.1;
+            let _ = v.g_add_(&noise);
+        }
+    });
+    let snapshot = learner::nets::snapshot(&vs, &arch, 1, 0);
+    let mut policy = Policy::from_snapshot(&snapshot).expect("a snapshot of the learner's actor loads");
+    let mut rng = SplitMix64::new(9);
+    let obs = random(&mut rng, steps * task.obs_dim, 1.0);
+    let prev = random(&mut rng, steps * task.act_dim, 1.0);
+    let tch_out = tch::no_grad(|| {
+        let o = Tensor::from_slice(&obs).reshape([1, steps as i64, task.obs_dim as i64]);
+        let p = Tensor::from_slice(&prev).reshape([1, steps as i64, task.act_dim as i64]);
+        actor.forward(&o, &p)
+    });
+    let tch_out = Vec::<f32>::try_from(tch_out.flatten(0, -1)).unwrap();
+    let out_dim = arch.out_dim();
+    let mut state = policy.initial_state();
+    let mut out = vec![0.0f32; out_dim];
+    let mut worst = 0.0f32;
+    let scale = tch_out.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    assert!(scale > 0.1, "outputs of size {scale} would make the comparison meaningless");
+    for t in 0..steps {
+        policy
+            .step(&mut state, &obs[t * task.obs_dim..][..task.obs_dim], &prev[t * task.act_dim..][..task.act_dim], &mut out)
+            .unwrap();
+        for (a, b) in out.iter().zip(&tch_out[t * out_dim..][..out_dim]) {
+            worst = worst.max((a - b).abs());
+        }
+    }
+    worst
+}
+
+#[test]
+fn plain_rust_policy_matches_the_tch_actor_for_every_cell_and_the_conv_encoder() {
+    for core in [CoreKind::Lstm, CoreKind::Gru, CoreKind::Rnn, CoreKind::None] {
+        for output in [OutputKind::Deterministic, OutputKind::Gaussian] {
+            let net = NetConfig { core, ..NetConfig::default() };
+            let worst = parity(&net, &spec(5, 2, None), output, 200);
+            assert!(worst <= 1e-5, "{core:?} {output:?}: max abs difference {worst}");
+        }
+    }
+    // Pixel encoder: 16x16 frame plus 3 extra features, over a shorter episode (the conv is the slow part).
+    let net = NetConfig {
+        conv: vec![ConvLayer { channels: 4, kernel: 4, stride: 2 }, ConvLayer { channels: 6, kernel: 3, stride: 1 }],
+        ..NetConfig::default()
+    };
+    let frame = Some(FrameShape { height: 16, width: 16 });
+    let worst = parity(&net, &spec(16 * 16 + 3, 1, frame), OutputKind::Deterministic, 200);
+    assert!(worst <= 1e-5, "conv: max abs difference {worst}");
+}
+
+/// A tiny double-precision actor and critic with a 3-step history, for finite differences.
+struct Tiny {
+    actor_vs: nn::VarStore,
+    critic_vs: nn::VarStore,
+    actor: Actor,
+    critic: Critic,
+    obs: Tensor,
+    prev: Tensor,
+    action: Tensor,
+    target: Tensor,
+    nu: Tensor,
+}
+
+impl Tiny {
+    fn new(core: CoreKind, output: OutputKind) -> Self {
+        tch::manual_seed(3);
+        let net = NetConfig { core, hidden: 3, obs_embed: 4, act_embed: 2, head: vec![5], ..NetConfig::default() };
+        let task = spec(2, 1, None);
+        let mut actor_vs = nn::VarStore::new(Device::Cpu);
+        let actor = Actor::new(&actor_vs.root(), &net.actor_arch(&task, output));
+        let mut critic_vs = nn::VarStore::new(Device::Cpu);
+        let critic = Critic::new(&critic_vs.root(), &net.actor_arch(&task, OutputKind::Deterministic));
+        actor_vs.double();
+        critic_vs.double();
+        // Scale the small output layers up so the gradients are far from zero.
+        tch::no_grad(|| {
+            for vs in [&actor_vs, &critic_vs] {
+                for (name, mut v) in vs.variables() {
+                    if name.starts_with("out.") {
+                        let _ = v.g_mul_scalar_(300.0);
+                    }
+                }
+            }
+        });
+        let d = (Kind::Double, Device::Cpu);
+        Tiny {
+            actor_vs,
+            critic_vs,
+            actor,
+            critic,
+            obs: Tensor::randn([2, 3, 2], d),
+            prev: Tensor::randn([2, 3, 1], d).tanh(),
+            action: Tensor::randn([2, 3, 1], d).tanh(),
+            target: Tensor::randn([2, 3], d),
+            nu: Tensor::randn([2, 3, 1], d),
+        }
+    }
+
+    fn actor_loss(&self) -> Tensor {
+        let h = self.critic.features(&self.obs, &self.prev).detach();
+        -self.critic.q(&h, &self.actor.act(&self.obs, &self.prev, Some(&self.nu))).mean(Kind::Double)
+    }
+
+    fn critic_loss(&self) -> Tensor {
+        let h = self.critic.features(&self.obs, &self.prev);
+        (self.critic.q(&h, &self.action) - &self.target).square().mean(Kind::Double)
+    }
+}
+
+/// Autograd gradient vs central finite difference for every element of `var`.
+fn check_gradient(vs: &nn::VarStore, var: &str, loss: &dyn Fn() -> Tensor) {
+    let mut v = vs.variables().remove(var).unwrap_or_else(|| panic!("no variable {var}"));
+    for (_, mut p) in vs.variables() {
+        p.zero_grad();
+    }
+    loss().backward();
+    let grad = Vec::<f64>::try_from(v.grad().flatten(0, -1)).unwrap();
+    let n = grad.len();
+    let eps = 1e-6;
+    let mut checked_nonzero = 0;
+    for i in 0..n {
+        let bump = |delta: f64| {
+            tch::no_grad(|| {
+                let flat = v.view([-1]);
+                let _ = flat.get(i as i64).g_add_scalar_(delta);
+            });
+        };
+        bump(eps);
+        let up = tch::no_grad(|| loss().double_value(&[]));
+        bump(-2.0 * eps);
+        let down = tch::no_grad(|| loss().double_value(&[]));
+        bump(eps);
+        let fd = (up - down) / (2.0 * eps);
+        let tol = 1e-6 + 1e-4 * fd.abs().max(grad[i].abs());
+        assert!((fd - grad[i]).abs() < tol, "{var}[{i}]: autograd {} vs finite difference {fd}", grad[i]);
+        checked_nonzero += usize::from(grad[i].abs() > 1e-8);
+    }
+    assert!(checked_nonzero * 2 >= n, "{var}: most gradients should be non-zero ({checked_nonzero}/{n})");
+    let _ = &mut v;
+}
+
+#[test]
+fn bptt_gradients_match_finite_differences() {
+    for core in [CoreKind::Lstm, CoreKind::Gru, CoreKind::Rnn] {
+        let tiny = Tiny::new(core, OutputKind::Deterministic);
+        // weight_hh only acts through time: its gradient is pure BPTT.
+        check_gradient(&tiny.critic_vs, "core.weight_hh_l0", &|| tiny.critic_loss());
+        check_gradient(&tiny.critic_vs, "obs_embed.weight", &|| tiny.critic_loss());
+        check_gradient(&tiny.actor_vs, "core.weight_hh_l0", &|| tiny.actor_loss());
+        check_gradient(&tiny.actor_vs, "act_embed.weight", &|| tiny.actor_loss());
+    }
+}
+
+#[test]
+fn reparameterisation_gradient_matches_finite_differences() {
+    // With nu held fixed, d/dtheta of -Q(h, tanh(mean + std * nu)) through mean and log-std.
+    let tiny = Tiny::new(CoreKind::Lstm, OutputKind::Gaussian);
+    check_gradient(&tiny.actor_vs, "out.weight", &|| tiny.actor_loss());
+    check_gradient(&tiny.actor_vs, "out.bias", &|| tiny.actor_loss());
+    check_gradient(&tiny.actor_vs, "core.weight_ih_l0", &|| tiny.actor_loss());
+    // And the noise matters: a different nu gives a different loss.
+    let other = Tensor::randn([2, 3, 1], (Kind::Double, Device::Cpu));
+    let l1 = tch::no_grad(|| tiny.actor_loss().double_value(&[]));
+    let h = tiny.critic.features(&tiny.obs, &tiny.prev).detach();
+    let l2 = tch::no_grad(|| {
+        (-tiny.critic.q(&h, &tiny.actor.act(&tiny.obs, &tiny.prev, Some(&other))).mean(Kind::Double)).double_value(&[])
+    });
+    assert!((l1 - l2).abs() > 1e-9);
+}
+
+fn episode(seq: u64, steps: usize, terminated: bool, rng: &mut SplitMix64) -> Arc<Episode> {
+    Arc::new(Episode {
+        actor_id: 0,
+        seq,
+        policy_version: 0,
+        obs_dim: 2,
+        act_dim: 1,
+        observations: random(rng, (steps + 1) * 2, 1.0),
+        actions: random(rng, steps, 1.0),
+        rewards: random(rng, steps, 1.0),
+        terminated,
+        truncated: !terminated,
+    })
+}
+
+fn agent(algorithm: Algorithm) -> Agent {
+    let config = AgentConfig {
+        algorithm,
+        actor: NetConfig { hidden: 8, head: vec![16], ..NetConfig::default() },
+        critic: NetConfig { hidden: 8, head: vec![16], ..NetConfig::default() },
+        ..AgentConfig::default()
+    };
+    Agent::new(config, &spec(2, 1, None), 1, Device::Cpu).unwrap()
+}
+
+#[test]
+fn padded_steps_contribute_nothing() {
+    let mut rng = SplitMix64::new(4);
+    let eps = [episode(0, 5, false, &mut rng), episode(1, 9, false, &mut rng)];
+    for algorithm in [Algorithm::Rdpg, Algorithm::Ddpg] {
+        let mut a = agent(algorithm);
+        let mut b = agent(algorithm);
+        let clean = Batch::new(&eps, Device::Cpu);
+        let dirty = Batch::new(&eps, Device::Cpu);
+        // Garbage in the padding of the short episode (its steps 5.. and observations 6..).
+        let _ = dirty.reward.narrow(1, 5, 4).get(0).fill_(1e3);
+        let _ = dirty.action.narrow(1, 5, 4).get(0).fill_(0.9);
+        let _ = dirty.obs.narrow(1, 6, 4).get(0).fill_(-7.0);
+        let _ = dirty.prev_action.narrow(1, 6, 4).get(0).fill_(0.3);
+        assert_eq!(a.critic_loss(&clean), b.critic_loss(&dirty));
+        let sa = a.update(&clean);
+        let sb = b.update(&dirty);
+        assert_eq!((sa.critic_loss, sa.actor_loss), (sb.critic_loss, sb.actor_loss));
+        assert_eq!(a.snapshot(1).tensors, b.snapshot(1).tensors, "{algorithm:?}: same update despite garbage");
+        // While changing a real step does change it.
+        let real = Batch::new(&eps, Device::Cpu);
+        let _ = real.reward.narrow(1, 4, 1).get(0).fill_(1e3);
+        assert_ne!(a.critic_loss(&clean), a.critic_loss(&real));
+    }
+}
+
+#[test]
+fn terminated_steps_do_not_bootstrap_and_truncated_ones_do() {
+    let mut rng = SplitMix64::new(8);
+    let truncated = episode(0, 6, false, &mut rng);
+    let mut terminated = (*truncated).clone();
+    terminated.terminated = true;
+    terminated.truncated = false;
+    let mut a = agent(Algorithm::Rdpg);
+    let y_trunc = a.targets(&Batch::new(&[truncated.clone()], Device::Cpu));
+    let y_term = a.targets(&Batch::new(&[Arc::new(terminated)], Device::Cpu));
+    let (yt, ye) = (Vec::<f32>::try_from(y_trunc.flatten(0, -1)).unwrap(), Vec::<f32>::try_from(y_term.flatten(0, -1)).unwrap());
+    // Identical before the last step; at the last step the terminated target is the reward alone.
+    assert_eq!(&yt[..5], &ye[..5]);
+    assert_eq!(ye[5], truncated.rewards[5]);
+    assert!((yt[5] - truncated.rewards[5]).abs() > 1e-7, "truncated target must add gamma * Q'");
+}
+
+#[test]
+fn an_update_changes_the_parameters_and_lowers_the_critic_loss_on_a_fixed_batch() {
+    let mut rng = SplitMix64::new(2);
+    let eps: Vec<_> = (0..4).map(|i| episode(i, 20, false, &mut rng)).collect();
+    for algorithm in [Algorithm::Rdpg, Algorithm::Rsvg0, Algorithm::Ddpg] {
+        let mut a = agent(algorithm);
+        a.set_learning_rates(1e-3, 1e-3);
+        let batch = Batch::new(&eps, Device::Cpu);
+        let before = a.snapshot(0);
+        let loss0 = a.critic_loss(&batch);
+        for _ in 0..200 {
+            a.update(&batch);
+        }
+        let loss1 = a.critic_loss(&batch);
+        assert_ne!(a.snapshot(0).tensors, before.tensors, "{algorithm:?}: actor unchanged");
+        assert!(loss1 < 0.75 * loss0, "{algorithm:?}: critic loss {loss0} -> {loss1}");
+    }
+}
