@@ -8,4 +8,5 @@
 
 pub mod bench;
 pub mod policy;
+pub mod rollout;
 pub mod tasks;

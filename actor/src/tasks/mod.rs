@@ -247,7 +247,7 @@ pub enum TaskError {
 }
 
 /// A seedable, partially observed control task.
-pub trait Task: Send {
+pub trait Task: Send + std::fmt::Debug {
     fn spec(&self) -> &TaskSpec;
 
     /// Starts a new episode from `seed` and writes the first observation `o_1` into `obs`.

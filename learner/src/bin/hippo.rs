@@ -1,1 +1,189 @@
-fn main() {}
+//! `hippo`: train, evaluate and plot memory-based control agents.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use learner::agent::Agent;
+use learner::config::TrainConfig;
+use learner::device::{self, DeviceChoice};
+use learner::{checkpoint, eval, plot, train};
+use tracing_subscriber::EnvFilter;
+
+#[derive(Debug, Parser)]
+#[command(name = "hippo", version, about = "Memory-based control: RDPG, RSVG(0) and DDPG on partially observed tasks")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Train an agent in one process (actor threads, in-memory replay, libtorch learner).
+    ///
+    /// Writes a run folder with the resolved config, metrics.jsonl, eval.csv, TensorBoard event files,
+    /// learning_curve.png and checkpoints/. Without --config it trains RDPG on pendulum
+    /// (configs/pendulum-rdpg.toml).
+    Train {
+        /// A training config (TOML). Presets are in configs/.
+        #[arg(long, default_value = "configs/pendulum-rdpg.toml")]
+        config: PathBuf,
+        /// Override a config value, e.g. --set run.env_steps=20000 --set agent.actor.core=\"gru\".
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// The run folder (default: runs/<task>-<algorithm>-seed<seed>).
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+        /// Continue the run in --run-dir from its newest checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Where the learner runs.
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+        device: DeviceChoice,
+    },
+    /// Evaluate a run's newest checkpoint (deterministic policy, seeds disjoint from training).
+    Eval {
+        /// The run folder.
+        run_dir: PathBuf,
+        /// Evaluation episodes.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+    },
+    /// Learner updates per second on synthetic pendulum-shaped episodes, with the time split into sampling,
+    /// forward, backward and optimizer (CPU unless --device says otherwise).
+    BenchLearner {
+        /// Episodes per batch.
+        #[arg(long, default_value_t = 16)]
+        batch: usize,
+        /// Steps per episode.
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        /// Timed updates (after 5 warm-up updates).
+        #[arg(long, default_value_t = 50)]
+        updates: usize,
+        /// libtorch threads (0: libtorch's default).
+        #[arg(long, default_value_t = 0)]
+        threads: i32,
+        /// rdpg, rsvg0 or ddpg.
+        #[arg(long, default_value = "rdpg")]
+        algorithm: String,
+        #[arg(long, value_enum, default_value_t = DeviceChoice::Cpu)]
+        device: DeviceChoice,
+    },
+    /// Plot several runs' evaluation curves on one chart.
+    Plot {
+        /// Run folders (each with eval.csv); a label can be given as LABEL=DIR.
+        runs: Vec<String>,
+        /// Output PNG.
+        #[arg(long, default_value = "learning_curves.png")]
+        out: PathBuf,
+        /// Chart title.
+        #[arg(long, default_value = "evaluation return")]
+        title: String,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Train { config, overrides, run_dir, resume, device } => {
+            let config = TrainConfig::load(&config)?.with_overrides(&overrides)?;
+            let run_dir = run_dir.unwrap_or_else(|| {
+                PathBuf::from(format!(
+                    "runs/{}-{:?}-seed{}",
+                    config.task.name,
+                    config.agent.algorithm,
+                    config.run.seed
+                ).to_lowercase())
+            });
+            let device = device::select(device).map_err(anyhow::Error::msg)?;
+            tracing::info!(run_dir = %run_dir.display(), ?device, task = %config.task.name, algorithm = ?config.agent.algorithm, "training");
+            let summary = train::train(&config, &run_dir, resume, device)?;
+            println!(
+                "trained {} env steps, {} updates, {} episodes in {:.0} s; run folder {}",
+                summary.env_steps,
+                summary.updates,
+                summary.episodes,
+                summary.seconds,
+                summary.run_dir.display()
+            );
+            if let Some(e) = summary.final_eval {
+                print_eval(&e);
+            }
+            println!("learning curve: {}", summary.run_dir.join("learning_curve.png").display());
+        }
+        Command::Eval { run_dir, episodes } => {
+            let config = TrainConfig::load(&run_dir.join("config.toml"))?;
+            let ckpt = checkpoint::latest(&run_dir.join("checkpoints"))
+                .with_context(|| format!("no checkpoint in {}", run_dir.join("checkpoints").display()))?;
+            let spec = actor::tasks::make(&config.task)?.spec().clone();
+            let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, tch::Device::Cpu)
+                .map_err(anyhow::Error::msg)?;
+            let state = agent.load_checkpoint(&ckpt)?;
+            let env_steps = state.extra.get("env_steps").and_then(|v| v.as_u64()).unwrap_or(0);
+            let snap = Arc::new(agent.snapshot(0));
+            println!("checkpoint {}", ckpt.display());
+            print_eval(&eval::evaluate(&config.task, &snap, episodes, env_steps)?);
+        }
+        Command::BenchLearner { batch, steps, updates, threads, algorithm, device } => {
+            let device = device::select(device).map_err(anyhow::Error::msg)?;
+            if threads > 0 {
+                tch::set_num_threads(threads);
+            }
+            let config: learner::agent::AgentConfig =
+                toml::from_str(&format!("algorithm = \"{algorithm}\"")).context("--algorithm")?;
+            learner::bench::learner(config, batch, steps, updates, device)?.print();
+        }
+        Command::Plot { runs, out, title } => {
+            if runs.is_empty() {
+                bail!("give at least one run folder");
+            }
+            let mut series = Vec::new();
+            for run in &runs {
+                let (label, dir) = match run.split_once('=') {
+                    Some((l, d)) => (l.to_owned(), PathBuf::from(d)),
+                    None => (Path::new(run).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), PathBuf::from(run)),
+                };
+                series.push(plot::Series { label, points: read_eval_csv(&dir.join("eval.csv"))? });
+            }
+            plot::curves(&out, &title, "environment steps", "return", &series)?;
+            println!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+fn print_eval(e: &eval::EvalResult) {
+    println!(
+        "evaluation over {} episodes at {} env steps: return {:.1} +- {:.1}",
+        e.episodes, e.env_steps, e.return_mean, e.return_std
+    );
+    if let Some(s) = e.success_rate {
+        println!("  success rate {:.2}", s);
+    }
+    if let (Some(a), Some(r)) = (e.attempt_steps, e.attempt_ratio) {
+        println!(
+            "  steps to the platform: attempt 1 {:.1}, 2 {:.1}, 3 {:.1}; attempt 2 / 1 = {:.2}, 3 / 1 = {:.2}",
+            a[0], a[1], a[2], r[0], r[1]
+        );
+    }
+}
+
+fn read_eval_csv(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut points = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let cols: Vec<&str> = line.split(',').collect();
+        let num = |k: usize| -> Result<f64> {
+            cols.get(k)
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("{}:{}: column {k} is not a number", path.display(), i + 1))
+        };
+        points.push((num(0)?, num(4)?, num(5)?));
+    }
+    Ok(points)
+}

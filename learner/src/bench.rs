@@ -1,0 +1,81 @@
+//! Learner throughput on synthetic episodes of the pendulum's shape (2 observations, 1 action), timed
+//! per phase. `hippo bench-learner` prints it; `scripts/bench_learner_torch.py` is the same update in
+//! PyTorch for a side-by-side comparison.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use actor::tasks::rng::SplitMix64;
+use actor::tasks::{TaskName, TaskSpec};
+use anyhow::Result;
+use replay::{Episode, EpisodeBuffer, Sampling};
+use tch::Device;
+
+use crate::agent::{Agent, AgentConfig};
+use crate::batch::Batch;
+
+#[derive(Debug, Clone)]
+pub struct LearnerBench {
+    pub batch: usize,
+    pub steps: usize,
+    pub updates: usize,
+    pub threads: i32,
+    pub device: Device,
+    pub total_s: f64,
+    pub sample_s: f64,
+    pub forward_s: f64,
+    pub backward_s: f64,
+    pub optimizer_s: f64,
+}
+
+impl LearnerBench {
+    pub fn print(&self) {
+        println!("machine: {}", actor::bench::machine());
+        println!(
+            "learner update, batch {} episodes x {} steps, device {:?}, {} libtorch threads",
+            self.batch, self.steps, self.device, self.threads
+        );
+        let n = self.updates as f64;
+        println!("updates/s: {:.1}", n / self.total_s);
+        println!(
+            "per update (ms): sample+batch {:.2}, forward {:.2}, backward {:.2}, optimizer {:.2}, total {:.2}",
+            1e3 * self.sample_s / n,
+            1e3 * self.forward_s / n,
+            1e3 * self.backward_s / n,
+            1e3 * self.optimizer_s / n,
+            1e3 * self.total_s / n
+        );
+    }
+}
+
+pub fn learner(config: AgentConfig, batch: usize, steps: usize, updates: usize, device: Device) -> Result<LearnerBench> {
+    let spec = TaskSpec { name: TaskName::Pendulum, full: false, obs_dim: 2, act_dim: 1, horizon: steps, control_dt: 0.05, frame: None };
+    let mut agent = Agent::new(config, &spec, 0, device).map_err(anyhow::Error::msg)?;
+    let mut rng = SplitMix64::new(1);
+    let mut buffer = EpisodeBuffer::new(64 * steps);
+    for seq in 0..64 {
+        let mut v = |n: usize| (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect::<Vec<_>>();
+        let (observations, actions, rewards) = (v((steps + 1) * 2), v(steps), v(steps));
+        let e = Episode { actor_id: 0, seq, policy_version: 0, obs_dim: 2, act_dim: 1, observations, actions, rewards, terminated: false, truncated: true };
+        buffer.insert(e)?;
+    }
+    let mut draw = SplitMix64::new(2);
+    let mut sample = |buffer: &EpisodeBuffer| -> Vec<Arc<Episode>> { buffer.sample(batch, Sampling::Uniform, |k| draw.next_u64() % k) };
+    for _ in 0..5 {
+        let b = Batch::new(&sample(&buffer), device);
+        agent.update(&b);
+    }
+    let mut r = LearnerBench { batch, steps, updates, threads: tch::get_num_threads(), device, total_s: 0.0, sample_s: 0.0, forward_s: 0.0, backward_s: 0.0, optimizer_s: 0.0 };
+    let start = Instant::now();
+    for _ in 0..updates {
+        let t = Instant::now();
+        let b = Batch::new(&sample(&buffer), device);
+        r.sample_s += t.elapsed().as_secs_f64();
+        let s = agent.update(&b);
+        r.forward_s += s.forward_s;
+        r.backward_s += s.backward_s;
+        r.optimizer_s += s.optimizer_s;
+    }
+    r.total_s = start.elapsed().as_secs_f64();
+    Ok(r)
+}

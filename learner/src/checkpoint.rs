@@ -1,0 +1,191 @@
+//! Checkpoints: every tensor of the agent (actor, critic, both targets, both optimisers' moments) in one
+//! safetensors file, and the counters, RNG states and the config in a JSON file beside it.
+//!
+//! A checkpoint is a directory `ckpt-<updates, 10 digits>` under the run's `checkpoints/`. It is written as
+//! `<name>.tmp`, every file fsynced, then renamed into place (and the parent fsynced): a half-written
+//! checkpoint never has the final name, so it is never loaded. The newest `keep` checkpoints are kept.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::agent::Agent;
+
+/// Bumped whenever the layout changes; older checkpoints are refused with a message.
+pub const FORMAT_VERSION: u32 = 1;
+const WEIGHTS: &str = "weights.safetensors";
+const STATE: &str = "state.json";
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("checkpoint I/O at {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("checkpoint {path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io { path: path.to_owned(), source }
+}
+
+/// Counters and RNG states of a run, saved beside the tensors. `extra` is the trainer's own state.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointState {
+    pub format_version: u32,
+    pub updates: u64,
+    pub actor_opt_step: u64,
+    pub critic_opt_step: u64,
+    /// SplitMix64 state of the agent's noise stream.
+    pub noise_rng: u64,
+    /// The agent config, compared on load: a checkpoint only resumes the same networks.
+    pub agent: serde_json::Value,
+    /// Trainer state (environment steps, sampler RNG, snapshot version, the run config...).
+    pub extra: serde_json::Value,
+}
+
+impl Agent {
+    /// Writes a checkpoint for the current state into `dir` (atomically, see the module docs).
+    pub fn save_checkpoint(&self, dir: &Path, extra: serde_json::Value) -> Result<PathBuf, CheckpointError> {
+        let final_dir = dir.join(format!("ckpt-{:010}", self.updates));
+        let tmp = dir.join(format!("ckpt-{:010}.tmp", self.updates));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+        }
+        fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+        let mut tensors: Vec<(String, Tensor)> = Vec::new();
+        for (prefix, vs) in [
+            ("actor.", &self.actor_vs),
+            ("critic.", &self.critic_vs),
+            ("target_actor.", &self.target_actor_vs),
+            ("target_critic.", &self.target_critic_vs),
+        ] {
+            for (name, t) in vs.variables() {
+                tensors.push((format!("{prefix}{name}"), t.detach().to_device(tch::Device::Cpu)));
+            }
+        }
+        for (prefix, opt) in [("opt_actor.", &self.actor_opt), ("opt_critic.", &self.critic_opt)] {
+            for (name, t) in opt.state() {
+                tensors.push((format!("{prefix}{name}"), t.to_device(tch::Device::Cpu)));
+            }
+        }
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        let weights = tmp.join(WEIGHTS);
+        Tensor::write_safetensors(&tensors, &weights)
+            .map_err(|e| CheckpointError::Invalid { path: weights.clone(), message: e.to_string() })?;
+        let state = CheckpointState {
+            format_version: FORMAT_VERSION,
+            updates: self.updates,
+            actor_opt_step: self.actor_opt.step,
+            critic_opt_step: self.critic_opt.step,
+            noise_rng: self.noise_rng.state(),
+            agent: serde_json::to_value(&self.config).unwrap_or_default(),
+            extra,
+        };
+        let state_path = tmp.join(STATE);
+        let text = serde_json::to_string_pretty(&state).unwrap_or_default();
+        let mut f = fs::File::create(&state_path).map_err(io(&state_path))?;
+        f.write_all(text.as_bytes()).map_err(io(&state_path))?;
+        f.sync_all().map_err(io(&state_path))?;
+        fs::File::open(&weights).and_then(|f| f.sync_all()).map_err(io(&weights))?;
+        if final_dir.exists() {
+            fs::remove_dir_all(&final_dir).map_err(io(&final_dir))?;
+        }
+        fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
+        fs::File::open(dir).and_then(|f| f.sync_all()).map_err(io(dir))?;
+        Ok(final_dir)
+    }
+
+    /// Restores the state saved by [`Agent::save_checkpoint`] into this agent (built with the same config).
+    pub fn load_checkpoint(&mut self, ckpt: &Path) -> Result<CheckpointState, CheckpointError> {
+        let invalid = |message: String| CheckpointError::Invalid { path: ckpt.to_owned(), message };
+        let state_path = ckpt.join(STATE);
+        let text = fs::read_to_string(&state_path).map_err(io(&state_path))?;
+        let state: CheckpointState =
+            serde_json::from_str(&text).map_err(|e| invalid(format!("{STATE} is malformed: {e}")))?;
+        if state.format_version != FORMAT_VERSION {
+            return Err(invalid(format!(
+                "format version {} is not this build's {FORMAT_VERSION}",
+                state.format_version
+            )));
+        }
+        let ours = serde_json::to_value(&self.config).unwrap_or_default();
+        if state.agent != ours {
+            return Err(invalid(format!(
+                "it was written with a different agent config; saved: {}, this run: {}",
+                state.agent, ours
+            )));
+        }
+        let weights = ckpt.join(WEIGHTS);
+        let tensors = Tensor::read_safetensors(&weights)
+            .map_err(|e| invalid(format!("{WEIGHTS} cannot be read: {e}")))?;
+        let find = |key: &str| tensors.iter().find(|(n, _)| n == key).map(|(_, t)| t);
+        for (prefix, vs) in [
+            ("actor.", &self.actor_vs),
+            ("critic.", &self.critic_vs),
+            ("target_actor.", &self.target_actor_vs),
+            ("target_critic.", &self.target_critic_vs),
+        ] {
+            for (name, mut var) in vs.variables() {
+                let key = format!("{prefix}{name}");
+                let t = find(&key).ok_or_else(|| invalid(format!("{WEIGHTS} lacks {key}")))?;
+                if t.size() != var.size() {
+                    return Err(invalid(format!("{key} has shape {:?}, expected {:?}", t.size(), var.size())));
+                }
+                tch::no_grad(|| var.copy_(t));
+            }
+        }
+        for (prefix, opt, step) in [
+            ("opt_actor.", &mut self.actor_opt, state.actor_opt_step),
+            ("opt_critic.", &mut self.critic_opt, state.critic_opt_step),
+        ] {
+            let own: Vec<(String, Tensor)> = tensors
+                .iter()
+                .filter_map(|(n, t)| n.strip_prefix(prefix).map(|rest| (rest.to_owned(), t.shallow_clone())))
+                .collect();
+            opt.load_state(step, &own).map_err(invalid)?;
+        }
+        self.noise_rng = actor::tasks::rng::SplitMix64::new(state.noise_rng);
+        self.updates = state.updates;
+        Ok(state)
+    }
+}
+
+/// The newest complete checkpoint under `dir` (directories named `ckpt-<digits>`; `.tmp` ones ignored).
+pub fn latest(dir: &Path) -> Option<PathBuf> {
+    list(dir).pop()
+}
+
+/// Complete checkpoints under `dir`, oldest first.
+pub fn list(dir: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = fs::read_dir(dir) else { return Vec::new() };
+    let mut found: Vec<(u64, PathBuf)> = entries
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let n = name.strip_prefix("ckpt-")?.parse::<u64>().ok()?;
+            e.path().join(STATE).is_file().then(|| (n, e.path()))
+        })
+        .collect();
+    found.sort();
+    found.into_iter().map(|(_, p)| p).collect()
+}
+
+/// Deletes all but the newest `keep` checkpoints (and stale `.tmp` directories).
+pub fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
+    let all = list(dir);
+    let excess = all.len().saturating_sub(keep.max(1));
+    for old in &all[..excess] {
+        fs::remove_dir_all(old).map_err(io(old))?;
+    }
+    if let Ok(entries) = fs::read_dir(dir) {
+        for e in entries.filter_map(Result::ok) {
+            if e.file_name().to_string_lossy().ends_with(".tmp") {
+                let _ = fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,200 @@
+//! The training config: one TOML file with `[task]`, `[agent]` (with `[agent.actor]`, `[agent.critic]`),
+//! `[run]` and `[noise]` tables. Every field has a documented default; per-task presets live in `configs/`.
+//! Unknown fields are refused, so a typo is an error, not a silently ignored setting.
+
+use std::path::Path;
+
+use actor::rollout::NoiseConfig;
+use actor::tasks::TaskConfig;
+use replay::Sampling;
+use serde::{Deserialize, Serialize};
+
+use crate::agent::AgentConfig;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub task: TaskConfig,
+    #[serde(default)]
+    pub agent: AgentConfig,
+    #[serde(default)]
+    pub run: RunConfig,
+    /// Exploration noise of deterministic policies. Default: Gaussian, sigma 0.1.
+    #[serde(default)]
+    pub noise: NoiseConfig,
+}
+
+/// How long and how a run trains.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Seeds network init, training episodes and sampling. Default 0.
+    pub seed: u64,
+    /// Environment steps to train for. Default 50 000.
+    pub env_steps: u64,
+    /// Actor threads stepping tasks. Default 1.
+    pub actors: usize,
+    /// Episodes with uniform random actions before the policy acts. Default 5.
+    pub warmup_episodes: u64,
+    /// Episodes per minibatch `N`. Default 32.
+    pub batch_episodes: usize,
+    /// Learner updates per environment step collected (the samples-per-insert ratio). Default 1.
+    pub updates_per_env_step: f64,
+    /// Replay capacity in steps; oldest episodes are evicted first. Default 1 000 000.
+    pub replay_capacity_steps: usize,
+    /// `uniform` or `length-proportional` episode sampling. Default `uniform`.
+    pub sampling: Sampling,
+    /// Updates between policy snapshots published to the actors. Default 50.
+    pub publish_every_updates: u64,
+    /// Environment steps between evaluations (and at the end). Default 5 000.
+    pub eval_every_env_steps: u64,
+    /// Episodes per evaluation. Default 100.
+    pub eval_episodes: usize,
+    /// Environment steps between checkpoints (and at the end). Default 10 000.
+    pub checkpoint_every_env_steps: u64,
+    /// Checkpoints kept; older ones are deleted. Default 3.
+    pub keep_checkpoints: usize,
+    /// libtorch intra-op threads (0: libtorch's default). Default 0.
+    pub torch_threads: usize,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            seed: 0,
+            env_steps: 50_000,
+            actors: 1,
+            warmup_episodes: 5,
+            batch_episodes: 32,
+            updates_per_env_step: 1.0,
+            replay_capacity_steps: 1_000_000,
+            sampling: Sampling::Uniform,
+            publish_every_updates: 50,
+            eval_every_env_steps: 5_000,
+            eval_episodes: 100,
+            checkpoint_every_env_steps: 10_000,
+            keep_checkpoints: 3,
+            torch_threads: 0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("config {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("invalid config: {0}")]
+    Invalid(String),
+}
+
+impl TrainConfig {
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: p.clone(), source })?;
+        Self::parse(&text).map_err(|e| match e {
+            ConfigError::Parse { message, .. } => ConfigError::Parse { path: p, message },
+            other => other,
+        })
+    }
+
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let config: TrainConfig =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { path: "<text>".into(), message: e.to_string() })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Applies `key=value` overrides with TOML values, e.g. `run.env_steps=2000` or `agent.actor.core="gru"`.
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut doc = toml::Value::try_from(self).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        for o in overrides {
+            let (key, value) = o
+                .split_once('=')
+                .ok_or_else(|| ConfigError::Invalid(format!("override {o:?} is not key=value")))?;
+            let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(value.to_owned()));
+            let mut slot = &mut doc;
+            let parts: Vec<&str> = key.split('.').collect();
+            for (i, part) in parts.iter().enumerate() {
+                let table = slot
+                    .as_table_mut()
+                    .ok_or_else(|| ConfigError::Invalid(format!("override {key}: {part} is not a table")))?;
+                if i + 1 == parts.len() {
+                    table.insert((*part).to_owned(), value.clone());
+                    break;
+                }
+                slot = table.entry((*part).to_owned()).or_insert_with(|| toml::Value::Table(Default::default()));
+            }
+        }
+        let text = toml::to_string(&doc).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        Self::parse(&text).map_err(|e| match e {
+            ConfigError::Parse { message, .. } => ConfigError::Invalid(format!("after overrides: {message}")),
+            other => other,
+        })
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.task.validate().map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        self.agent.validate().map_err(|e| ConfigError::Invalid(format!("[agent] {e}")))?;
+        self.noise.validate().map_err(|e| ConfigError::Invalid(format!("[noise] {e}")))?;
+        let r = &self.run;
+        let bad = |m: &str| Err(ConfigError::Invalid(format!("[run] {m}")));
+        if r.actors == 0 || r.actors > 256 {
+            return bad("actors must be in 1..=256");
+        }
+        if r.batch_episodes == 0 {
+            return bad("batch_episodes must be positive");
+        }
+        if !(r.updates_per_env_step.is_finite() && r.updates_per_env_step > 0.0) {
+            return bad("updates_per_env_step must be positive");
+        }
+        if r.eval_every_env_steps == 0 || r.checkpoint_every_env_steps == 0 || r.publish_every_updates == 0 {
+            return bad("eval_every_env_steps, checkpoint_every_env_steps and publish_every_updates must be positive");
+        }
+        if r.eval_episodes == 0 {
+            return bad("eval_episodes must be positive");
+        }
+        if r.replay_capacity_steps == 0 {
+            return bad("replay_capacity_steps must be positive");
+        }
+        Ok(())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn minimal_config_gets_the_defaults_and_typos_are_refused() {
+        let c = TrainConfig::parse("[task]\nname = \"pendulum\"\n").unwrap();
+        assert_eq!(c.run, RunConfig::default());
+        let typo = TrainConfig::parse("[task]\nname = \"pendulum\"\n[run]\nenv_stepz = 3\n").unwrap_err();
+        assert!(typo.to_string().contains("env_stepz"), "{typo}");
+        let bad = TrainConfig::parse("[task]\nname = \"pendulum\"\n[agent]\ngamma = 1.5\n").unwrap_err();
+        assert!(bad.to_string().contains("gamma"), "{bad}");
+        let unknown = TrainConfig::parse("[task]\nname = \"pendulumm\"\n").unwrap_err();
+        assert!(unknown.to_string().contains("known tasks"), "{unknown}");
+    }
+
+    #[test]
+    fn overrides_set_nested_fields_and_are_validated() {
+        let c = TrainConfig::parse("[task]\nname = \"pendulum\"\n").unwrap();
+        let o = c
+            .with_overrides(&["run.env_steps=1234".into(), "agent.actor.core=gru".into(), "noise.sigma=0.3".into()])
+            .unwrap();
+        assert_eq!(o.run.env_steps, 1234);
+        assert_eq!(o.agent.actor.core, actor::policy::CoreKind::Gru);
+        assert_eq!(o.noise, NoiseConfig::Gaussian { sigma: 0.3 });
+        assert!(c.with_overrides(&["run.actors=0".into()]).is_err());
+        assert!(c.with_overrides(&["run.nope=1".into()]).unwrap_err().to_string().contains("nope"));
+    }
+}

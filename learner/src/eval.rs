@@ -1,0 +1,71 @@
+//! Evaluation as BRIEF.md §3 defines it: the deterministic policy (no noise), on episodes whose seeds
+//! are disjoint from every training seed, reporting mean ± std return, the success rate where the task
+//! defines success, and for the water maze the steps to the platform on attempts 1, 2 and 3.
+
+use actor::policy::PolicySnapshot;
+use actor::rollout::{Mode, NoiseConfig, RolloutError, Runner};
+use actor::tasks::{self, TaskConfig};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// Evaluation seeds are `EVAL_SEED_BASE + i`; training seeds stay below it (see `train`).
+pub const EVAL_SEED_BASE: u64 = 1 << 63;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalResult {
+    pub env_steps: u64,
+    pub updates: u64,
+    pub policy_version: u64,
+    pub episodes: usize,
+    pub return_mean: f64,
+    pub return_std: f64,
+    /// Fraction of episodes meeting the task's success criterion, where it has one.
+    pub success_rate: Option<f64>,
+    /// Water maze: mean steps to the platform on attempts 1, 2, 3 (over the episodes that got that far).
+    pub attempt_steps: Option<[f64; 3]>,
+    /// Water maze: mean over episodes of attempt-2 and attempt-3 steps divided by attempt-1 steps.
+    pub attempt_ratio: Option<[f64; 2]>,
+}
+
+/// Runs `episodes` greedy episodes of `snapshot` on `task`.
+pub fn evaluate(
+    task: &TaskConfig,
+    snapshot: &Arc<PolicySnapshot>,
+    episodes: usize,
+    env_steps: u64,
+) -> Result<EvalResult, RolloutError> {
+    let mut runner = Runner::new(tasks::make(task)?, NoiseConfig::None, u64::MAX, 0);
+    runner.update_policy(snapshot)?;
+    let mut returns = Vec::with_capacity(episodes);
+    let mut successes = Vec::new();
+    let mut attempts: [Vec<f64>; 3] = Default::default();
+    let mut ratios: [Vec<f64>; 2] = Default::default();
+    for i in 0..episodes {
+        let (episode, info) = runner.run_episode(EVAL_SEED_BASE + i as u64, Mode::Greedy)?;
+        returns.push(episode.total_reward());
+        successes.extend(info.success);
+        for (k, &s) in info.attempt_steps.iter().take(3).enumerate() {
+            attempts[k].push(s as f64);
+            if k > 0 {
+                ratios[k - 1].push(s as f64 / info.attempt_steps[0] as f64);
+            }
+        }
+    }
+    let n = returns.len().max(1) as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let avg = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    let is_maze = runner.task().spec().name == tasks::TaskName::Watermaze;
+    Ok(EvalResult {
+        env_steps,
+        updates: snapshot.learner_step,
+        policy_version: snapshot.version,
+        episodes,
+        return_mean: mean,
+        return_std: std,
+        success_rate: (!successes.is_empty())
+            .then(|| successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64),
+        attempt_steps: is_maze.then(|| [avg(&attempts[0]), avg(&attempts[1]), avg(&attempts[2])]),
+        attempt_ratio: is_maze.then(|| [avg(&ratios[0]), avg(&ratios[1])]),
+    })
+}

@@ -1,0 +1,295 @@
+//! Learning curves as PNG: mean evaluation return against environment steps, with a ±1 std band, one
+//! colour per series. Drawn with a tiny built-in rasteriser and 5×7 bitmap font, so plotting needs no
+//! system fonts or GUI libraries (it runs the same in a container).
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+
+use crate::eval::EvalResult;
+
+/// One curve: `(x, mean, std)` points.
+#[derive(Debug, Clone)]
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+const W: usize = 900;
+const H: usize = 540;
+const LEFT: usize = 110;
+const RIGHT: usize = 30;
+const TOP: usize = 50;
+const BOTTOM: usize = 80;
+const COLOURS: [[u8; 3]; 6] = [[31, 119, 180], [214, 39, 40], [44, 160, 44], [255, 127, 14], [148, 103, 189], [23, 190, 207]];
+
+/// The run's learning curve from its evaluations.
+pub fn learning_curve(path: &Path, task: &str, algorithm: &str, evals: &[EvalResult]) -> Result<()> {
+    let series = Series {
+        label: algorithm.to_uppercase(),
+        points: evals.iter().map(|e| (e.env_steps as f64, e.return_mean, e.return_std)).collect(),
+    };
+    curves(path, &format!("{task}: evaluation return (mean +- std)"), "environment steps", "return", &[series])
+}
+
+/// Several curves on one chart.
+pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Series]) -> Result<()> {
+    let mut c = Canvas::new();
+    let pts = series.iter().flat_map(|s| s.points.iter()).filter(|p| p.1.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 1.0f64, f64::MAX, f64::MIN);
+    for &(x, m, s) in pts {
+        x1 = x1.max(x);
+        let s = if s.is_finite() { s } else { 0.0 };
+        y0 = y0.min(m - s);
+        y1 = y1.max(m + s);
+    }
+    if y0 > y1 {
+        (y0, y1) = (0.0, 1.0);
+    }
+    if (y1 - y0).abs() < 1e-9 {
+        (y0, y1) = (y0 - 1.0, y1 + 1.0);
+    }
+    let (xs, ys) = (ticks(x0, x1), ticks(y0, y1));
+    (x0, x1) = (x0.min(xs[0]), x1.max(*xs.last().unwrap_or(&x1)));
+    (y0, y1) = (y0.min(ys[0]), y1.max(*ys.last().unwrap_or(&y1)));
+    let (pw, ph) = ((W - LEFT - RIGHT) as f64, (H - TOP - BOTTOM) as f64);
+    let px = |x: f64| LEFT as f64 + (x - x0) / (x1 - x0) * pw;
+    let py = |y: f64| TOP as f64 + (1.0 - (y - y0) / (y1 - y0)) * ph;
+    for &t in &xs {
+        c.line(px(t), TOP as f64, px(t), (H - BOTTOM) as f64, [225; 3], 1.0);
+        let label = number(t);
+        c.text(px(t) - text_width(&label, 2) as f64 / 2.0, (H - BOTTOM + 10) as f64, &label, 2, [60; 3]);
+    }
+    for &t in &ys {
+        c.line(LEFT as f64, py(t), (W - RIGHT) as f64, py(t), [225; 3], 1.0);
+        let label = number(t);
+        c.text(LEFT as f64 - 10.0 - text_width(&label, 2) as f64, py(t) - 7.0, &label, 2, [60; 3]);
+    }
+    c.rect_outline(LEFT, TOP, W - RIGHT, H - BOTTOM, [0; 3]);
+    for (k, s) in series.iter().enumerate() {
+        let col = COLOURS[k % COLOURS.len()];
+        let light = col.map(|v| ((u16::from(v) + 3 * 255) / 4) as u8);
+        let pts: Vec<_> = s.points.iter().filter(|p| p.1.is_finite()).collect();
+        for w in pts.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            let sa = if a.2.is_finite() { a.2 } else { 0.0 };
+            let sb = if b.2.is_finite() { b.2 } else { 0.0 };
+            c.band(px(a.0), py(a.1 + sa), py(a.1 - sa), px(b.0), py(b.1 + sb), py(b.1 - sb), light);
+        }
+        for w in pts.windows(2) {
+            c.line(px(w[0].0), py(w[0].1), px(w[1].0), py(w[1].1), col, 2.5);
+        }
+        for p in &pts {
+            c.disc(px(p.0), py(p.1), 3.5, col);
+        }
+        let ly = TOP as f64 + 12.0 + 22.0 * k as f64;
+        c.line((LEFT + 15) as f64, ly + 7.0, (LEFT + 45) as f64, ly + 7.0, col, 3.0);
+        c.text((LEFT + 55) as f64, ly, &s.label, 2, [0; 3]);
+    }
+    c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 16.0, title, 2, [0; 3]);
+    c.text((W / 2) as f64 - text_width(xlabel, 2) as f64 / 2.0, (H - 35) as f64, xlabel, 2, [0; 3]);
+    c.text_vertical(14.0, (H / 2) as f64 + text_width(ylabel, 2) as f64 / 2.0, ylabel, 2, [0; 3]);
+    c.save(path)
+}
+
+/// About five round tick values covering `[lo, hi]`.
+fn ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let raw = (hi - lo) / 5.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
+    let mut t = (lo / step).floor() * step;
+    let mut out = Vec::new();
+    while t <= hi + step * 0.5 && out.len() < 20 {
+        out.push(t);
+        t += step;
+    }
+    out
+}
+
+fn number(v: f64) -> String {
+    let a = v.abs();
+    if a >= 10_000.0 {
+        format!("{}K", (v / 1000.0).round())
+    } else if a >= 10.0 || a == 0.0 {
+        format!("{}", v.round())
+    } else {
+        format!("{v:.2}").trim_end_matches('0').trim_end_matches('.').to_owned()
+    }
+}
+
+struct Canvas {
+    rgb: Vec<u8>,
+}
+
+impl Canvas {
+    fn new() -> Self {
+        Canvas { rgb: vec![255; W * H * 3] }
+    }
+
+    fn blend(&mut self, x: i64, y: i64, col: [u8; 3], alpha: f64) {
+        if x < 0 || y < 0 || x >= W as i64 || y >= H as i64 || alpha <= 0.0 {
+            return;
+        }
+        let i = (y as usize * W + x as usize) * 3;
+        let a = alpha.min(1.0);
+        for k in 0..3 {
+            let old = f64::from(self.rgb[i + k]);
+            self.rgb[i + k] = (old + (f64::from(col[k]) - old) * a).round() as u8;
+        }
+    }
+
+    /// Anti-aliased thick line (distance to the segment).
+    fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, col: [u8; 3], width: f64) {
+        let r = width / 2.0;
+        let (dx, dy) = (x1 - x0, y1 - y0);
+        let len2 = dx * dx + dy * dy;
+        let (minx, maxx) = (x0.min(x1) - r - 1.0, x0.max(x1) + r + 1.0);
+        let (miny, maxy) = (y0.min(y1) - r - 1.0, y0.max(y1) + r + 1.0);
+        for y in miny.floor() as i64..=maxy.ceil() as i64 {
+            for x in minx.floor() as i64..=maxx.ceil() as i64 {
+                let (qx, qy) = (x as f64 + 0.5 - x0, y as f64 + 0.5 - y0);
+                let t = if len2 > 0.0 { ((qx * dx + qy * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+                let d = ((qx - t * dx).powi(2) + (qy - t * dy).powi(2)).sqrt();
+                self.blend(x, y, col, r + 0.5 - d);
+            }
+        }
+    }
+
+    fn disc(&mut self, cx: f64, cy: f64, r: f64, col: [u8; 3]) {
+        self.line(cx, cy, cx, cy, col, 2.0 * r);
+    }
+
+    /// Fills between an upper and a lower edge from x `xa` to `xb` (the std band).
+    #[allow(clippy::too_many_arguments)]
+    fn band(&mut self, xa: f64, ua: f64, la: f64, xb: f64, ub: f64, lb: f64, col: [u8; 3]) {
+        for x in xa.floor() as i64..=xb.ceil() as i64 {
+            let t = if xb > xa { ((x as f64 + 0.5 - xa) / (xb - xa)).clamp(0.0, 1.0) } else { 0.0 };
+            let (u, l) = (ua + t * (ub - ua), la + t * (lb - la));
+            for y in u.floor() as i64..=l.ceil() as i64 {
+                let cover = ((y as f64 + 1.0).min(l) - (y as f64).max(u)).clamp(0.0, 1.0);
+                self.blend(x, y, col, cover);
+            }
+        }
+    }
+
+    fn rect_outline(&mut self, x0: usize, y0: usize, x1: usize, y1: usize, col: [u8; 3]) {
+        let (x0, y0, x1, y1) = (x0 as f64, y0 as f64, x1 as f64, y1 as f64);
+        self.line(x0, y0, x1, y0, col, 1.0);
+        self.line(x0, y1, x1, y1, col, 1.0);
+        self.line(x0, y0, x0, y1, col, 1.0);
+        self.line(x1, y0, x1, y1, col, 1.0);
+    }
+
+    fn text(&mut self, x: f64, y: f64, s: &str, scale: usize, col: [u8; 3]) {
+        let mut cx = x.round() as i64;
+        for ch in s.chars() {
+            let g = glyph(ch);
+            for (row, bits) in g.iter().enumerate() {
+                for colx in 0..5 {
+                    if bits >> (4 - colx) & 1 == 1 {
+                        for dy in 0..scale {
+                            for dx in 0..scale {
+                                let px = cx + (colx * scale + dx) as i64;
+                                let py = y.round() as i64 + (row * scale + dy) as i64;
+                                self.blend(px, py, col, 1.0);
+                            }
+                        }
+                    }
+                }
+            }
+            cx += (6 * scale) as i64;
+        }
+    }
+
+    /// Text rotated 90° counter-clockwise, starting at the bottom.
+    fn text_vertical(&mut self, x: f64, y: f64, s: &str, scale: usize, col: [u8; 3]) {
+        let mut cy = y.round() as i64;
+        for ch in s.chars() {
+            let g = glyph(ch);
+            for (row, bits) in g.iter().enumerate() {
+                for colx in 0..5 {
+                    if bits >> (4 - colx) & 1 == 1 {
+                        for dy in 0..scale {
+                            for dx in 0..scale {
+                                let px = x.round() as i64 + (row * scale + dx) as i64;
+                                let py = cy - (colx * scale + dy) as i64;
+                                self.blend(px, py, col, 1.0);
+                            }
+                        }
+                    }
+                }
+            }
+            cy -= (6 * scale) as i64;
+        }
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        let tmp = path.with_extension("png.tmp");
+        let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), W as u32, H as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut writer = enc.write_header()?;
+        writer.write_image_data(&self.rgb)?;
+        writer.finish()?;
+        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+        Ok(())
+    }
+}
+
+fn text_width(s: &str, scale: usize) -> usize {
+    s.chars().count() * 6 * scale
+}
+
+/// 5×7 glyphs, one row per byte (bit 4 is the leftmost pixel). Lower case is drawn as upper case.
+fn glyph(c: char) -> [u8; 7] {
+    match c.to_ascii_uppercase() {
+        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
+        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
+        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
+        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
+        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
+        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
+        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
+        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
+        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
+        '-' => [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00],
+        '.' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C],
+        '+' => [0x00, 0x04, 0x04, 0x1F, 0x04, 0x04, 0x00],
+        '(' => [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02],
+        ')' => [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08],
+        ':' => [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00],
+        '/' => [0x01, 0x02, 0x02, 0x04, 0x08, 0x08, 0x10],
+        '=' => [0x00, 0x00, 0x1F, 0x00, 0x1F, 0x00, 0x00],
+        ',' => [0x00, 0x00, 0x00, 0x00, 0x0C, 0x04, 0x08],
+        '_' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x1F],
+        'A' => [0x0E, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E],
+        'C' => [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E],
+        'D' => [0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C],
+        'E' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F],
+        'F' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10],
+        'G' => [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F],
+        'H' => [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'I' => [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        'J' => [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C],
+        'K' => [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11],
+        'L' => [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F],
+        'M' => [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11],
+        'N' => [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11],
+        'O' => [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'P' => [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10],
+        'Q' => [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D],
+        'R' => [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11],
+        'S' => [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E],
+        'T' => [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04],
+        'U' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'V' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04],
+        'W' => [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A],
+        'X' => [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11],
+        'Y' => [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04],
+        'Z' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F],
+        _ => [0; 7],
+    }
+}

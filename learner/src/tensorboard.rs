@@ -1,0 +1,132 @@
+//! A TensorBoard event-file writer for scalars, with no TensorFlow or protobuf dependency: the file is a
+//! TFRecord stream (length, masked CRC32C, payload, masked CRC32C) of hand-encoded `Event` protos, which
+//! `tensorboard --logdir <run>` reads.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+#[derive(Debug)]
+pub struct EventWriter {
+    out: BufWriter<File>,
+}
+
+impl EventWriter {
+    /// Creates `events.out.tfevents.<time>.hippo` in `dir` and writes the file-version record.
+    pub fn create(dir: &Path) -> std::io::Result<Self> {
+        let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default();
+        let path = dir.join(format!("events.out.tfevents.{}.hippo", now.as_secs()));
+        let mut w = EventWriter { out: BufWriter::new(File::create(path)?) };
+        let mut event = Vec::new();
+        put_double(&mut event, 1, wall_time());
+        put_bytes(&mut event, 3, b"brain.Event:2");
+        w.record(&event)?;
+        Ok(w)
+    }
+
+    /// Appends one scalar `tag` at `step`.
+    pub fn scalar(&mut self, tag: &str, step: u64, value: f64) -> std::io::Result<()> {
+        let mut val = Vec::new();
+        put_bytes(&mut val, 1, tag.as_bytes());
+        val.push((2 << 3) | 5); // simple_value: float, fixed32
+        val.extend_from_slice(&(value as f32).to_le_bytes());
+        let mut summary = Vec::new();
+        put_bytes(&mut summary, 1, &val);
+        let mut event = Vec::new();
+        put_double(&mut event, 1, wall_time());
+        event.push(2 << 3); // step: varint
+        put_varint(&mut event, step);
+        put_bytes(&mut event, 5, &summary);
+        self.record(&event)
+    }
+
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
+    fn record(&mut self, data: &[u8]) -> std::io::Result<()> {
+        let len = (data.len() as u64).to_le_bytes();
+        self.out.write_all(&len)?;
+        self.out.write_all(&masked_crc(&len).to_le_bytes())?;
+        self.out.write_all(data)?;
+        self.out.write_all(&masked_crc(data).to_le_bytes())
+    }
+}
+
+fn wall_time() -> f64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+}
+
+fn put_varint(buf: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        buf.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    buf.push(v as u8);
+}
+
+fn put_double(buf: &mut Vec<u8>, field: u8, v: f64) {
+    buf.push((field << 3) | 1);
+    buf.extend_from_slice(&v.to_le_bytes());
+}
+
+fn put_bytes(buf: &mut Vec<u8>, field: u8, bytes: &[u8]) {
+    buf.push((field << 3) | 2);
+    put_varint(buf, bytes.len() as u64);
+    buf.extend_from_slice(bytes);
+}
+
+/// CRC32C (Castagnoli), bitwise; event records are short, so a table is not worth it.
+fn crc32c(data: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in data {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 { (crc >> 1) ^ 0x82F6_3B78 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+fn masked_crc(data: &[u8]) -> u32 {
+    let c = crc32c(data);
+    (c.rotate_right(15)).wrapping_add(0xA282_EAD8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc32c_matches_the_standard_check_value() {
+        // The CRC-32C check value of "123456789" (RFC 3720, appendix B.4).
+        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
+    }
+
+    #[test]
+    fn records_are_framed_and_checksummed() {
+        let dir = std::env::temp_dir().join(format!("hippo-tb-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut w = EventWriter::create(&dir).unwrap();
+        w.scalar("losses/critic", 7, 0.5).unwrap();
+        w.flush().unwrap();
+        let file = std::fs::read_dir(&dir).unwrap().next().unwrap().unwrap().path();
+        let bytes = std::fs::read(file).unwrap();
+        let mut pos = 0;
+        let mut records = 0;
+        while pos < bytes.len() {
+            let len = u64::from_le_bytes(bytes[pos..pos + 8].try_into().unwrap()) as usize;
+            let len_crc = u32::from_le_bytes(bytes[pos + 8..pos + 12].try_into().unwrap());
+            assert_eq!(len_crc, masked_crc(&bytes[pos..pos + 8]));
+            let data = &bytes[pos + 12..pos + 12 + len];
+            let data_crc = u32::from_le_bytes(bytes[pos + 12 + len..pos + 16 + len].try_into().unwrap());
+            assert_eq!(data_crc, masked_crc(data));
+            pos += 16 + len;
+            records += 1;
+        }
+        assert_eq!(records, 2);
+        assert!(bytes.windows(13).any(|w| w == b"losses/critic"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
