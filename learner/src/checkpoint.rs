@@ -49,6 +49,17 @@ pub struct CheckpointState {
 impl Agent {
     /// Writes a checkpoint for the current state into `dir` (atomically, see the module docs).
     pub fn save_checkpoint(&self, dir: &Path, extra: serde_json::Value) -> Result<PathBuf, CheckpointError> {
+        self.save_checkpoint_with(dir, extra, |_| Ok(()))
+    }
+
+    /// [`Agent::save_checkpoint`], letting `write_more` add files to the checkpoint directory before it is
+    /// renamed into place (the trainer adds the replay buffer).
+    pub fn save_checkpoint_with(
+        &self,
+        dir: &Path,
+        extra: serde_json::Value,
+        write_more: impl FnOnce(&Path) -> std::io::Result<()>,
+    ) -> Result<PathBuf, CheckpointError> {
         let final_dir = dir.join(format!("ckpt-{:010}", self.updates));
         let tmp = dir.join(format!("ckpt-{:010}.tmp", self.updates));
         if tmp.exists() {
@@ -90,6 +101,7 @@ impl Agent {
         f.write_all(text.as_bytes()).map_err(io(&state_path))?;
         f.sync_all().map_err(io(&state_path))?;
         fs::File::open(&weights).and_then(|f| f.sync_all()).map_err(io(&weights))?;
+        write_more(&tmp).map_err(io(&tmp))?;
         if final_dir.exists() {
             fs::remove_dir_all(&final_dir).map_err(io(&final_dir))?;
         }

@@ -54,6 +54,8 @@ pub struct RunConfig {
     pub checkpoint_every_env_steps: u64,
     /// Checkpoints kept; older ones are deleted. Default 3.
     pub keep_checkpoints: usize,
+    /// Save the replay buffer's contents in each checkpoint, so a resumed run keeps its data. Default true.
+    pub checkpoint_replay: bool,
     /// libtorch intra-op threads (0: libtorch's default). Default 0.
     pub torch_threads: usize,
 }
@@ -74,6 +76,7 @@ impl Default for RunConfig {
             eval_episodes: 100,
             checkpoint_every_env_steps: 10_000,
             keep_checkpoints: 3,
+            checkpoint_replay: true,
             torch_threads: 0,
         }
     }

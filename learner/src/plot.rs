@@ -99,7 +99,7 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
     let step = [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
     let mut t = (lo / step).floor() * step;
     let mut out = Vec::new();
-    while t <= hi + step * 0.5 && out.len() < 20 {
+    while t < hi + step * 0.999 && out.len() < 20 {
         out.push(t);
         t += step;
     }

@@ -10,8 +10,8 @@
 //!
 //! A run folder holds `config.toml` (resolved), `metrics.jsonl`, `eval.csv`, TensorBoard event files,
 //! `learning_curve.png` and `checkpoints/`. With `resume`, the newest checkpoint restores the agent (its
-//! optimiser state included), the counters and the RNG states; the replay buffer restarts empty and refills
-//! from the restored policy.
+//! optimiser state included), the counters, the RNG states and (with `run.checkpoint_replay`, the default)
+//! the replay buffer's contents.
 
 use std::fs;
 use std::io::{BufWriter, IsTerminal, Write};
@@ -36,6 +36,9 @@ use crate::config::TrainConfig;
 use crate::eval::{self, EVAL_SEED_BASE, EvalResult};
 use crate::tensorboard::EventWriter;
 use crate::{checkpoint, plot};
+
+/// The replay buffer's contents inside a checkpoint (when `run.checkpoint_replay`).
+const REPLAY_FILE: &str = "replay.bin";
 
 /// The trainer's own state, saved in checkpoints beside the agent's.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -94,12 +97,18 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
         next_checkpoint: run.checkpoint_every_env_steps,
         ..TrainerState::default()
     };
+    let mut buffer = EpisodeBuffer::new(run.replay_capacity_steps);
     if resume {
         if let Some(latest) = checkpoint::latest(&ckpt_dir) {
             let saved = agent.load_checkpoint(&latest)?;
             state = serde_json::from_value(saved.extra)
                 .with_context(|| format!("trainer state in {}", latest.display()))?;
             state.actor_seqs.resize(run.actors, 0);
+            let replay_file = latest.join(REPLAY_FILE);
+            if let Ok(bytes) = fs::read(&replay_file) {
+                let n = buffer.read_from(&bytes).with_context(|| format!("reading {}", replay_file.display()))?;
+                tracing::info!(episodes = n, steps = buffer.steps(), "replay restored");
+            }
             tracing::info!(checkpoint = %latest.display(), updates = agent.updates, env_steps = state.env_steps, "resumed");
         } else {
             tracing::warn!(dir = %ckpt_dir.display(), "no checkpoint to resume from; starting fresh");
@@ -111,8 +120,9 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
     let board: Board = Arc::new(Mutex::new(Arc::new(agent.snapshot(state.snapshot_version))));
     let stop = Arc::new(AtomicBool::new(false));
     let started = Arc::new(AtomicU64::new(state.episodes));
-    let (tx, rx) = sync_channel::<Result<(Episode, EpisodeInfo)>>(run.actors);
-    let mut buffer = EpisodeBuffer::new(run.replay_capacity_steps);
+    // A rendezvous channel: an actor holds at most its one finished episode, so episodes are never more
+    // than one episode stale beyond the snapshot they were started with.
+    let (tx, rx) = sync_channel::<Result<(Episode, EpisodeInfo)>>(0);
     let mut sampler = SplitMix64::new(state.sampler_rng);
     let progress = Progress::new(run.env_steps, state.env_steps);
     let mut last: Option<UpdateStats> = None;
@@ -216,7 +226,15 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
             if state.env_steps >= state.next_checkpoint || finished {
                 state.sampler_rng = sampler.state();
                 let extra = serde_json::to_value(&state)?;
-                let path = agent.save_checkpoint(&ckpt_dir, extra)?;
+                let path = agent.save_checkpoint_with(&ckpt_dir, extra, |dir| {
+                    if !run.checkpoint_replay {
+                        return Ok(());
+                    }
+                    let path = dir.join(REPLAY_FILE);
+                    let mut f = std::io::BufWriter::new(fs::File::create(&path)?);
+                    buffer.write_to(&mut f)?;
+                    f.into_inner().map_err(|e| e.into_error())?.sync_all()
+                })?;
                 checkpoint::prune(&ckpt_dir, run.keep_checkpoints)?;
                 tracing::info!(path = %path.display(), "checkpoint");
                 while state.next_checkpoint <= state.env_steps {

@@ -251,6 +251,113 @@ impl EpisodeBuffer {
     }
 }
 
+/// Magic bytes and version of the binary episode encoding of [`EpisodeBuffer::write_to`].
+const MAGIC: &[u8; 8] = b"HIPPOREP";
+const VERSION: u32 = 1;
+
+impl Episode {
+    /// Appends the binary encoding of this episode (little-endian; see [`EpisodeBuffer::write_to`]).
+    pub fn encode(&self, out: &mut Vec<u8>) {
+        for v in [self.actor_id, self.seq, self.policy_version, self.obs_dim as u64, self.act_dim as u64, self.len() as u64] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.push(u8::from(self.terminated) | (u8::from(self.truncated) << 1));
+        for v in self.observations.iter().chain(&self.actions).chain(&self.rewards) {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+
+    /// Decodes one episode from the front of `bytes`; returns it and the bytes it used. The result is
+    /// validated like any inserted episode.
+    pub fn decode(bytes: &[u8]) -> Result<(Episode, usize), DecodeError> {
+        let mut pos = 0;
+        let u64_at = |pos: &mut usize| -> Result<u64, DecodeError> {
+            let b = bytes.get(*pos..*pos + 8).ok_or(DecodeError::Truncated)?;
+            *pos += 8;
+            Ok(u64::from_le_bytes(b.try_into().map_err(|_| DecodeError::Truncated)?))
+        };
+        let [actor_id, seq, policy_version, obs_dim, act_dim, len] = [(); 6].map(|_| u64_at(&mut pos));
+        let (obs_dim, act_dim, len) = (obs_dim? as usize, act_dim? as usize, len? as usize);
+        if obs_dim > 1 << 24 || act_dim > 1 << 16 || len > 1 << 24 {
+            return Err(DecodeError::Implausible { obs_dim, act_dim, len });
+        }
+        let flags = *bytes.get(pos).ok_or(DecodeError::Truncated)?;
+        pos += 1;
+        let mut floats = |n: usize| -> Result<Vec<f32>, DecodeError> {
+            let b = bytes.get(pos..pos + 4 * n).ok_or(DecodeError::Truncated)?;
+            pos += 4 * n;
+            Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        };
+        let observations = floats((len + 1) * obs_dim)?;
+        let actions = floats(len * act_dim)?;
+        let rewards = floats(len)?;
+        let e = Episode {
+            actor_id: actor_id?,
+            seq: seq?,
+            policy_version: policy_version?,
+            obs_dim,
+            act_dim,
+            observations,
+            actions,
+            rewards,
+            terminated: flags & 1 != 0,
+            truncated: flags & 2 != 0,
+        };
+        e.validate().map_err(DecodeError::Invalid)?;
+        Ok((e, pos))
+    }
+}
+
+/// Why bytes could not be read back as episodes.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("the data ends in the middle of an episode")]
+    Truncated,
+    #[error("not a hippo replay file (bad magic or version)")]
+    Header,
+    #[error("implausible episode sizes (obs_dim {obs_dim}, act_dim {act_dim}, {len} steps)")]
+    Implausible { obs_dim: usize, act_dim: usize, len: usize },
+    #[error("stored episode is invalid: {0}")]
+    Invalid(EpisodeError),
+}
+
+impl EpisodeBuffer {
+    /// Writes every stored episode, oldest first: `HIPPOREP`, a `u32` version, a `u64` count, then each
+    /// episode as [`Episode::encode`] lays it out.
+    pub fn write_to(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+        let mut buf = Vec::with_capacity(16 + self.steps * 16);
+        buf.extend_from_slice(MAGIC);
+        buf.extend_from_slice(&VERSION.to_le_bytes());
+        buf.extend_from_slice(&(self.episodes.len() as u64).to_le_bytes());
+        for e in &self.episodes {
+            e.encode(&mut buf);
+        }
+        out.write_all(&buf)
+    }
+
+    /// Inserts the episodes that [`EpisodeBuffer::write_to`] wrote; returns how many were stored.
+    pub fn read_from(&mut self, bytes: &[u8]) -> Result<usize, DecodeError> {
+        if bytes.len() < 20 || &bytes[..8] != MAGIC || bytes[8..12] != VERSION.to_le_bytes() {
+            return Err(DecodeError::Header);
+        }
+        let count = u64::from_le_bytes(bytes[12..20].try_into().map_err(|_| DecodeError::Header)?);
+        let mut pos = 20;
+        let mut episodes = Vec::new();
+        for _ in 0..count {
+            let (e, used) = Episode::decode(&bytes[pos..])?;
+            pos += used;
+            episodes.push(e);
+        }
+        let mut stored = 0;
+        for e in episodes {
+            if matches!(self.insert(e), Ok(Inserted::Stored { .. })) {
+                stored += 1;
+            }
+        }
+        Ok(stored)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -311,6 +418,23 @@ mod tests {
         other.observations.truncate(6);
         assert!(matches!(b.insert(other), Err(EpisodeError::Shape { .. })));
         assert_eq!(b.len(), 1);
+    }
+
+    #[test]
+    fn the_binary_encoding_round_trips_and_refuses_damage() {
+        let mut b = EpisodeBuffer::new(1000);
+        b.insert(episode(1, 0, 10)).unwrap();
+        let mut term = episode(2, 5, 7);
+        (term.terminated, term.truncated) = (true, false);
+        b.insert(term).unwrap();
+        let mut bytes = Vec::new();
+        b.write_to(&mut bytes).unwrap();
+        let mut c = EpisodeBuffer::new(1000);
+        assert_eq!(c.read_from(&bytes).unwrap(), 2);
+        let (x, y): (Vec<_>, Vec<_>) = (b.iter().collect(), c.iter().collect());
+        assert_eq!(x, y);
+        assert_eq!(EpisodeBuffer::new(10).read_from(&bytes[..bytes.len() - 3]), Err(DecodeError::Truncated));
+        assert_eq!(EpisodeBuffer::new(10).read_from(b"garbage garbage garbage"), Err(DecodeError::Header));
     }
 
     #[test]

@@ -1,0 +1,194 @@
+//! Checkpoints and the embedded training loop, end to end on a tiny budget.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use actor::tasks::rng::SplitMix64;
+use actor::tasks::{TaskName, TaskSpec};
+use learner::agent::{Agent, AgentConfig, Algorithm};
+use learner::batch::Batch;
+use learner::checkpoint;
+use learner::config::TrainConfig;
+use learner::nets::NetConfig;
+use replay::Episode;
+use tch::Device;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hippo-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn small_nets() -> NetConfig {
+    NetConfig { hidden: 8, obs_embed: 8, act_embed: 4, head: vec![16], ..NetConfig::default() }
+}
+
+fn batches(n: usize) -> Vec<Batch> {
+    let mut rng = SplitMix64::new(5);
+    (0..n)
+        .map(|b| {
+            let eps: Vec<_> = (0..3)
+                .map(|i| {
+                    let steps = 10 + i;
+                    let mut v = |k: usize| (0..k).map(|_| rng.uniform(-1.0, 1.0) as f32).collect::<Vec<_>>();
+                    Arc::new(Episode {
+                        actor_id: 0,
+                        seq: (b * 3 + i) as u64,
+                        policy_version: 0,
+                        obs_dim: 2,
+                        act_dim: 1,
+                        observations: v((steps + 1) * 2),
+                        actions: v(steps),
+                        rewards: v(steps),
+                        terminated: i == 2,
+                        truncated: i != 2,
+                    })
+                })
+                .collect();
+            Batch::new(&eps, Device::Cpu)
+        })
+        .collect()
+}
+
+fn agent(seed: u64, hidden: usize) -> Agent {
+    let spec = TaskSpec { name: TaskName::Pendulum, full: false, obs_dim: 2, act_dim: 1, horizon: 200, control_dt: 0.05, frame: None };
+    let nets = NetConfig { hidden, ..small_nets() };
+    let config = AgentConfig { algorithm: Algorithm::Rsvg0, actor: nets.clone(), critic: nets, ..AgentConfig::default() };
+    Agent::new(config, &spec, seed, Device::Cpu).unwrap()
+}
+
+#[test]
+fn resuming_from_a_checkpoint_continues_exactly_like_the_uninterrupted_run() {
+    let dir = temp_dir("resume");
+    let b = batches(6);
+    let mut original = agent(1, 8);
+    for batch in &b[..3] {
+        original.update(batch);
+    }
+    let ckpt = original.save_checkpoint(&dir, serde_json::json!({"note": "test"})).unwrap();
+    let continued: Vec<(f64, f64)> =
+        b[3..].iter().map(|batch| original.update(batch)).map(|s| (s.critic_loss, s.actor_loss)).collect();
+
+    // A fresh agent with another seed: everything that matters must come from the checkpoint
+    // (weights, targets, Adam moments and step, the RSVG(0) noise stream, the update counter).
+    let mut resumed = agent(99, 8);
+    let state = resumed.load_checkpoint(&ckpt).unwrap();
+    assert_eq!((state.updates, resumed.updates), (3, 3));
+    assert_eq!(state.extra["note"], "test");
+    let replayed: Vec<(f64, f64)> =
+        b[3..].iter().map(|batch| resumed.update(batch)).map(|s| (s.critic_loss, s.actor_loss)).collect();
+    assert_eq!(continued, replayed);
+    assert_eq!(original.snapshot(1).tensors, resumed.snapshot(1).tensors);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
+    let dir = temp_dir("badckpt");
+    let a = agent(1, 8);
+    let ckpt = a.save_checkpoint(&dir, serde_json::Value::Null).unwrap();
+    // Another architecture.
+    let mut other = agent(1, 6);
+    let err = other.load_checkpoint(&ckpt).unwrap_err().to_string();
+    assert!(err.contains("different agent config"), "{err}");
+    // A corrupted state file.
+    let broken = dir.join("ckpt-0000000042");
+    std::fs::create_dir_all(&broken).unwrap();
+    std::fs::write(broken.join("state.json"), "{not json").unwrap();
+    let mut b = agent(1, 8);
+    let err = b.load_checkpoint(&broken).unwrap_err().to_string();
+    assert!(err.contains("malformed"), "{err}");
+    // A truncated weights file.
+    let cut = dir.join("ckpt-0000000043");
+    std::fs::create_dir_all(&cut).unwrap();
+    std::fs::copy(ckpt.join("state.json"), cut.join("state.json")).unwrap();
+    let weights = std::fs::read(ckpt.join("weights.safetensors")).unwrap();
+    std::fs::write(cut.join("weights.safetensors"), &weights[..weights.len() / 2]).unwrap();
+    let err = b.load_checkpoint(&cut).unwrap_err().to_string();
+    assert!(err.contains("weights.safetensors"), "{err}");
+    // A half-written checkpoint (still named .tmp) is never picked.
+    std::fs::remove_dir_all(&broken).unwrap();
+    std::fs::remove_dir_all(&cut).unwrap();
+    let tmp = dir.join("ckpt-0000000099.tmp");
+    std::fs::create_dir_all(&tmp).unwrap();
+    std::fs::write(tmp.join("state.json"), "{}").unwrap();
+    assert_eq!(checkpoint::latest(&dir), Some(ckpt.clone()));
+    checkpoint::prune(&dir, 1).unwrap();
+    assert!(!tmp.exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_short_embedded_run_trains_writes_its_run_folder_and_resumes() {
+    let dir = temp_dir("train");
+    let config = TrainConfig::parse(
+        r#"
+[task]
+name = "pendulum"
+[agent]
+algorithm = "rdpg"
+gamma = 0.9
+[agent.actor]
+hidden = 8
+obs_embed = 8
+act_embed = 4
+head = [16]
+[agent.critic]
+hidden = 8
+obs_embed = 8
+act_embed = 4
+head = [16]
+[run]
+env_steps = 1200
+actors = 2
+warmup_episodes = 2
+batch_episodes = 2
+updates_per_env_step = 0.25
+publish_every_updates = 20
+eval_every_env_steps = 600
+eval_episodes = 3
+checkpoint_every_env_steps = 600
+keep_checkpoints = 2
+"#,
+    )
+    .unwrap();
+    let first = learner::train::train(&config, &dir, false, Device::Cpu).unwrap();
+    assert!(first.env_steps >= 1200);
+    assert!(first.updates >= 250, "updates: {}", first.updates);
+    for f in ["config.toml", "metrics.jsonl", "eval.csv", "learning_curve.png"] {
+        assert!(dir.join(f).is_file(), "run folder lacks {f}");
+    }
+    let events = std::fs::read_dir(&dir).unwrap().filter_map(Result::ok);
+    assert!(events.map(|e| e.file_name().to_string_lossy().into_owned()).any(|n| n.starts_with("events.out.tfevents.")));
+    let png = std::fs::read(dir.join("learning_curve.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
+    assert_eq!(eval.lines().count(), 3, "header and two evaluations:\n{eval}");
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    assert!(metrics.lines().any(|l| l.contains("\"kind\":\"update\"")));
+    let episodes: Vec<serde_json::Value> =
+        metrics.lines().map(|l| serde_json::from_str(l).unwrap()).filter(|v: &serde_json::Value| v["kind"] == "episode").collect();
+    let actors: std::collections::BTreeSet<u64> = episodes.iter().map(|e| e["actor_id"].as_u64().unwrap()).collect();
+    assert_eq!(actors.len(), 2, "both actor threads contributed");
+    assert!(episodes.iter().any(|e| e["policy_version"].as_u64().unwrap() > 1), "actors picked up new snapshots");
+    let ckpts = checkpoint::list(&dir.join("checkpoints"));
+    assert_eq!(ckpts.len(), 2);
+
+    // The trained policy differs from a fresh one with the same seed.
+    let spec = actor::tasks::make(&config.task).unwrap().spec().clone();
+    let fresh = Agent::new(config.agent.clone(), &spec, config.run.seed, Device::Cpu).unwrap();
+    let mut trained = Agent::new(config.agent.clone(), &spec, config.run.seed, Device::Cpu).unwrap();
+    trained.load_checkpoint(ckpts.last().unwrap()).unwrap();
+    assert_ne!(fresh.snapshot(0).tensors, trained.snapshot(0).tensors);
+
+    // Starting again without --resume is refused; with it, the run continues where it stopped.
+    let again = learner::train::train(&config, &dir, false, Device::Cpu).unwrap_err().to_string();
+    assert!(again.contains("--resume"), "{again}");
+    let longer = config.with_overrides(&["run.env_steps=1600".into()]).unwrap();
+    let second = learner::train::train(&longer, &dir, true, Device::Cpu).unwrap();
+    assert!(second.env_steps >= 1600 && second.updates > first.updates, "{first:?} then {second:?}");
+    let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
+    assert_eq!(eval.lines().count(), 4, "the resumed run appends its evaluation:\n{eval}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
