@@ -10,8 +10,8 @@
 //! 2. Critic loss: the mean over the `N x T` real steps (padding masked) of `(Q(h_t, a_t) - y_t)^2`.
 //! 3. Actor loss: `-Q(h_t, a_t^pi)` averaged the same way, with `a^pi = mu(h_t)` (RDPG, DDPG) or the
 //!    re-parameterised `pi(h_t, nu)` (RSVG(0)); its gradient `dQ/da * da/dtheta` flows back through the
-//!    actor's unrolled network (BPTT). The critic's history features are detached and the critic's
-//!    parameters are not updated by this loss.
+//!    actor's unrolled network (BPTT). The critic's history features and weights are held constant
+//!    (`Critic::q_frozen`): no gradient of this loss reaches the critic.
 //! 4. Adam on both (the same batch, both gradients taken before either net moves), gradient clipping, and
 //!    soft target updates `w' <- tau w + (1 - tau) w'`.
 //!
@@ -255,15 +255,14 @@ impl Agent {
             OutputKind::Deterministic => None,
         };
         let a_pi = self.actor.act(&obs, &prev, nu.as_ref());
-        let q_pi = self.critic.q(&h.detach(), &a_pi);
+        let q_pi = self.critic.q_frozen(&h.detach(), &a_pi);
         let actor_loss = -masked_mean(&q_pi);
         let t1 = Instant::now();
 
-        // 4. Gradients of both losses under the same parameters, then Adam. The actor's backward pass also
-        // reaches the critic head's weights; those gradients are discarded before the critic's own.
+        // 4. Gradients of both losses under the same parameters, then Adam.
         self.actor_opt.zero_grad();
-        actor_loss.backward();
         self.critic_opt.zero_grad();
+        actor_loss.backward();
         critic_loss.backward();
         let t2 = Instant::now();
         let actor_grad_norm = self.actor_opt.clip_grad_norm(self.config.grad_clip);

@@ -243,6 +243,24 @@ impl Critic {
         }
         z.apply(&self.out).squeeze_dim(2)
     }
+
+    /// `Q` with the critic's weights held constant: gradients flow to `action` only. This is the actor
+    /// loss's view of the critic — no gradient ever reaches the critic from it, and autograd skips the
+    /// weight-gradient products it would otherwise compute and throw away.
+    pub fn q_frozen(&self, features: &Tensor, action: &Tensor) -> Tensor {
+        let frozen = |z: &Tensor, l: &nn::Linear| {
+            let y = z.matmul(&l.ws.detach().tr());
+            match &l.bs {
+                Some(b) => y + b.detach(),
+                None => y,
+            }
+        };
+        let mut z = Tensor::cat(&[features, action], 2);
+        for layer in &self.head {
+            z = frozen(&z, layer).relu();
+        }
+        frozen(&z, &self.out).squeeze_dim(2)
+    }
 }
 
 /// Copies an actor's variables into a snapshot (on the CPU, in the architecture's tensor order).
