@@ -5,6 +5,7 @@ use std::time::{Duration, Instant};
 
 use mujoco_rs::prelude::{MjData, MjModel};
 
+use crate::policy::{Architecture, NamedTensor, Policy, PolicyError, PolicySnapshot};
 use crate::tasks::rng::SplitMix64;
 use crate::tasks::scripted::random_action;
 use crate::tasks::{self, TaskConfig, TaskError, TaskName};
@@ -88,6 +89,53 @@ fn timed(budget: Duration, mut work: impl FnMut(u64)) -> (u64, f64) {
         batch = (batch * 2).min(1 << 20);
     }
     (total, start.elapsed().as_secs_f64())
+}
+
+/// A snapshot of `arch` with seeded random weights (scaled like a trained net's, roughly unit gain).
+pub fn random_snapshot(arch: Architecture, seed: u64) -> PolicySnapshot {
+    let mut rng = SplitMix64::new(seed);
+    let tensors = arch
+        .tensor_shapes()
+        .into_iter()
+        .map(|(name, shape)| {
+            let fan_in = shape.get(1..).map_or(1, |s| s.iter().product::<usize>().max(1));
+            let k = 1.0 / (fan_in as f64).sqrt();
+            let n = shape.iter().product();
+            NamedTensor { name, shape, data: (0..n).map(|_| rng.uniform(-k, k) as f32).collect() }
+        })
+        .collect();
+    PolicySnapshot { version: 1, learner_step: 0, arch, tensors }
+}
+
+/// Microseconds per plain-Rust policy step for `arch` (one observation at a time, as an actor steps).
+pub fn policy_step(arch: Architecture, budget: Duration) -> Result<f64, PolicyError> {
+    let snapshot = random_snapshot(arch, 3);
+    let mut policy = Policy::from_snapshot(&snapshot)?;
+    let a = policy.arch().clone();
+    let mut state = policy.initial_state();
+    let mut rng = SplitMix64::new(4);
+    let obs: Vec<f32> = (0..a.obs_dim * 64).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let mut out = vec![0.0f32; a.out_dim()];
+    let mut prev = vec![0.0f32; a.act_dim];
+    let mut failure = None;
+    let mut t = 0usize;
+    let (steps, seconds) = timed(budget, |n| {
+        for _ in 0..n {
+            let o = &obs[(t % 64) * a.obs_dim..][..a.obs_dim];
+            if let Err(e) = policy.step(&mut state, o, &prev, &mut out) {
+                failure = Some(e);
+            }
+            prev[0] = out[0].tanh();
+            t += 1;
+            if t % 200 == 0 {
+                state = policy.initial_state();
+            }
+        }
+    });
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(seconds * 1e6 / steps as f64),
+    }
 }
 
 /// A one-line description of the machine: CPU model, logical cores, OS.

@@ -248,22 +248,43 @@ impl Dense {
         self.b.len()
     }
 
-    fn forward(&self, x: &[f32], y: &mut [f32]) {
+    #[inline(always)]
+    fn forward<const F: bool>(&self, x: &[f32], y: &mut [f32]) {
         for ((yo, row), b) in y.iter_mut().zip(self.w.chunks_exact(self.inputs)).zip(&self.b) {
-            *yo = b + dot(row, x);
+            *yo = b + dot::<F>(row, x);
         }
     }
 }
 
-/// Dot product with eight independent accumulators, so the compiler can vectorise it.
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+/// Whether this CPU runs the AVX2 + FMA build of the forward pass (detected once; one binary runs
+/// everywhere).
+fn has_avx2_fma() -> bool {
+    static DETECTED: std::sync::LazyLock<bool> = std::sync::LazyLock::new(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    });
+    *DETECTED
+}
+
+/// Sixteen independent accumulators (two AVX registers) so the loop vectorises and pipelines.
+#[inline(always)]
+fn dot<const FUSED: bool>(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
+        for k in 0..16 {
+            acc[k] = if FUSED { x[k].mul_add(y[k], acc[k]) } else { acc[k] + x[k] * y[k] };
         }
+    }
+    for k in 0..8 {
+        acc[k] += acc[k + 8];
     }
     let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
     for (x, y) in ra.iter().zip(rb) {
@@ -294,7 +315,8 @@ struct Conv {
 
 impl Conv {
     /// `x` is `[in_ch, h, w]`, `y` is `[out_ch, h', w']`.
-    fn forward(&self, x: &[f32], y: &mut [f32]) {
+    #[inline(always)]
+    fn forward<const F: bool>(&self, x: &[f32], y: &mut [f32]) {
         let (k, s) = (self.layer.kernel, self.layer.stride);
         let (ih, iw) = self.in_side;
         let (oh, ow) = self.out_side;
@@ -308,7 +330,7 @@ impl Conv {
                         let wc = &wk[ic * k * k..(ic + 1) * k * k];
                         for ky in 0..k {
                             let row = &plane[(oy * s + ky) * iw + ox * s..][..k];
-                            acc += dot(&wc[ky * k..(ky + 1) * k], row);
+                            acc += dot::<F>(&wc[ky * k..(ky + 1) * k], row);
                         }
                     }
                     y[(oc * oh + oy) * ow + ox] = acc.max(0.0);
@@ -465,6 +487,26 @@ impl Policy {
         check("observation", obs.len(), a.obs_dim)?;
         check("previous action", prev_action.len(), a.act_dim)?;
         check("output", out.len(), a.out_dim())?;
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2_fma() {
+            // SAFETY: the CPU supports AVX2 and FMA (detected at run time).
+            unsafe { self.step_avx2(state, obs, prev_action, out) };
+            return Ok(());
+        }
+        self.step_impl::<false>(state, obs, prev_action, out);
+        Ok(())
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn step_avx2(&mut self, state: &mut PolicyState, obs: &[f32], prev_action: &[f32], out: &mut [f32]) {
+        self.step_impl::<true>(state, obs, prev_action, out);
+    }
+
+    /// The forward pass proper; sizes were checked by [`Policy::step`]. `F`: fused multiply-add.
+    #[inline(always)]
+    fn step_impl<const F: bool>(&mut self, state: &mut PolicyState, obs: &[f32], prev_action: &[f32], out: &mut [f32]) {
+        let a = &self.arch;
         let s = &mut self.scratch;
         // 1. Encoder.
         match a.frame {
@@ -473,7 +515,7 @@ impl Policy {
                 let pixels = f.height * f.width;
                 let mut input: &[f32] = &obs[..pixels];
                 for (conv, buf) in self.conv.iter().zip(s.conv.iter_mut()) {
-                    conv.forward(input, buf);
+                    conv.forward::<F>(input, buf);
                     input = buf;
                 }
                 let n = input.len();
@@ -483,16 +525,16 @@ impl Policy {
         }
         // 2. Observation embedding.
         let e = a.obs_embed;
-        self.obs_embed.forward(&s.embed_in, &mut s.core_in[..e]);
+        self.obs_embed.forward::<F>(&s.embed_in, &mut s.core_in[..e]);
         relu(&mut s.core_in[..e]);
         // 3. Core.
         let features: &[f32] = match (&self.act_embed, &self.w_ih, &self.w_hh) {
             (Some(act), Some(w_ih), Some(w_hh)) => {
-                act.forward(prev_action, &mut s.core_in[e..]);
+                act.forward::<F>(prev_action, &mut s.core_in[e..]);
                 relu(&mut s.core_in[e..]);
                 let h = a.hidden;
-                w_ih.forward(&s.core_in, &mut s.gates_i);
-                w_hh.forward(&state.h, &mut s.gates_h);
+                w_ih.forward::<F>(&s.core_in, &mut s.gates_i);
+                w_hh.forward::<F>(&state.h, &mut s.gates_h);
                 match a.core {
                     CoreKind::Lstm => {
                         for (g, gh) in s.gates_i.iter_mut().zip(&s.gates_h) {
@@ -531,12 +573,11 @@ impl Policy {
         // 4. Head.
         let mut input = features;
         for (layer, buf) in self.head.iter().zip(s.layers.iter_mut()) {
-            layer.forward(input, buf);
+            layer.forward::<F>(input, buf);
             relu(buf);
             input = buf;
         }
-        self.out.forward(input, out);
-        Ok(())
+        self.out.forward::<F>(input, out);
     }
 
     /// The action from a raw output: `tanh(out)`, or for Gaussian policies `tanh(mean + std * nu)` with

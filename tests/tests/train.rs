@@ -192,3 +192,18 @@ keep_checkpoints = 2
     assert_eq!(eval.lines().count(), 4, "the resumed run appends its evaluation:\n{eval}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn every_checked_in_preset_is_a_valid_config() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let config = TrainConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            actor::tasks::make(&config.task).unwrap();
+            seen += 1;
+        }
+    }
+    assert!(seen >= 8, "only {seen} presets found in {}", dir.display());
+}

@@ -29,6 +29,12 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         episodes: u64,
     },
+    /// Microseconds per plain-Rust policy step (the actors' forward pass), per recurrent core.
+    BenchPolicy {
+        /// Seconds per row.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+    },
     /// Environment steps per second with random actions, one core, next to the bare MuJoCo step rate.
     Bench {
         #[command(flatten)]
@@ -113,6 +119,41 @@ fn main() -> Result<()> {
                 };
                 println!("{:<16} {:>14.1} {:>14} {:>16}", name.as_str(), random / episodes as f64, scripted, success);
             }
+        }
+        Command::BenchPolicy { seconds } => {
+            use actor::policy::{Architecture, ConvLayer, CoreKind, OutputKind};
+            if !(seconds.is_finite() && seconds > 0.0) {
+                bail!("--seconds must be a positive number, got {seconds}");
+            }
+            println!("machine: {}", bench::machine());
+            println!("one thread; pendulum-shaped actor (obs 2, act 1), embeddings 32/8, head 128x128");
+            println!("{:<40} {:>12}", "network", "us/step");
+            let base = Architecture {
+                obs_dim: 2,
+                act_dim: 1,
+                frame: None,
+                conv: vec![],
+                obs_embed: 32,
+                act_embed: 8,
+                core: CoreKind::Lstm,
+                hidden: 64,
+                head: vec![128, 128],
+                output: OutputKind::Deterministic,
+            };
+            let budget = Duration::from_secs_f64(seconds);
+            for (label, core) in [("LSTM-64", CoreKind::Lstm), ("GRU-64", CoreKind::Gru), ("RNN-64 (tanh)", CoreKind::Rnn), ("MLP (DDPG)", CoreKind::None)] {
+                let act_embed = if core == CoreKind::None { 0 } else { 8 };
+                let us = bench::policy_step(Architecture { core, act_embed, ..base.clone() }, budget)?;
+                println!("{label:<40} {us:>12.2}");
+            }
+            let pixel = Architecture {
+                obs_dim: 32 * 32,
+                frame: Some(actor::tasks::FrameShape { height: 32, width: 32 }),
+                conv: vec![ConvLayer { channels: 16, kernel: 5, stride: 2 }, ConvLayer { channels: 32, kernel: 5, stride: 2 }],
+                ..base.clone()
+            };
+            let us = bench::policy_step(pixel, budget)?;
+            println!("{:<40} {us:>12.2}", "conv 32x32 + LSTM-64");
         }
         Command::Bench { select, seconds } => {
             if !(seconds.is_finite() && seconds > 0.0) {
