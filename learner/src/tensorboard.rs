@@ -77,32 +77,14 @@ fn put_bytes(buf: &mut Vec<u8>, field: u8, bytes: &[u8]) {
     buf.extend_from_slice(bytes);
 }
 
-/// CRC32C (Castagnoli), bitwise; event records are short, so a table is not worth it.
-fn crc32c(data: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in data {
-        crc ^= u32::from(b);
-        for _ in 0..8 {
-            crc = if crc & 1 != 0 { (crc >> 1) ^ 0x82F6_3B78 } else { crc >> 1 };
-        }
-    }
-    !crc
-}
-
 fn masked_crc(data: &[u8]) -> u32 {
-    let c = crc32c(data);
+    let c = replay::log::crc32c(data);
     (c.rotate_right(15)).wrapping_add(0xA282_EAD8)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn crc32c_matches_the_standard_check_value() {
-        // The CRC-32C check value of "123456789" (RFC 3720, appendix B.4).
-        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
-    }
 
     #[test]
     fn records_are_framed_and_checksummed() {

@@ -6,6 +6,9 @@
 //!
 //! The embedded mode uses the buffer directly; the replay server wraps the same buffer.
 
+pub mod log;
+pub mod server;
+
 use std::collections::{HashSet, VecDeque};
 use std::sync::Arc;
 
@@ -151,8 +154,8 @@ impl EpisodeBuffer {
         }
     }
 
-    /// Validates and stores `episode`, evicting the oldest episodes until it fits.
-    pub fn insert(&mut self, episode: Episode) -> Result<Inserted, EpisodeError> {
+    /// Whether `episode` would be accepted (valid, fits, has this buffer's shape), without storing it.
+    pub fn check(&self, episode: &Episode) -> Result<(), EpisodeError> {
         episode.validate()?;
         if episode.len() > self.capacity_steps {
             return Err(EpisodeError::TooLong { steps: episode.len(), capacity: self.capacity_steps });
@@ -167,6 +170,12 @@ impl EpisodeBuffer {
                 want_act,
             });
         }
+        Ok(())
+    }
+
+    /// Validates and stores `episode`, evicting the oldest episodes until it fits.
+    pub fn insert(&mut self, episode: Episode) -> Result<Inserted, EpisodeError> {
+        self.check(&episode)?;
         let key = (episode.actor_id, episode.seq);
         if self.keys.contains(&key) {
             return Ok(Inserted::Duplicate);

@@ -1,0 +1,10 @@
+//! hippo's wire contract, generated from `proto/hippo.proto`. This crate alone knows wire types; the
+//! others convert to their domain types at the boundary (see the `From`/`TryFrom` impls next to them).
+
+#[allow(clippy::all, missing_debug_implementations)]
+pub mod v1 {
+    tonic::include_proto!("hippo.v1");
+
+    /// The encoded file descriptor set, for gRPC reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("hippo_descriptor");
+}

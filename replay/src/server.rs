@@ -1,0 +1,372 @@
+//! The replay server: the [`EpisodeBuffer`] behind gRPC, made durable by the [`EpisodeLog`].
+//!
+//! - `Insert` (client stream → ack stream) requires the shared write token (`authorization: Bearer
+//!   <token>`). Each episode is validated, checked against the stored keys (a resend is acknowledged as a
+//!   duplicate and changes nothing), appended to the log and fsynced, inserted, then acknowledged.
+//! - `Sample` draws whole episodes uniformly once the rate limiter allows it: at least `min_episodes`
+//!   stored, and with `samples_per_insert` set, sampled episodes may run ahead of
+//!   `samples_per_insert * inserted` by at most `spi_tolerance`. A blocked call waits up to its timeout.
+//! - `Info` reports sizes and the actor ids seen. Health and reflection are served beside it.
+//!
+//! Errors map to gRPC codes in one place ([`Refusal`]); nothing is stored when an insert is refused.
+
+use std::collections::BTreeSet;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use proto::v1::replay_server::{Replay, ReplayServer};
+use proto::v1::{self, InfoRequest, InsertAck, ReplayInfo, SampleRequest, SampleResponse};
+use serde::{Deserialize, Serialize};
+use tokio::net::TcpListener;
+use tokio::sync::{Notify, mpsc};
+use tokio_stream::Stream;
+use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::log::EpisodeLog;
+use crate::{Episode, EpisodeBuffer, EpisodeError, Inserted, Sampling};
+
+/// The replay server's config (`[replay]`-less TOML file, flags and `HIPPO_*` environment override it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// Address to listen on. Default `127.0.0.1:50051` (loopback only).
+    pub listen: SocketAddr,
+    /// Directory of the episode log. Default `replay-data`.
+    pub data_dir: PathBuf,
+    /// Capacity in steps; the oldest episodes are evicted first. Default 1 000 000.
+    pub capacity_steps: usize,
+    /// Episodes stored before `Sample` answers. Default 1.
+    pub min_episodes: usize,
+    /// Sampled episodes allowed per inserted episode; 0 turns the ratio off. Default 0.
+    pub samples_per_insert: f64,
+    /// How far (in sampled episodes) sampling may run ahead of the ratio. Default 1000.
+    pub spi_tolerance: f64,
+    /// Largest gRPC message accepted or sent, bytes (pixel episodes exceed tonic's 4 MiB). Default 64 MiB.
+    pub max_message_bytes: usize,
+    /// Longest a `Sample` call waits when its request gives no timeout, ms. Default 10 000.
+    pub default_sample_timeout_ms: u64,
+    /// The shared write token (or set `HIPPO_TOKEN`). Required unless `allow_unauthenticated`.
+    pub token: Option<String>,
+    /// Accept writes without a token (local experiments only). Default false.
+    pub allow_unauthenticated: bool,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig {
+            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            data_dir: PathBuf::from("replay-data"),
+            capacity_steps: 1_000_000,
+            min_episodes: 1,
+            samples_per_insert: 0.0,
+            spi_tolerance: 1000.0,
+            max_message_bytes: 64 << 20,
+            default_sample_timeout_ms: 10_000,
+            token: None,
+            allow_unauthenticated: false,
+        }
+    }
+}
+
+impl ReplayConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.capacity_steps == 0 {
+            return Err("capacity_steps must be positive".into());
+        }
+        if !(self.samples_per_insert >= 0.0 && self.spi_tolerance >= 0.0) {
+            return Err("samples_per_insert and spi_tolerance must be >= 0".into());
+        }
+        if self.max_message_bytes < 1024 {
+            return Err("max_message_bytes must be at least 1024".into());
+        }
+        if self.token.as_deref().is_none_or(str::is_empty) && !self.allow_unauthenticated {
+            return Err("a write token is required: set token in the config or HIPPO_TOKEN (or allow_unauthenticated = true for local experiments)".into());
+        }
+        Ok(())
+    }
+}
+
+/// Why a request was refused, mapped to its gRPC status in one place.
+#[derive(Debug, thiserror::Error)]
+pub enum Refusal {
+    #[error("missing or wrong write token")]
+    Unauthenticated,
+    #[error("invalid episode (actor {actor_id}, seq {seq}): {source}")]
+    Invalid { actor_id: u64, seq: u64, source: EpisodeError },
+    #[error("episode log: {0}")]
+    Storage(#[from] std::io::Error),
+    #[error("rate limited: {0}")]
+    RateLimited(String),
+    #[error("batch must be between 1 and {max}, got {got}")]
+    BadBatch { got: u32, max: u32 },
+    #[error("replay state is unavailable (a previous request panicked)")]
+    Poisoned,
+}
+
+impl From<Refusal> for Status {
+    fn from(r: Refusal) -> Status {
+        let msg = r.to_string();
+        match r {
+            Refusal::Unauthenticated => Status::unauthenticated(msg),
+            Refusal::Invalid { source: EpisodeError::Shape { .. } | EpisodeError::TooLong { .. }, .. } => {
+                Status::failed_precondition(msg)
+            }
+            Refusal::Invalid { .. } | Refusal::BadBatch { .. } => Status::invalid_argument(msg),
+            Refusal::Storage(_) | Refusal::Poisoned => Status::internal(msg),
+            Refusal::RateLimited(_) => Status::deadline_exceeded(msg),
+        }
+    }
+}
+
+/// Largest batch one `Sample` may ask for.
+pub const MAX_BATCH: u32 = 4096;
+
+struct State {
+    buffer: EpisodeBuffer,
+    log: EpisodeLog,
+    sampled_episodes: u64,
+    sampled_batches: u64,
+    actor_ids: BTreeSet<u64>,
+    rng: u64,
+}
+
+/// The gRPC service over the shared state.
+#[derive(Clone)]
+pub struct ReplayService {
+    config: Arc<ReplayConfig>,
+    state: Arc<Mutex<State>>,
+    inserted: Arc<Notify>,
+}
+
+impl std::fmt::Debug for ReplayService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReplayService").field("config", &self.config).finish_non_exhaustive()
+    }
+}
+
+impl ReplayService {
+    /// Opens the log in `config.data_dir` and recovers every acknowledged episode from it.
+    pub fn open(config: ReplayConfig) -> Result<Self, String> {
+        config.validate()?;
+        let mut buffer = EpisodeBuffer::new(config.capacity_steps);
+        let (log, recovery) = EpisodeLog::open(&config.data_dir, &mut buffer)
+            .map_err(|e| format!("opening the episode log in {}: {e}", config.data_dir.display()))?;
+        tracing::info!(
+            records = recovery.records,
+            discarded_bytes = recovery.discarded_bytes,
+            episodes = buffer.len(),
+            steps = buffer.steps(),
+            "episode log recovered"
+        );
+        let actor_ids = buffer.iter().map(|e| e.actor_id).collect();
+        let state = State { buffer, log, sampled_episodes: 0, sampled_batches: 0, actor_ids, rng: 0x9E37_79B9 };
+        Ok(ReplayService { config: Arc::new(config), state: Arc::new(Mutex::new(state)), inserted: Arc::new(Notify::new()) })
+    }
+
+    fn authorized<T>(&self, req: &Request<T>) -> Result<(), Refusal> {
+        let Some(token) = self.config.token.as_deref().filter(|t| !t.is_empty()) else {
+            return if self.config.allow_unauthenticated { Ok(()) } else { Err(Refusal::Unauthenticated) };
+        };
+        let given = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
+        match given.and_then(|v| v.strip_prefix("Bearer ")) {
+            Some(t) if constant_time_eq(t.as_bytes(), token.as_bytes()) => Ok(()),
+            _ => Err(Refusal::Unauthenticated),
+        }
+    }
+
+    /// Validates, logs (fsync), stores. Blocking: runs on the blocking pool.
+    fn insert_durable(&self, episode: Episode) -> Result<InsertAck, Refusal> {
+        let (actor_id, seq) = (episode.actor_id, episode.seq);
+        let invalid = |source| Refusal::Invalid { actor_id, seq, source };
+        episode.validate().map_err(invalid)?;
+        let mut st = self.state.lock().map_err(|_| Refusal::Poisoned)?;
+        if st.buffer.contains(actor_id, seq) {
+            return Ok(InsertAck { actor_id, seq, duplicate: true });
+        }
+        // Shape and size checks before the log sees it, so a refused episode is never written.
+        st.buffer.check(&episode).map_err(invalid)?;
+        st.log.append(&episode)?;
+        let outcome = st.buffer.insert(episode).map_err(invalid)?;
+        st.actor_ids.insert(actor_id);
+        if let Inserted::Stored { evicted } = outcome
+            && evicted > 0
+        {
+            let State { log, buffer, .. } = &mut *st;
+            if log.maybe_compact(buffer)? {
+                tracing::info!(bytes = log.len_bytes(), "episode log compacted");
+            }
+        }
+        drop(st);
+        self.inserted.notify_waiters();
+        Ok(InsertAck { actor_id, seq, duplicate: outcome == Inserted::Duplicate })
+    }
+
+    /// Draws a batch if the rate limiter allows it now.
+    fn try_sample(&self, batch: usize) -> Result<Option<Vec<Arc<Episode>>>, Refusal> {
+        let mut st = self.state.lock().map_err(|_| Refusal::Poisoned)?;
+        if st.buffer.len() < self.config.min_episodes.max(1) {
+            return Ok(None);
+        }
+        let spi = self.config.samples_per_insert;
+        if spi > 0.0 {
+            let allowed = spi * st.buffer.inserted_episodes() as f64 + self.config.spi_tolerance;
+            if (st.sampled_episodes + batch as u64) as f64 > allowed {
+                return Ok(None);
+            }
+        }
+        let mut rng = st.rng;
+        let episodes = st.buffer.sample(batch, Sampling::Uniform, |k| {
+            rng = rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = rng;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            (z ^ (z >> 31)) % k
+        });
+        st.rng = rng;
+        st.sampled_episodes += batch as u64;
+        st.sampled_batches += 1;
+        Ok(Some(episodes))
+    }
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+#[tonic::async_trait]
+impl Replay for ReplayService {
+    type InsertStream = Pin<Box<dyn Stream<Item = Result<InsertAck, Status>> + Send>>;
+
+    async fn insert(&self, request: Request<Streaming<v1::Episode>>) -> Result<Response<Self::InsertStream>, Status> {
+        self.authorized(&request)?;
+        let mut incoming = request.into_inner();
+        let (tx, rx) = mpsc::channel(64);
+        let service = self.clone();
+        tokio::spawn(async move {
+            loop {
+                let msg = match incoming.message().await {
+                    Ok(Some(msg)) => msg,
+                    Ok(None) => return,
+                    Err(status) => {
+                        let _ = tx.send(Err(status)).await;
+                        return;
+                    }
+                };
+                let episode = Episode::from(msg);
+                let svc = service.clone();
+                let result = match tokio::task::spawn_blocking(move || svc.insert_durable(episode)).await {
+                    Ok(r) => r.map_err(Status::from),
+                    Err(e) => Err(Status::internal(format!("insert task failed: {e}"))),
+                };
+                let failed = result.is_err();
+                if tx.send(result).await.is_err() || failed {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn sample(&self, request: Request<SampleRequest>) -> Result<Response<SampleResponse>, Status> {
+        let req = request.into_inner();
+        if req.batch == 0 || req.batch > MAX_BATCH {
+            return Err(Refusal::BadBatch { got: req.batch, max: MAX_BATCH }.into());
+        }
+        let timeout_ms = if req.timeout_ms == 0 { self.config.default_sample_timeout_ms } else { u64::from(req.timeout_ms) };
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(timeout_ms);
+        loop {
+            let notified = self.inserted.notified();
+            if let Some(episodes) = self.try_sample(req.batch as usize)? {
+                let episodes = episodes.iter().map(|e| v1::Episode::from(e.as_ref())).collect();
+                return Ok(Response::new(SampleResponse { episodes }));
+            }
+            if tokio::time::timeout_at(deadline, notified).await.is_err() {
+                let st = self.state.lock().map_err(|_| Status::from(Refusal::Poisoned))?;
+                return Err(Refusal::RateLimited(format!(
+                    "no batch of {} within {timeout_ms} ms ({} episodes stored, {} needed; {} sampled for {} inserted)",
+                    req.batch,
+                    st.buffer.len(),
+                    self.config.min_episodes,
+                    st.sampled_episodes,
+                    st.buffer.inserted_episodes()
+                ))
+                .into());
+            }
+        }
+    }
+
+    async fn info(&self, _request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
+        let st = self.state.lock().map_err(|_| Status::from(Refusal::Poisoned))?;
+        Ok(Response::new(ReplayInfo {
+            episodes: st.buffer.len() as u64,
+            steps: st.buffer.steps() as u64,
+            capacity_steps: st.buffer.capacity_steps() as u64,
+            inserted_episodes: st.buffer.inserted_episodes(),
+            inserted_steps: st.buffer.inserted_steps(),
+            sampled_batches: st.sampled_batches,
+            actor_ids: st.actor_ids.iter().copied().collect(),
+        }))
+    }
+}
+
+/// Serves replay, health and reflection on an already bound `listener` until `shutdown` resolves.
+pub async fn run(
+    listener: TcpListener,
+    service: ReplayService,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+) -> Result<(), String> {
+    let limit = service.config.max_message_bytes;
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<ReplayServer<ReplayService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::v1::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| format!("reflection: {e}"))?;
+    let replay = ReplayServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
+    tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(replay)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await
+        .map_err(|e| format!("replay server: {e}"))
+}
+
+impl From<v1::Episode> for Episode {
+    fn from(e: v1::Episode) -> Self {
+        Episode {
+            actor_id: e.actor_id,
+            seq: e.seq,
+            policy_version: e.policy_version,
+            obs_dim: e.obs_dim as usize,
+            act_dim: e.act_dim as usize,
+            observations: e.observations,
+            actions: e.actions,
+            rewards: e.rewards,
+            terminated: e.terminated,
+            truncated: e.truncated,
+        }
+    }
+}
+
+impl From<&Episode> for v1::Episode {
+    fn from(e: &Episode) -> Self {
+        v1::Episode {
+            actor_id: e.actor_id,
+            seq: e.seq,
+            policy_version: e.policy_version,
+            obs_dim: e.obs_dim as u32,
+            act_dim: e.act_dim as u32,
+            observations: e.observations.clone(),
+            actions: e.actions.clone(),
+            rewards: e.rewards.clone(),
+            terminated: e.terminated,
+            truncated: e.truncated,
+        }
+    }
+}

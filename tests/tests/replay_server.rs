@@ -1,0 +1,183 @@
+//! The replay server as a real process on loopback: ingest with acknowledgements, deduplication,
+//! durability across `kill -9`, refusals of bad input with the right status, health and reflection.
+
+use proto::v1::replay_client::ReplayClient;
+use proto::v1::{Episode, InfoRequest, SampleRequest};
+use tests::{Proc, binary, temp_dir};
+use tonic::transport::Channel;
+use tonic::{Code, Request};
+
+const TOKEN: &str = "s3cret-token";
+
+fn server(data: &std::path::Path, extra: &[&str]) -> Proc {
+    let bin = binary("replay", "hippo-replay");
+    let mut args = vec!["--listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    Proc::start(&bin, &args, &[("HIPPO_TOKEN", TOKEN), ("RUST_LOG", "warn")])
+}
+
+fn episode(actor_id: u64, seq: u64, steps: usize) -> Episode {
+    Episode {
+        actor_id,
+        seq,
+        policy_version: 1,
+        obs_dim: 2,
+        act_dim: 1,
+        observations: (0..(steps + 1) * 2).map(|i| (i as f32 * 0.01).sin()).collect(),
+        actions: vec![0.25; steps],
+        rewards: vec![-1.0; steps],
+        terminated: false,
+        truncated: true,
+    }
+}
+
+async fn client(p: &Proc) -> ReplayClient<Channel> {
+    ReplayClient::connect(p.url()).await.expect("connect").max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20)
+}
+
+/// Streams `episodes` with `token`; returns the acks' duplicate flags, or the first error status.
+async fn insert(c: &mut ReplayClient<Channel>, episodes: Vec<Episode>, token: Option<&str>) -> Result<Vec<bool>, tonic::Status> {
+    let mut req = Request::new(tokio_stream::iter(episodes));
+    if let Some(t) = token {
+        req.metadata_mut().insert("authorization", format!("Bearer {t}").parse().unwrap());
+    }
+    let mut acks = c.insert(req).await?.into_inner();
+    let mut out = Vec::new();
+    while let Some(ack) = acks.message().await? {
+        out.push(ack.duplicate);
+    }
+    Ok(out)
+}
+
+async fn stored(c: &mut ReplayClient<Channel>) -> u64 {
+    c.info(InfoRequest {}).await.expect("info").into_inner().episodes
+}
+
+#[tokio::test]
+async fn inserts_are_acknowledged_deduplicated_and_sampled() {
+    let data = temp_dir("replay-basic");
+    let p = server(&data, &[]);
+    let mut c = client(&p).await;
+    let acks = insert(&mut c, (0..5).map(|s| episode(3, s, 20)).collect(), Some(TOKEN)).await.unwrap();
+    assert_eq!(acks, vec![false; 5]);
+    let again = insert(&mut c, vec![episode(3, 1, 20), episode(3, 4, 20), episode(4, 0, 20)], Some(TOKEN)).await.unwrap();
+    assert_eq!(again, vec![true, true, false], "resends are acknowledged as duplicates");
+    let info = c.info(InfoRequest {}).await.unwrap().into_inner();
+    assert_eq!((info.episodes, info.steps, info.actor_ids), (6, 120, vec![3, 4]));
+    let batch = c.sample(SampleRequest { batch: 16, timeout_ms: 1000 }).await.unwrap().into_inner();
+    assert_eq!(batch.episodes.len(), 16);
+    assert!(batch.episodes.iter().all(|e| e.rewards.len() == 20 && e.observations.len() == 42));
+    // Reads need no token: Info and Sample above had none.
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test]
+async fn kill_9_and_restart_keeps_every_acknowledged_episode() {
+    let data = temp_dir("replay-kill");
+    let mut p = server(&data, &[]);
+    let mut c = client(&p).await;
+    let acked = insert(&mut c, (0..25).map(|s| episode(1, s, 50)).collect(), Some(TOKEN)).await.unwrap();
+    assert_eq!(acked.len(), 25);
+    p.kill9();
+    let p = server(&data, &[]);
+    let mut c = client(&p).await;
+    assert_eq!(stored(&mut c).await, 25, "every acknowledged episode survives kill -9");
+    let resent = insert(&mut c, (0..25).map(|s| episode(1, s, 50)).collect(), Some(TOKEN)).await.unwrap();
+    assert!(resent.iter().all(|&d| d), "after the restart every resend is a duplicate");
+    assert_eq!(stored(&mut c).await, 25, "no duplicates after actors resend");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test]
+async fn bad_input_is_refused_with_the_matching_status_and_nothing_is_stored() {
+    let data = temp_dir("replay-bad");
+    let p = server(&data, &["--max-message-bytes", "1048576"]);
+    let mut c = client(&p).await;
+    insert(&mut c, vec![episode(1, 0, 10)], Some(TOKEN)).await.unwrap();
+
+    let expect = |r: Result<Vec<bool>, tonic::Status>, code: Code, words: &str| {
+        let s = r.expect_err("must be refused");
+        assert_eq!(s.code(), code, "{s:?}");
+        assert!(s.message().contains(words), "{:?} should mention {words:?}", s.message());
+    };
+    expect(insert(&mut c, vec![episode(1, 1, 10)], None).await, Code::Unauthenticated, "token");
+    expect(insert(&mut c, vec![episode(1, 1, 10)], Some("wrong")).await, Code::Unauthenticated, "token");
+    let mut short = episode(1, 2, 10);
+    short.observations.truncate(5);
+    expect(insert(&mut c, vec![short], Some(TOKEN)).await, Code::InvalidArgument, "observations has 5 values");
+    let mut nan = episode(1, 3, 10);
+    nan.actions[2] = f32::NAN;
+    expect(insert(&mut c, vec![nan], Some(TOKEN)).await, Code::InvalidArgument, "actions[2] = NaN is not finite");
+    let mut both = episode(1, 4, 10);
+    both.terminated = true;
+    expect(insert(&mut c, vec![both], Some(TOKEN)).await, Code::InvalidArgument, "not both");
+    let mut other_shape = episode(1, 5, 10);
+    other_shape.obs_dim = 3;
+    other_shape.observations = vec![0.0; 33];
+    expect(insert(&mut c, vec![other_shape], Some(TOKEN)).await, Code::FailedPrecondition, "obs_dim 3");
+    let empty = Episode { observations: vec![0.0; 2], actions: vec![], rewards: vec![], ..episode(1, 6, 1) };
+    expect(insert(&mut c, vec![empty], Some(TOKEN)).await, Code::InvalidArgument, "no steps");
+    // 2 MiB of observations against a 1 MiB limit.
+    let huge = episode(1, 7, 200_000);
+    let s = insert(&mut c, vec![huge], Some(TOKEN)).await.expect_err("oversized");
+    assert!(matches!(s.code(), Code::ResourceExhausted | Code::OutOfRange | Code::InvalidArgument), "{s:?}");
+    let bad_batch = c.sample(SampleRequest { batch: 0, timeout_ms: 10 }).await.expect_err("batch 0");
+    assert_eq!(bad_batch.code(), Code::InvalidArgument);
+
+    // A garbage byte stream on the socket does not take the server down.
+    {
+        use tokio::io::AsyncWriteExt;
+        let mut raw = tokio::net::TcpStream::connect(&p.addr).await.unwrap();
+        raw.write_all(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n\xff\xff\xff\xff garbage \x00\x01\x02").await.unwrap();
+        raw.write_all(&[0xAB; 4096]).await.unwrap();
+    }
+    assert_eq!(stored(&mut c).await, 1, "nothing refused was stored");
+    let fresh = client(&p).await.info(InfoRequest {}).await.unwrap().into_inner();
+    assert_eq!(fresh.episodes, 1);
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test]
+async fn sampling_waits_for_the_minimum_size_and_times_out_with_a_message() {
+    let data = temp_dir("replay-gate");
+    let p = server(&data, &["--min-episodes", "3"]);
+    let mut c = client(&p).await;
+    insert(&mut c, vec![episode(1, 0, 5), episode(1, 1, 5)], Some(TOKEN)).await.unwrap();
+    let s = c.sample(SampleRequest { batch: 2, timeout_ms: 200 }).await.expect_err("gated");
+    assert_eq!(s.code(), Code::DeadlineExceeded);
+    assert!(s.message().contains("2 episodes stored, 3 needed"), "{}", s.message());
+    // A waiting sampler is released by the insert that reaches the minimum.
+    let mut sampler = c.clone();
+    let waiting = tokio::spawn(async move { sampler.sample(SampleRequest { batch: 2, timeout_ms: 5000 }).await });
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    insert(&mut c, vec![episode(1, 2, 5)], Some(TOKEN)).await.unwrap();
+    let got = waiting.await.unwrap().expect("released by the insert").into_inner();
+    assert_eq!(got.episodes.len(), 2);
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test]
+async fn health_and_reflection_answer() {
+    use tonic_health::pb::health_client::HealthClient;
+    use tonic_health::pb::{HealthCheckRequest, health_check_response::ServingStatus};
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+
+    let data = temp_dir("replay-health");
+    let p = server(&data, &[]);
+    let channel = Channel::from_shared(p.url()).unwrap().connect().await.unwrap();
+    let mut health = HealthClient::new(channel.clone());
+    let status = health.check(HealthCheckRequest { service: "hippo.v1.Replay".into() }).await.unwrap().into_inner();
+    assert_eq!(status.status, ServingStatus::Serving as i32);
+    let mut refl = ServerReflectionClient::new(channel);
+    let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+    let mut resp = refl.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+    let msg = resp.message().await.unwrap().unwrap();
+    let Some(MessageResponse::ListServicesResponse(list)) = msg.message_response else { panic!("{msg:?}") };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    assert!(names.iter().any(|n| n == "hippo.v1.Replay"), "{names:?}");
+    assert!(names.iter().any(|n| n == "grpc.health.v1.Health"), "{names:?}");
+    std::fs::remove_dir_all(&data).ok();
+}
