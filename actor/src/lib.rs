@@ -8,5 +8,7 @@
 
 pub mod bench;
 pub mod policy;
+pub mod process;
+pub mod wire;
 pub mod rollout;
 pub mod tasks;

@@ -19,5 +19,6 @@ pub mod device;
 pub mod eval;
 pub mod nets;
 pub mod plot;
+pub mod service;
 pub mod tensorboard;
 pub mod train;

@@ -29,6 +29,40 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         episodes: u64,
     },
+    /// Run as a distributed actor: step the task with the learner's newest snapshot and stream every
+    /// finished episode to the replay server (resending unacknowledged ones after reconnecting).
+    Run {
+        /// A TOML actor config (task, actor_id, replay, learner, token, noise, seed, ...).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Task name (when no config file is given).
+        #[arg(long)]
+        task: Option<String>,
+        /// Use the full oracle variant.
+        #[arg(long)]
+        full: bool,
+        /// This actor's id (HIPPO_ACTOR_ID).
+        #[arg(long, env = "HIPPO_ACTOR_ID")]
+        actor_id: Option<u64>,
+        /// Replay server URL (HIPPO_REPLAY_URL).
+        #[arg(long, env = "HIPPO_REPLAY_URL")]
+        replay: Option<String>,
+        /// Learner URL for policy snapshots (HIPPO_LEARNER_URL).
+        #[arg(long, env = "HIPPO_LEARNER_URL")]
+        learner: Option<String>,
+        /// The shared write token (HIPPO_TOKEN).
+        #[arg(long, env = "HIPPO_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+        /// Seed of the episodes and the noise.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Random-action episodes before the policy acts.
+        #[arg(long)]
+        warmup_episodes: Option<u64>,
+        /// Stop after this many episodes (0: run until stopped).
+        #[arg(long)]
+        max_episodes: Option<u64>,
+    },
     /// Microseconds per plain-Rust policy step (the actors' forward pass), per recurrent core.
     BenchPolicy {
         /// Seconds per row.
@@ -75,8 +109,49 @@ impl Select {
 }
 
 fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Run { config, task, full, actor_id, replay, learner, token, seed, warmup_episodes, max_episodes } => {
+            let mut cfg: actor::process::ActorConfig = match &config {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                    toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
+                }
+                None => {
+                    let name: TaskName = task.as_deref().context("give --task or --config")?.parse()?;
+                    toml::from_str(&format!("[task]\nname = \"{name}\"\nfull = {full}\n"))?
+                }
+            };
+            cfg.task.validate()?;
+            if let Some(v) = actor_id { cfg.actor_id = v; }
+            if let Some(v) = replay { cfg.replay = v; }
+            if learner.is_some() { cfg.learner = learner; }
+            if token.is_some() { cfg.token = token; }
+            if let Some(v) = seed { cfg.seed = v; }
+            if let Some(v) = warmup_episodes { cfg.warmup_episodes = v; }
+            if let Some(v) = max_episodes { cfg.max_episodes = v; }
+            let runtime = tokio::runtime::Runtime::new()?;
+            runtime.block_on(async move {
+                let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+                let flag = std::sync::Arc::clone(&stop);
+                tokio::spawn(async move {
+                    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+                    tokio::select! {
+                        _ = tokio::signal::ctrl_c() => {}
+                        _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
+                    }
+                    flag.store(true, std::sync::atomic::Ordering::Relaxed);
+                });
+                tracing::info!(actor_id = cfg.actor_id, task = %cfg.task.name, replay = %cfg.replay, "actor starting");
+                actor::process::run(cfg, stop).await.map(|_| ())
+            })?;
+        }
         Command::Tasks => {
             println!("{:<16} {:>8} {:>8} {:>8} {:>8} {:>9}", "task", "obs", "obs full", "actions", "horizon", "dt (s)");
             for name in TaskName::ALL {

@@ -1,0 +1,285 @@
+//! The distributed actor: a [`Runner`] stepping its task on a thread of its own, fed policy snapshots by
+//! the learner's `WatchPolicy` stream, and an uploader that streams every finished episode to the replay
+//! server over gRPC.
+//!
+//! Delivery: an episode stays in the uploader's `unacked` queue until the replay server acknowledges it
+//! (after its fsync). When the connection fails, the uploader reconnects with exponential backoff (100 ms
+//! doubling to 10 s) and resends everything unacknowledged; the server's `(actor_id, seq)` keys make a
+//! resend harmless. A killed actor loses its unfinished episode and whatever was not yet acknowledged;
+//! the replay never holds part of an episode.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use proto::v1::learner_client::LearnerClient;
+use proto::v1::replay_client::ReplayClient;
+use proto::v1::{self, PolicyRequest};
+use serde::{Deserialize, Serialize};
+use tokio::sync::mpsc;
+use tonic::Request;
+use tonic::transport::Channel;
+
+use crate::policy::PolicySnapshot;
+use crate::rollout::{Mode, NoiseConfig, Runner};
+use crate::tasks::{self, TaskConfig};
+
+/// One actor process's config (TOML file, flags and `HIPPO_*` environment).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorConfig {
+    pub task: TaskConfig,
+    /// Distinguishes this actor's episodes; with the episode counter it keys every episode. Default 0.
+    #[serde(default)]
+    pub actor_id: u64,
+    /// Replay server URL. Default `http://127.0.0.1:50051`.
+    #[serde(default = "default_replay")]
+    pub replay: String,
+    /// Learner URL for policy snapshots; without one the actor acts randomly. Default none.
+    #[serde(default)]
+    pub learner: Option<String>,
+    /// The shared write token for inserts.
+    #[serde(default)]
+    pub token: Option<String>,
+    /// Exploration noise. Default Gaussian 0.1.
+    #[serde(default)]
+    pub noise: NoiseConfig,
+    /// Seeds the episodes and the noise. Default 0.
+    #[serde(default)]
+    pub seed: u64,
+    /// Episodes with random actions before the policy acts (and whenever no snapshot arrived). Default 5.
+    #[serde(default = "default_warmup")]
+    pub warmup_episodes: u64,
+    /// Stop after this many episodes (0: run until stopped). Default 0.
+    #[serde(default)]
+    pub max_episodes: u64,
+    /// Largest gRPC message, bytes. Default 64 MiB.
+    #[serde(default = "default_max_message")]
+    pub max_message_bytes: usize,
+}
+
+fn default_replay() -> String {
+    "http://127.0.0.1:50051".into()
+}
+fn default_warmup() -> u64 {
+    5
+}
+fn default_max_message() -> usize {
+    64 << 20
+}
+
+/// Throughput counters, shared with the logging loop.
+#[derive(Debug, Default)]
+pub struct ActorStats {
+    pub steps: AtomicU64,
+    pub episodes: AtomicU64,
+    pub acked: AtomicU64,
+    pub policy_version: AtomicU64,
+}
+
+/// Episode seed for `(seed, actor_id, seq)`: below 2^63, never an evaluation seed.
+pub fn episode_seed(seed: u64, actor_id: u64, seq: u64) -> u64 {
+    let mut r = crate::tasks::rng::SplitMix64::new(seed ^ actor_id.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.rotate_left(32));
+    r.next_u64() >> 1
+}
+
+/// Runs until `stop` is set (or `max_episodes` are acknowledged).
+pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Arc<ActorStats>> {
+    let task = tasks::make(&config.task)?;
+    let stats = Arc::new(ActorStats::default());
+    let latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>> = Arc::new(Mutex::new(None));
+    if let Some(url) = config.learner.clone() {
+        tokio::spawn(watch_policies(url, Arc::clone(&latest), Arc::clone(&stop), config.max_message_bytes));
+    }
+    let (tx, rx) = mpsc::channel::<v1::Episode>(8);
+    let stepper = {
+        let (latest, stop, stats, config) = (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
+        std::thread::spawn(move || -> anyhow::Result<()> {
+            let mut runner = Runner::new(task, config.noise.clone(), config.actor_id, config.seed ^ config.actor_id.rotate_left(17));
+            while !stop.load(Ordering::Relaxed) {
+                if config.max_episodes > 0 && runner.seq() >= config.max_episodes {
+                    break;
+                }
+                let snapshot = latest.lock().ok().and_then(|s| s.clone());
+                if let Some(s) = &snapshot {
+                    match runner.update_policy(s) {
+                        Ok(true) => stats.policy_version.store(s.version, Ordering::Relaxed),
+                        Ok(false) => {}
+                        Err(e) => tracing::warn!(error = %e, "refusing a policy snapshot"),
+                    }
+                }
+                let mode = if runner.seq() < config.warmup_episodes || runner.policy_version() == 0 { Mode::Random } else { Mode::Explore };
+                let seq = runner.seq();
+                let (episode, _) = runner.run_episode(episode_seed(config.seed, config.actor_id, seq), mode)?;
+                stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
+                stats.episodes.fetch_add(1, Ordering::Relaxed);
+                if tx.blocking_send(v1::Episode::from(&episode)).is_err() {
+                    break;
+                }
+            }
+            Ok(())
+        })
+    };
+    let uploader = tokio::spawn(upload(config.clone(), rx, Arc::clone(&stats), Arc::clone(&stop)));
+    let start = Instant::now();
+    let mut last = (Instant::now(), 0u64);
+    while !stop.load(Ordering::Relaxed) && !uploader.is_finished() {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        if last.0.elapsed() >= Duration::from_secs(10) {
+            let steps = stats.steps.load(Ordering::Relaxed);
+            tracing::info!(
+                actor_id = config.actor_id,
+                steps,
+                episodes = stats.episodes.load(Ordering::Relaxed),
+                acked = stats.acked.load(Ordering::Relaxed),
+                policy_version = stats.policy_version.load(Ordering::Relaxed),
+                steps_per_s = format!("{:.0}", (steps - last.1) as f64 / last.0.elapsed().as_secs_f64()),
+                "throughput"
+            );
+            last = (Instant::now(), steps);
+        }
+    }
+    let upload_result = uploader.await;
+    stop.store(true, Ordering::Relaxed);
+    match stepper.join() {
+        Ok(r) => r?,
+        Err(_) => anyhow::bail!("the stepping thread panicked"),
+    }
+    upload_result??;
+    tracing::info!(seconds = start.elapsed().as_secs_f64(), "actor stopped");
+    Ok(stats)
+}
+
+/// Streams episodes to the replay server, resending the unacknowledged ones after every reconnect.
+async fn upload(
+    config: ActorConfig,
+    mut episodes: mpsc::Receiver<v1::Episode>,
+    stats: Arc<ActorStats>,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<()> {
+    let mut unacked: VecDeque<v1::Episode> = VecDeque::new();
+    let mut backoff = Duration::from_millis(100);
+    let mut closed = false;
+    loop {
+        if stop.load(Ordering::Relaxed) || (closed && unacked.is_empty()) {
+            return Ok(());
+        }
+        let client = match connect(&config.replay, config.max_message_bytes).await {
+            Ok(c) => c,
+            Err(e) => {
+                tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "replay unreachable");
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(10));
+                // Keep accepting finished episodes while disconnected (bounded by the stepping channel).
+                while let Ok(e) = episodes.try_recv() {
+                    unacked.push_back(e);
+                }
+                continue;
+            }
+        };
+        let mut client = client;
+        let (stream_tx, stream_rx) = mpsc::channel::<v1::Episode>(64);
+        for e in &unacked {
+            if stream_tx.send(e.clone()).await.is_err() {
+                break;
+            }
+        }
+        let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(stream_rx));
+        if let Some(t) = &config.token {
+            match format!("Bearer {t}").parse() {
+                Ok(v) => {
+                    req.metadata_mut().insert("authorization", v);
+                }
+                Err(_) => anyhow::bail!("the token contains characters not allowed in a header"),
+            }
+        }
+        let mut acks = match client.insert(req).await {
+            Ok(r) => r.into_inner(),
+            Err(status) if status.code() == tonic::Code::Unauthenticated => {
+                anyhow::bail!("replay refused the write token: {}", status.message())
+            }
+            Err(status) => {
+                tracing::warn!(%status, "insert stream failed; reconnecting");
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(10));
+                continue;
+            }
+        };
+        backoff = Duration::from_millis(100);
+        let sender = stream_tx;
+        loop {
+            tokio::select! {
+                next = episodes.recv(), if !closed => match next {
+                    Some(e) => {
+                        unacked.push_back(e.clone());
+                        if sender.send(e).await.is_err() {
+                            break;
+                        }
+                    }
+                    None => {
+                        closed = true;
+                        if unacked.is_empty() { return Ok(()); }
+                    }
+                },
+                ack = acks.message() => match ack {
+                    Ok(Some(ack)) => {
+                        if let Some(pos) = unacked.iter().position(|e| e.actor_id == ack.actor_id && e.seq == ack.seq) {
+                            unacked.remove(pos);
+                        }
+                        stats.acked.fetch_add(1, Ordering::Relaxed);
+                        if closed && unacked.is_empty() {
+                            return Ok(());
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(status) if matches!(status.code(), tonic::Code::InvalidArgument | tonic::Code::FailedPrecondition) => {
+                        anyhow::bail!("replay refused an episode: {}", status.message());
+                    }
+                    Err(status) => {
+                        tracing::warn!(%status, unacked = unacked.len(), "insert stream broke; reconnecting");
+                        break;
+                    }
+                },
+                _ = tokio::time::sleep(Duration::from_millis(200)) => {
+                    if stop.load(Ordering::Relaxed) { return Ok(()); }
+                }
+            }
+        }
+    }
+}
+
+async fn connect(url: &str, limit: usize) -> anyhow::Result<ReplayClient<Channel>> {
+    let channel = Channel::from_shared(url.to_owned())?.connect_timeout(Duration::from_secs(5)).connect().await?;
+    Ok(ReplayClient::new(channel).max_decoding_message_size(limit).max_encoding_message_size(limit))
+}
+
+/// Keeps `latest` at the learner's newest snapshot, reconnecting with backoff.
+async fn watch_policies(url: String, latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>>, stop: Arc<AtomicBool>, limit: usize) {
+    let mut backoff = Duration::from_millis(100);
+    while !stop.load(Ordering::Relaxed) {
+        let result: anyhow::Result<()> = async {
+            let channel = Channel::from_shared(url.clone())?.connect_timeout(Duration::from_secs(5)).connect().await?;
+            let mut client = LearnerClient::new(channel).max_decoding_message_size(limit);
+            let have = latest.lock().ok().and_then(|s| s.as_ref().map(|s| s.version)).unwrap_or(0);
+            let mut stream = client.watch_policy(PolicyRequest { min_version: have }).await?.into_inner();
+            backoff = Duration::from_millis(100);
+            while let Some(wire) = stream.message().await? {
+                let snapshot = PolicySnapshot::try_from(wire)?;
+                if let Ok(mut l) = latest.lock() {
+                    *l = Some(Arc::new(snapshot));
+                }
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+            }
+            Ok(())
+        }
+        .await;
+        if let Err(e) = result {
+            tracing::debug!(error = %e, "policy stream ended; reconnecting");
+        }
+        tokio::time::sleep(backoff).await;
+        backoff = (backoff * 2).min(Duration::from_secs(10));
+    }
+}

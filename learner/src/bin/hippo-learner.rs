@@ -1,0 +1,88 @@
+//! `hippo-learner`: the distributed learner process. Samples whole episodes from the replay server, runs
+//! the BPTT updates, publishes policy snapshots to actors, checkpoints, serves gRPC queries and Prometheus
+//! metrics.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use learner::config::TrainConfig;
+use learner::device::{self, DeviceChoice};
+use learner::service::{self, LearnerOptions};
+use tracing_subscriber::EnvFilter;
+
+#[derive(Debug, Parser)]
+#[command(name = "hippo-learner", version, about = "hippo's learner process: replay in, policy snapshots out")]
+struct Cli {
+    /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses.
+    #[arg(long, default_value = "configs/pendulum-rdpg.toml")]
+    config: PathBuf,
+    /// Override a config value, e.g. --set run.batch_episodes=8.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Replay server URL.
+    #[arg(long, env = "HIPPO_REPLAY_URL", default_value = "http://127.0.0.1:50051")]
+    replay: String,
+    /// gRPC address (loopback by default; port 0 picks one).
+    #[arg(long, env = "HIPPO_LEARNER_LISTEN", default_value = "127.0.0.1:50052")]
+    listen: SocketAddr,
+    /// Prometheus metrics address (HTTP, /metrics).
+    #[arg(long, env = "HIPPO_METRICS_LISTEN", default_value = "127.0.0.1:9090")]
+    metrics_listen: SocketAddr,
+    /// Run folder for checkpoints; an existing one is resumed.
+    #[arg(long, env = "HIPPO_RUN_DIR", default_value = "runs/learner")]
+    run_dir: PathBuf,
+    /// Updates between checkpoints.
+    #[arg(long, default_value_t = 1000)]
+    checkpoint_every_updates: u64,
+    /// Stop after this many updates (0: run until stopped).
+    #[arg(long, default_value_t = 0)]
+    max_updates: u64,
+    /// The shared token for admin RPCs.
+    #[arg(long, env = "HIPPO_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Largest gRPC message, bytes.
+    #[arg(long, default_value_t = 64 << 20)]
+    max_message_bytes: usize,
+    #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+    device: DeviceChoice,
+}
+
+#[tokio::main]
+async fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let config = TrainConfig::load(&cli.config)?.with_overrides(&cli.overrides)?;
+    let device = device::select(cli.device).map_err(anyhow::Error::msg)?;
+    let grpc = tokio::net::TcpListener::bind(cli.listen).await.with_context(|| format!("binding {}", cli.listen))?;
+    let metrics = tokio::net::TcpListener::bind(cli.metrics_listen).await.with_context(|| format!("binding {}", cli.metrics_listen))?;
+    // The first two stdout lines are the bound addresses (scripts and tests read them).
+    println!("listening on {}", grpc.local_addr()?);
+    println!("metrics on {}", metrics.local_addr()?);
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    tokio::spawn(async move {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
+        }
+        tracing::info!("stopping: final checkpoint, then exit");
+        flag.store(true, Ordering::Relaxed);
+    });
+    let options = LearnerOptions {
+        replay: cli.replay,
+        run_dir: cli.run_dir,
+        checkpoint_every_updates: cli.checkpoint_every_updates,
+        max_updates: cli.max_updates,
+        token: cli.token,
+        max_message_bytes: cli.max_message_bytes,
+    };
+    service::run(config, options, grpc, metrics, device, stop).await
+}
