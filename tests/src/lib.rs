@@ -29,23 +29,44 @@ pub fn binary(package: &str, bin: &str) -> PathBuf {
 #[derive(Debug)]
 pub struct Proc {
     pub child: Child,
+    /// The address from the `listening on ADDR` line (empty for clients).
     pub addr: String,
+    /// The further `<what> on ADDR` lines that were asked for.
+    pub lines: Vec<String>,
 }
 
 impl Proc {
     /// Starts `bin` with `args` and waits for its first stdout line `listening on ADDR`.
     pub fn start(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)]) -> Proc {
-        let mut cmd = Command::new(bin);
-        cmd.args(args).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        for (k, v) in envs {
-            cmd.env(k, v);
-        }
-        let mut child = cmd.spawn().unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        Self::start_reading(bin, args, envs, 1)
+    }
+
+    /// Like [`Proc::start`], keeping the first `lines` stdout lines.
+    pub fn start_reading(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)], lines: usize) -> Proc {
+        let mut child = command(bin, args, envs).stdout(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
         let stdout = child.stdout.take().expect("piped stdout");
-        let mut line = String::new();
-        BufReader::new(stdout).read_line(&mut line).expect("reading the first line");
-        let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected first line {line:?}")).to_owned();
-        Proc { child, addr }
+        let mut reader = BufReader::new(stdout);
+        let mut got = Vec::new();
+        for _ in 0..lines {
+            let mut line = String::new();
+            reader.read_line(&mut line).expect("reading a stdout line");
+            got.push(line.trim().to_owned());
+        }
+        let addr = got[0].strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected first line {:?}", got[0])).to_owned();
+        // Keep draining stdout so the child never blocks on a full pipe.
+        std::thread::spawn(move || {
+            let mut sink = String::new();
+            while reader.read_line(&mut sink).map(|n| n > 0).unwrap_or(false) {
+                sink.clear();
+            }
+        });
+        Proc { child, addr, lines: got }
+    }
+
+    /// Starts a client process (no address to read).
+    pub fn spawn(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)]) -> Proc {
+        let child = command(bin, args, envs).stdout(Stdio::null()).spawn().unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        Proc { child, addr: String::new(), lines: Vec::new() }
     }
 
     pub fn url(&self) -> String {
@@ -62,6 +83,31 @@ impl Proc {
 impl Drop for Proc {
     fn drop(&mut self) {
         self.kill9();
+    }
+}
+
+fn command(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)]) -> Command {
+    let mut cmd = Command::new(bin);
+    cmd.args(args).stderr(Stdio::inherit()).current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."));
+    for (k, v) in envs {
+        cmd.env(k, v);
+    }
+    cmd
+}
+
+/// Polls `check` every 50 ms until it returns `Some` or `timeout` passes.
+pub async fn eventually<T, F, Fut>(what: &str, timeout: std::time::Duration, mut check: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Option<T>>,
+{
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        if let Some(v) = check().await {
+            return v;
+        }
+        assert!(std::time::Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
     }
 }
 

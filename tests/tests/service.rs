@@ -1,0 +1,144 @@
+//! The distributed service end to end, as real processes on loopback: a replay server, a learner and two
+//! actors. Replay fills, the learner's step and snapshot version rise, actors pick up new versions; a
+//! `kill -9` of an actor leaves no partial episode; a restarted learner resumes from its checkpoint.
+
+use std::time::Duration;
+
+use proto::v1::learner_client::LearnerClient;
+use proto::v1::replay_client::ReplayClient;
+use proto::v1::{InfoRequest, LearnerStatus, SampleRequest, StatusRequest};
+use tests::{Proc, binary, eventually, temp_dir};
+use tonic::transport::Channel;
+
+const TOKEN: &str = "e2e-token";
+const ENV: [(&str, &str); 2] = [("HIPPO_TOKEN", TOKEN), ("RUST_LOG", "warn")];
+
+const CONFIG: &str = r#"
+[task]
+name = "pendulum"
+[agent]
+algorithm = "rdpg"
+gamma = 0.9
+[agent.actor]
+hidden = 8
+obs_embed = 8
+act_embed = 4
+head = [16]
+[agent.critic]
+hidden = 8
+obs_embed = 8
+act_embed = 4
+head = [16]
+[run]
+batch_episodes = 4
+publish_every_updates = 5
+torch_threads = 1
+"#;
+
+fn learner(dir: &std::path::Path, replay: &str) -> Proc {
+    let bin = binary("learner", "hippo-learner");
+    let cfg = dir.join("learner.toml");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let run_dir = dir.join("run");
+    let args = [
+        "--config", cfg.to_str().unwrap(), "--replay", replay, "--listen", "127.0.0.1:0",
+        "--metrics-listen", "127.0.0.1:0", "--run-dir", run_dir.to_str().unwrap(),
+        "--checkpoint-every-updates", "20", "--device", "cpu",
+    ];
+    Proc::start_reading(&bin, &args, &ENV, 2)
+}
+
+fn actor(id: &str, replay: &str, learner: &str) -> Proc {
+    let bin = binary("actor", "hippo-actor");
+    let args = ["run", "--task", "pendulum", "--actor-id", id, "--replay", replay, "--learner", learner, "--warmup-episodes", "1"];
+    Proc::spawn(&bin, &args, &ENV)
+}
+
+async fn status(url: &str) -> Option<LearnerStatus> {
+    let mut c = LearnerClient::connect(url.to_owned()).await.ok()?;
+    Some(c.status(StatusRequest {}).await.ok()?.into_inner())
+}
+
+#[tokio::test]
+async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
+    let dir = temp_dir("e2e");
+    let replay_bin = binary("replay", "hippo-replay");
+    let data = dir.join("replay");
+    let replay = Proc::start(&replay_bin, &["--listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap(), "--min-episodes", "2"], &ENV);
+    let replay_url = replay.url();
+    let mut learner_proc = learner(&dir, &replay_url);
+    let learner_url = learner_proc.url();
+    let metrics_addr = learner_proc.lines[1].strip_prefix("metrics on ").unwrap().to_owned();
+    let mut a1 = actor("1", &replay_url, &learner_url);
+    let _a2 = actor("2", &replay_url, &learner_url);
+
+    let mut rc = ReplayClient::connect(replay_url.clone()).await.unwrap();
+    // Replay fills from both actors; the learner updates and publishes.
+    let seen = eventually("both actors' episodes in replay", Duration::from_secs(120), || {
+        let mut rc = rc.clone();
+        async move {
+            let info = rc.info(InfoRequest {}).await.ok()?.into_inner();
+            (info.actor_ids == vec![1, 2] && info.episodes >= 6).then_some(info)
+        }
+    })
+    .await;
+    assert!(seen.steps >= 6 * 200);
+    let st = eventually("learner progress", Duration::from_secs(120), || async {
+        let s = status(&learner_url).await?;
+        (s.updates >= 30 && s.snapshot_version >= 4).then_some(s)
+    })
+    .await;
+    assert_eq!((st.task.as_str(), st.algorithm.as_str()), ("pendulum", "rdpg"));
+    // Actors act with newer snapshots than the first.
+    eventually("an episode from a newer policy", Duration::from_secs(120), || {
+        let mut rc = rc.clone();
+        async move {
+            let batch = rc.sample(SampleRequest { batch: 64, timeout_ms: 1000 }).await.ok()?.into_inner();
+            batch.episodes.iter().any(|e| e.policy_version >= 2).then_some(())
+        }
+    })
+    .await;
+    // Prometheus metrics over HTTP.
+    let body = {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut s = tokio::net::TcpStream::connect(&metrics_addr).await.unwrap();
+        s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+        let mut out = String::new();
+        s.read_to_string(&mut out).await.unwrap();
+        out
+    };
+    assert!(body.starts_with("HTTP/1.1 200") && body.contains("hippo_learner_updates_total "), "{body}");
+
+    // kill -9 one actor in the middle of whatever episode it is stepping: replay holds only whole ones.
+    a1.kill9();
+    let before = rc.info(InfoRequest {}).await.unwrap().into_inner().episodes;
+    let batch = rc.sample(SampleRequest { batch: 256, timeout_ms: 1000 }).await.unwrap().into_inner();
+    assert!(batch.episodes.iter().all(|e| e.rewards.len() == 200 && e.observations.len() == 201 * 2));
+    eventually("the other actor to keep going", Duration::from_secs(60), || {
+        let mut rc = rc.clone();
+        async move { (rc.info(InfoRequest {}).await.ok()?.into_inner().episodes > before).then_some(()) }
+    })
+    .await;
+
+    // Restart the learner: it resumes from its last checkpoint (step and version do not go back).
+    let last = eventually("a learner checkpoint", Duration::from_secs(120), || async {
+        let s = status(&learner_url).await?;
+        (s.last_checkpoint_updates >= 20).then_some(s)
+    })
+    .await;
+    learner_proc.kill9();
+    let restarted = learner(&dir, &replay_url);
+    let restarted_url = restarted.url();
+    let resumed = eventually("the restarted learner", Duration::from_secs(60), || status(&restarted_url)).await;
+    assert!(resumed.updates >= last.last_checkpoint_updates, "resumed at {} < checkpoint {}", resumed.updates, last.last_checkpoint_updates);
+    assert!(resumed.snapshot_version > 1, "snapshot version restored: {}", resumed.snapshot_version);
+    let mut lc: LearnerClient<Channel> = LearnerClient::connect(restarted.url()).await.unwrap();
+    let p = lc.get_policy(proto::v1::PolicyRequest { min_version: 0 }).await.unwrap().into_inner();
+    assert_eq!(p.version, resumed.snapshot_version.max(p.version));
+    // An unauthenticated admin call is refused.
+    let denied = lc.checkpoint(proto::v1::CheckpointRequest {}).await.unwrap_err();
+    assert_eq!(denied.code(), tonic::Code::Unauthenticated);
+    drop(replay);
+    std::fs::remove_dir_all(&dir).ok();
+    let _ = &mut rc;
+}
