@@ -36,6 +36,13 @@ pub struct ActorConfig {
     /// Replay server URL. Default `http://127.0.0.1:50051`.
     #[serde(default = "default_replay")]
     pub replay: String,
+    /// How episodes reach replay: `grpc` (any host) or `ipc` (iceoryx2 shared memory, same host).
+    /// Default `grpc`.
+    #[serde(default)]
+    pub transport: Transport,
+    /// The iceoryx2 service name for `ipc`. Default `hippo/replay/insert`.
+    #[serde(default = "default_ipc_service")]
+    pub ipc_service: String,
     /// Learner URL for policy snapshots; without one the actor acts randomly. Default none.
     #[serde(default)]
     pub learner: Option<String>,
@@ -62,6 +69,19 @@ pub struct ActorConfig {
 fn default_replay() -> String {
     "http://127.0.0.1:50051".into()
 }
+fn default_ipc_service() -> String {
+    replay::ipc::SERVICE.into()
+}
+
+/// The episode transport to the replay server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Transport {
+    #[default]
+    Grpc,
+    Ipc,
+}
+
 fn default_warmup() -> u64 {
     5
 }
@@ -92,7 +112,7 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
     if let Some(url) = config.learner.clone() {
         tokio::spawn(watch_policies(url, Arc::clone(&latest), Arc::clone(&stop), config.max_message_bytes));
     }
-    let (tx, rx) = mpsc::channel::<v1::Episode>(8);
+    let (tx, rx) = mpsc::channel::<replay::Episode>(8);
     let stepper = {
         let (latest, stop, stats, config) = (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
         std::thread::spawn(move || -> anyhow::Result<()> {
@@ -114,14 +134,20 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
                 let (episode, _) = runner.run_episode(episode_seed(config.seed, config.actor_id, seq), mode)?;
                 stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
                 stats.episodes.fetch_add(1, Ordering::Relaxed);
-                if tx.blocking_send(v1::Episode::from(&episode)).is_err() {
+                if tx.blocking_send(episode).is_err() {
                     break;
                 }
             }
             Ok(())
         })
     };
-    let uploader = tokio::spawn(upload(config.clone(), rx, Arc::clone(&stats), Arc::clone(&stop)));
+    let uploader = match config.transport {
+        Transport::Grpc => tokio::spawn(upload(config.clone(), rx, Arc::clone(&stats), Arc::clone(&stop))),
+        Transport::Ipc => {
+            let (config, stats, stop) = (config.clone(), Arc::clone(&stats), Arc::clone(&stop));
+            tokio::task::spawn_blocking(move || upload_ipc(config, rx, stats, stop))
+        }
+    };
     let start = Instant::now();
     let mut last = (Instant::now(), 0u64);
     while !stop.load(Ordering::Relaxed) && !uploader.is_finished() {
@@ -151,10 +177,58 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
     Ok(stats)
 }
 
+/// Sends episodes over iceoryx2 one at a time, each until the server answers; without an answer in 2 s
+/// (no server, or a restarting one) it reconnects with backoff and sends the same episode again.
+fn upload_ipc(
+    config: ActorConfig,
+    mut episodes: mpsc::Receiver<replay::Episode>,
+    stats: Arc<ActorStats>,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<()> {
+    use replay::ipc::{Answer, IpcClient};
+    let token = config.token.clone().unwrap_or_default();
+    let mut client: Option<IpcClient> = None;
+    let mut backoff = Duration::from_millis(100);
+    while let Some(episode) = episodes.blocking_recv() {
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let c = match &client {
+                Some(c) => c,
+                None => match IpcClient::connect(&config.ipc_service, &token) {
+                    Ok(c) => client.insert(c),
+                    Err(e) => {
+                        tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "iceoryx2 service unavailable");
+                        std::thread::sleep(backoff);
+                        backoff = (backoff * 2).min(Duration::from_secs(10));
+                        continue;
+                    }
+                },
+            };
+            match c.insert(&episode, Duration::from_secs(2)) {
+                Ok(Some(Answer::Stored | Answer::Duplicate)) => {
+                    stats.acked.fetch_add(1, Ordering::Relaxed);
+                    backoff = Duration::from_millis(100);
+                    break;
+                }
+                Ok(Some(Answer::Refused(msg))) => anyhow::bail!("replay refused an episode: {msg}"),
+                Ok(None) | Err(_) => {
+                    tracing::warn!(seq = episode.seq, "no answer over iceoryx2; reconnecting and resending");
+                    client = None;
+                    std::thread::sleep(backoff);
+                    backoff = (backoff * 2).min(Duration::from_secs(10));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Streams episodes to the replay server, resending the unacknowledged ones after every reconnect.
 async fn upload(
     config: ActorConfig,
-    mut episodes: mpsc::Receiver<v1::Episode>,
+    mut episodes: mpsc::Receiver<replay::Episode>,
     stats: Arc<ActorStats>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
@@ -173,7 +247,7 @@ async fn upload(
                 backoff = (backoff * 2).min(Duration::from_secs(10));
                 // Keep accepting finished episodes while disconnected (bounded by the stepping channel).
                 while let Ok(e) = episodes.try_recv() {
-                    unacked.push_back(e);
+                    unacked.push_back(v1::Episode::from(&e));
                 }
                 continue;
             }
@@ -210,7 +284,7 @@ async fn upload(
         let sender = stream_tx;
         loop {
             tokio::select! {
-                next = episodes.recv(), if !closed => match next {
+                next = episodes.recv(), if !closed => match next.map(|e| v1::Episode::from(&e)) {
                     Some(e) => {
                         unacked.push_back(e.clone());
                         if sender.send(e).await.is_err() {

@@ -6,6 +6,7 @@
 //!
 //! The embedded mode uses the buffer directly; the replay server wraps the same buffer.
 
+pub mod ipc;
 pub mod log;
 pub mod server;
 

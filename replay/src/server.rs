@@ -53,6 +53,10 @@ pub struct ReplayConfig {
     pub token: Option<String>,
     /// Accept writes without a token (local experiments only). Default false.
     pub allow_unauthenticated: bool,
+    /// Also ingest over iceoryx2 shared memory (same-host actors). Default true.
+    pub ipc: bool,
+    /// The iceoryx2 service name. Default `hippo/replay/insert`.
+    pub ipc_service: String,
 }
 
 impl Default for ReplayConfig {
@@ -68,6 +72,8 @@ impl Default for ReplayConfig {
             default_sample_timeout_ms: 10_000,
             token: None,
             allow_unauthenticated: false,
+            ipc: true,
+            ipc_service: crate::ipc::SERVICE.to_owned(),
         }
     }
 }
@@ -205,6 +211,31 @@ impl ReplayService {
         Ok(InsertAck { actor_id, seq, duplicate: outcome == Inserted::Duplicate })
     }
 
+    /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]).
+    pub fn serve_ipc(&self, stop: &std::sync::atomic::AtomicBool) -> Result<(), String> {
+        crate::ipc::serve(&self.config.ipc_service, stop, |token, bytes| {
+            use crate::ipc::Answer;
+            let expected = self.config.token.as_deref().filter(|t| !t.is_empty());
+            let allowed = match expected {
+                Some(t) => constant_time_eq(token, t.as_bytes()),
+                None => self.config.allow_unauthenticated,
+            };
+            let episode = match Episode::decode(bytes) {
+                Ok((e, _)) => e,
+                Err(e) => return (Answer::Refused(format!("undecodable episode: {e}")), 0, 0),
+            };
+            let (actor_id, seq) = (episode.actor_id, episode.seq);
+            if !allowed {
+                return (Answer::Refused(Refusal::Unauthenticated.to_string()), actor_id, seq);
+            }
+            match self.insert_durable(episode) {
+                Ok(ack) if ack.duplicate => (Answer::Duplicate, actor_id, seq),
+                Ok(_) => (Answer::Stored, actor_id, seq),
+                Err(e) => (Answer::Refused(e.to_string()), actor_id, seq),
+            }
+        })
+    }
+
     /// Draws a batch if the rate limiter allows it now.
     fn try_sample(&self, batch: usize) -> Result<Option<Vec<Arc<Episode>>>, Refusal> {
         let mut st = self.state.lock().map_err(|_| Refusal::Poisoned)?;
@@ -327,14 +358,28 @@ pub async fn run(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()
         .map_err(|e| format!("reflection: {e}"))?;
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let ipc = service.config.ipc.then(|| {
+        let (svc, stop) = (service.clone(), Arc::clone(&stop));
+        std::thread::spawn(move || {
+            if let Err(e) = svc.serve_ipc(&stop) {
+                tracing::error!(error = %e, "iceoryx2 ingest stopped");
+            }
+        })
+    });
     let replay = ReplayServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
-    tonic::transport::Server::builder()
+    let result = tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
         .add_service(replay)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await
-        .map_err(|e| format!("replay server: {e}"))
+        .map_err(|e| format!("replay server: {e}"));
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(t) = ipc {
+        let _ = t.join();
+    }
+    result
 }
 
 impl From<v1::Episode> for Episode {

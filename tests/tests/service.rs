@@ -1,5 +1,5 @@
 //! The distributed service end to end, as real processes on loopback: a replay server, a learner and two
-//! actors. Replay fills, the learner's step and snapshot version rise, actors pick up new versions; a
+//! actors, one sending over iceoryx2 and one over gRPC. Replay fills, the learner's step and snapshot version rise, actors pick up new versions; a
 //! `kill -9` of an actor leaves no partial episode; a restarted learner resumes from its checkpoint.
 
 use std::time::Duration;
@@ -48,10 +48,18 @@ fn learner(dir: &std::path::Path, replay: &str) -> Proc {
     Proc::start_reading(&bin, &args, &ENV, 2)
 }
 
-fn actor(id: &str, replay: &str, learner: &str) -> Proc {
+fn ipc_service() -> String {
+    format!("hippo/test/e2e-{}", std::process::id())
+}
+
+fn actor(id: &str, transport: &str, replay: &str, learner: &str) -> Proc {
     let bin = binary("actor", "hippo-actor");
-    let args = ["run", "--task", "pendulum", "--actor-id", id, "--replay", replay, "--learner", learner, "--warmup-episodes", "1"];
-    Proc::spawn(&bin, &args, &ENV)
+    let ipc = ipc_service();
+    let args = [
+        "run", "--task", "pendulum", "--actor-id", id, "--transport", transport, "--replay", replay,
+        "--learner", learner, "--warmup-episodes", "1",
+    ];
+    Proc::spawn(&bin, &args, &[ENV[0], ENV[1], ("HIPPO_IPC_SERVICE", &ipc)])
 }
 
 async fn status(url: &str) -> Option<LearnerStatus> {
@@ -64,13 +72,19 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let dir = temp_dir("e2e");
     let replay_bin = binary("replay", "hippo-replay");
     let data = dir.join("replay");
-    let replay = Proc::start(&replay_bin, &["--listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap(), "--min-episodes", "2"], &ENV);
+    let ipc = ipc_service();
+    let replay = Proc::start(
+        &replay_bin,
+        &["--listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap(), "--min-episodes", "2", "--ipc-service", &ipc],
+        &ENV,
+    );
     let replay_url = replay.url();
     let mut learner_proc = learner(&dir, &replay_url);
     let learner_url = learner_proc.url();
     let metrics_addr = learner_proc.lines[1].strip_prefix("metrics on ").unwrap().to_owned();
-    let mut a1 = actor("1", &replay_url, &learner_url);
-    let _a2 = actor("2", &replay_url, &learner_url);
+    // One actor over iceoryx2 (same host), one over gRPC.
+    let mut a1 = actor("1", "ipc", &replay_url, &learner_url);
+    let _a2 = actor("2", "grpc", &replay_url, &learner_url);
 
     let mut rc = ReplayClient::connect(replay_url.clone()).await.unwrap();
     // Replay fills from both actors; the learner updates and publishes.

@@ -47,6 +47,12 @@ enum Command {
         /// Replay server URL (HIPPO_REPLAY_URL).
         #[arg(long, env = "HIPPO_REPLAY_URL")]
         replay: Option<String>,
+        /// Episode transport: grpc (any host) or ipc (iceoryx2, same host as replay).
+        #[arg(long, value_enum, env = "HIPPO_TRANSPORT")]
+        transport: Option<actor::process::Transport>,
+        /// The iceoryx2 service name for --transport ipc (HIPPO_IPC_SERVICE).
+        #[arg(long, env = "HIPPO_IPC_SERVICE")]
+        ipc_service: Option<String>,
         /// Learner URL for policy snapshots (HIPPO_LEARNER_URL).
         #[arg(long, env = "HIPPO_LEARNER_URL")]
         learner: Option<String>,
@@ -117,7 +123,7 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { config, task, full, actor_id, replay, learner, token, seed, warmup_episodes, max_episodes } => {
+        Command::Run { config, task, full, actor_id, replay, transport, ipc_service, learner, token, seed, warmup_episodes, max_episodes } => {
             let mut cfg: actor::process::ActorConfig = match &config {
                 Some(path) => {
                     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -131,6 +137,8 @@ fn main() -> Result<()> {
             cfg.task.validate()?;
             if let Some(v) = actor_id { cfg.actor_id = v; }
             if let Some(v) = replay { cfg.replay = v; }
+            if let Some(v) = transport { cfg.transport = v; }
+            if let Some(v) = ipc_service { cfg.ipc_service = v; }
             if learner.is_some() { cfg.learner = learner; }
             if token.is_some() { cfg.token = token; }
             if let Some(v) = seed { cfg.seed = v; }

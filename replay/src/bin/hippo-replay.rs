@@ -35,6 +35,12 @@ struct Cli {
     /// Accept writes without a token (local experiments only).
     #[arg(long)]
     allow_unauthenticated: bool,
+    /// Do not ingest over iceoryx2 (gRPC only).
+    #[arg(long)]
+    no_ipc: bool,
+    /// The iceoryx2 service name (default hippo/replay/insert).
+    #[arg(long, env = "HIPPO_IPC_SERVICE")]
+    ipc_service: Option<String>,
 }
 
 #[tokio::main]
@@ -70,6 +76,10 @@ async fn main() -> Result<()> {
         config.token = cli.token;
     }
     config.allow_unauthenticated |= cli.allow_unauthenticated;
+    config.ipc &= !cli.no_ipc;
+    if let Some(v) = cli.ipc_service {
+        config.ipc_service = v;
+    }
     let service = ReplayService::open(config.clone()).map_err(anyhow::Error::msg)?;
     let listener = tokio::net::TcpListener::bind(config.listen).await.with_context(|| format!("binding {}", config.listen))?;
     let addr = listener.local_addr()?;

@@ -1,0 +1,212 @@
+//! Same-host episode ingest over iceoryx2 shared memory (request–response, zero copy on the request side).
+//!
+//! An actor on the replay server's host sends each episode as one request whose payload is
+//! `u16 token length | token bytes | Episode::encode bytes`; the server answers with
+//! `u8 status | u64 actor_id | u64 seq | UTF-8 message`, status 0 = stored, 1 = duplicate, 2 = refused.
+//! The server runs the same validation, log append + fsync and dedup as the gRPC path
+//! (`ReplayService::insert_durable`) before it answers, so an answer means durable, exactly as a gRPC ack.
+//!
+//! iceoryx2's defaults would drop data silently (2 publishers, tiny buffers, safe overflow on), so the
+//! service is created with raised limits and overflow off on both sides: a slow server makes clients wait,
+//! it never loses a request.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+
+use crate::Episode;
+
+/// Default service name.
+pub const SERVICE: &str = "hippo/replay/insert";
+/// Clients (actor processes) one replay server accepts over iceoryx2.
+pub const MAX_CLIENTS: usize = 64;
+
+pub type InsertService = iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
+
+/// Opens (or creates) the insert service with the limits above. Both sides call this, so their settings
+/// always agree.
+pub fn open_service(node: &Node<ipc::Service>, name: &str) -> Result<InsertService, String> {
+    let name: ServiceName = name.try_into().map_err(|e| format!("bad iceoryx2 service name {name:?}: {e:?}"))?;
+    node.service_builder(&name)
+        .request_response::<[u8], [u8]>()
+        .enable_safe_overflow_for_requests(false)
+        .enable_safe_overflow_for_responses(false)
+        .max_clients(MAX_CLIENTS)
+        .max_servers(2)
+        .max_nodes(MAX_CLIENTS + 4)
+        .max_active_requests_per_client(4)
+        .max_response_buffer_size(4)
+        .max_loaned_requests(4)
+        .open_or_create()
+        .map_err(|e| format!("opening iceoryx2 service {name}: {e:?}"))
+}
+
+/// The request bytes for `episode` with `token`.
+pub fn encode_request(token: &str, episode: &Episode) -> Vec<u8> {
+    let mut out = Vec::with_capacity(2 + token.len() + 64 + 4 * episode.observations.len());
+    out.extend_from_slice(&(token.len() as u16).to_le_bytes());
+    out.extend_from_slice(token.as_bytes());
+    episode.encode(&mut out);
+    out
+}
+
+/// Splits a request into its token and episode bytes.
+pub fn decode_request(bytes: &[u8]) -> Option<(&[u8], &[u8])> {
+    let n = u16::from_le_bytes(bytes.get(..2)?.try_into().ok()?) as usize;
+    Some((bytes.get(2..2 + n)?, bytes.get(2 + n..)?))
+}
+
+/// What the server answered.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Answer {
+    Stored,
+    Duplicate,
+    Refused(String),
+}
+
+pub fn encode_answer(answer: &Answer, actor_id: u64, seq: u64) -> Vec<u8> {
+    let (status, msg) = match answer {
+        Answer::Stored => (0u8, ""),
+        Answer::Duplicate => (1, ""),
+        Answer::Refused(m) => (2, m.as_str()),
+    };
+    let mut out = vec![status];
+    out.extend_from_slice(&actor_id.to_le_bytes());
+    out.extend_from_slice(&seq.to_le_bytes());
+    out.extend_from_slice(msg.as_bytes());
+    out
+}
+
+pub fn decode_answer(bytes: &[u8]) -> Option<(Answer, u64, u64)> {
+    let status = *bytes.first()?;
+    let actor_id = u64::from_le_bytes(bytes.get(1..9)?.try_into().ok()?);
+    let seq = u64::from_le_bytes(bytes.get(9..17)?.try_into().ok()?);
+    let msg = String::from_utf8_lossy(&bytes[17..]).into_owned();
+    let answer = match status {
+        0 => Answer::Stored,
+        1 => Answer::Duplicate,
+        _ => Answer::Refused(msg),
+    };
+    Some((answer, actor_id, seq))
+}
+
+/// An actor's side: sends one episode at a time and waits for its answer.
+pub struct IpcClient {
+    node: Node<ipc::Service>,
+    client: iceoryx2::port::client::Client<ipc::Service, [u8], (), [u8], ()>,
+    token: String,
+}
+
+impl std::fmt::Debug for IpcClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("IpcClient").finish_non_exhaustive()
+    }
+}
+
+impl IpcClient {
+    pub fn connect(service: &str, token: &str) -> Result<Self, String> {
+        let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+        let factory = open_service(&node, service)?;
+        let client = factory
+            .client_builder()
+            .initial_max_slice_len(64 * 1024)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| format!("iceoryx2 client: {e:?}"))?;
+        Ok(IpcClient { node, client, token: token.to_owned() })
+    }
+
+    /// Sends `episode` and waits up to `timeout` for the server's answer (`None`: no answer in time, for
+    /// example no server is running; the caller resends later).
+    pub fn insert(&self, episode: &Episode, timeout: Duration) -> Result<Option<Answer>, String> {
+        let bytes = encode_request(&self.token, episode);
+        let request = self.client.loan_slice_uninit(bytes.len()).map_err(|e| format!("iceoryx2 loan: {e:?}"))?;
+        let pending = request.write_from_slice(&bytes).send().map_err(|e| format!("iceoryx2 send: {e:?}"))?;
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(response) = pending.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))? {
+                return Ok(decode_answer(response.payload()).map(|(a, _, _)| a));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+            if self.node.wait(Duration::from_micros(50)).is_err() {
+                return Err("interrupted".into());
+            }
+        }
+    }
+}
+
+/// The server's side: answers requests with `handle(token, episode_bytes)` until `stop` is set.
+pub fn serve(
+    service: &str,
+    stop: &std::sync::atomic::AtomicBool,
+    mut handle: impl FnMut(&[u8], &[u8]) -> (Answer, u64, u64),
+) -> Result<(), String> {
+    let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+    let factory = open_service(&node, service)?;
+    let server = factory
+        .server_builder()
+        .initial_max_slice_len(256)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(|e| format!("iceoryx2 server: {e:?}"))?;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let mut idle = true;
+        while let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))? {
+            idle = false;
+            let (answer, actor_id, seq) = match decode_request(active.payload()) {
+                Some((token, episode)) => handle(token, episode),
+                None => (Answer::Refused("malformed request".into()), 0, 0),
+            };
+            let bytes = encode_answer(&answer, actor_id, seq);
+            match active.loan_slice_uninit(bytes.len()) {
+                Ok(r) => {
+                    if let Err(e) = r.write_from_slice(&bytes).send() {
+                        tracing::warn!(error = ?e, "iceoryx2 answer not delivered");
+                    }
+                }
+                Err(e) => tracing::warn!(error = ?e, "iceoryx2 answer could not be loaned"),
+            }
+        }
+        if idle && node.wait(Duration::from_micros(200)).is_err() {
+            break;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    #[test]
+    fn a_request_gets_its_answer() {
+        let name = format!("hippo/test/ipc-unit-{}", std::process::id());
+        let stop = Arc::new(AtomicBool::new(false));
+        let (n2, s2) = (name.clone(), Arc::clone(&stop));
+        let server = std::thread::spawn(move || {
+            serve(&n2, &s2, |token, bytes| {
+                let (e, _) = Episode::decode(bytes).expect("decodes");
+                let answer = if token == b"tok" { Answer::Stored } else { Answer::Refused("token".into()) };
+                (answer, e.actor_id, e.seq)
+            })
+        });
+        let client = IpcClient::connect(&name, "tok").unwrap();
+        let e = crate::tests::episode(4, 9, 200);
+        let mut answer = None;
+        for _ in 0..50 {
+            answer = client.insert(&e, Duration::from_millis(100)).unwrap();
+            if answer.is_some() {
+                break;
+            }
+        }
+        assert_eq!(answer, Some(Answer::Stored));
+        let wrong = IpcClient::connect(&name, "nope").unwrap();
+        assert_eq!(wrong.insert(&e, Duration::from_secs(2)).unwrap(), Some(Answer::Refused("token".into())));
+        stop.store(true, Ordering::Relaxed);
+        server.join().unwrap().unwrap();
+    }
+}
