@@ -246,7 +246,7 @@ pub async fn run(
         .add_service(health_service)
         .add_service(reflection)
         .add_service(LearnerServer::new(service).max_encoding_message_size(limit).max_decoding_message_size(limit))
-        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(grpc), async move {
+        .serve_with_incoming_shutdown(replay::server::nodelay(grpc), async move {
             while !stop_serving.load(Ordering::Relaxed) {
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }

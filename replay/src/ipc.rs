@@ -18,6 +18,8 @@ use crate::Episode;
 
 /// Default service name.
 pub const SERVICE: &str = "hippo/replay/insert";
+/// How long after a request both sides keep polling finely (a burst of episodes is under way).
+const BURST: Duration = Duration::from_millis(20);
 /// Clients (actor processes) one replay server accepts over iceoryx2.
 pub const MAX_CLIENTS: usize = 64;
 
@@ -122,15 +124,18 @@ impl IpcClient {
         let bytes = encode_request(&self.token, episode);
         let request = self.client.loan_slice_uninit(bytes.len()).map_err(|e| format!("iceoryx2 loan: {e:?}"))?;
         let pending = request.write_from_slice(&bytes).send().map_err(|e| format!("iceoryx2 send: {e:?}"))?;
-        let deadline = Instant::now() + timeout;
+        let start = Instant::now();
         loop {
             if let Some(response) = pending.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))? {
                 return Ok(decode_answer(response.payload()).map(|(a, _, _)| a));
             }
-            if Instant::now() >= deadline {
+            let waited = start.elapsed();
+            if waited >= timeout {
                 return Ok(None);
             }
-            if self.node.wait(Duration::from_micros(50)).is_err() {
+            // Answers usually come within tens of microseconds: poll finely at first, coarser later.
+            let pause = if waited < BURST { Duration::from_micros(10) } else { Duration::from_micros(500) };
+            if self.node.wait(pause).is_err() {
                 return Err("interrupted".into());
             }
         }
@@ -151,6 +156,7 @@ pub fn serve(
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
         .map_err(|e| format!("iceoryx2 server: {e:?}"))?;
+    let mut last_request = Instant::now();
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         let mut idle = true;
         while let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))? {
@@ -169,7 +175,13 @@ pub fn serve(
                 Err(e) => tracing::warn!(error = ?e, "iceoryx2 answer could not be loaned"),
             }
         }
-        if idle && node.wait(Duration::from_micros(200)).is_err() {
+        if !idle {
+            last_request = Instant::now();
+            continue;
+        }
+        // Poll finely during a burst of requests, coarsely (1 ms) when idle.
+        let pause = if last_request.elapsed() < BURST { Duration::from_micros(20) } else { Duration::from_millis(1) };
+        if node.wait(pause).is_err() {
             break;
         }
     }

@@ -76,15 +76,16 @@ impl EpisodeLog {
         Ok((EpisodeLog { dir: dir.to_owned(), file, len: pos as u64 }, Recovery { records, discarded_bytes }))
     }
 
-    /// Appends `episode` and fsyncs: when this returns `Ok`, the episode is durable.
-    pub fn append(&mut self, episode: &Episode) -> std::io::Result<()> {
+    /// Appends `episode` and (with `sync`) fsyncs: when this returns `Ok`, the episode is durable.
+    pub fn append(&mut self, episode: &Episode, sync: bool) -> std::io::Result<()> {
         let mut payload = Vec::new();
         episode.encode(&mut payload);
         let mut rec = Vec::with_capacity(payload.len() + 8);
         rec.extend_from_slice(&(payload.len() as u32).to_le_bytes());
         rec.extend_from_slice(&crc32c(&payload).to_le_bytes());
         rec.extend_from_slice(&payload);
-        if let Err(e) = self.file.write_all(&rec).and_then(|()| self.file.sync_data()) {
+        let written = self.file.write_all(&rec).and_then(|()| if sync { self.file.sync_data() } else { Ok(()) });
+        if let Err(e) = written {
             // Leave no partial record behind for the next append to follow.
             let _ = self.file.set_len(self.len);
             let _ = self.file.seek(SeekFrom::Start(self.len));
@@ -191,7 +192,7 @@ mod tests {
         let (mut log, rec) = EpisodeLog::open(&d, &mut b).unwrap();
         assert_eq!(rec.records, 0);
         for seq in 0..3 {
-            log.append(&episode(1, seq, 5)).unwrap();
+            log.append(&episode(1, seq, 5), true).unwrap();
         }
         let good = log.len_bytes();
         drop(log);
@@ -215,12 +216,12 @@ mod tests {
         let (mut log, _) = EpisodeLog::open(&d, &mut b).unwrap();
         for seq in 0..2000 {
             let e = episode(2, seq, 30);
-            log.append(&e).unwrap();
+            log.append(&e, false).unwrap();
             b.insert(e).unwrap();
         }
         assert!(log.maybe_compact(&b).unwrap());
         assert!(!log.maybe_compact(&b).unwrap());
-        log.append(&episode(2, 5000, 30)).unwrap();
+        log.append(&episode(2, 5000, 30), true).unwrap();
         drop(log);
         let mut again = EpisodeBuffer::new(60);
         let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap();

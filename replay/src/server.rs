@@ -53,6 +53,9 @@ pub struct ReplayConfig {
     pub token: Option<String>,
     /// Accept writes without a token (local experiments only). Default false.
     pub allow_unauthenticated: bool,
+    /// fsync the log before acknowledging (the durability guarantee). Turn off only to benchmark the
+    /// transports themselves. Default true.
+    pub fsync: bool,
     /// Also ingest over iceoryx2 shared memory (same-host actors). Default true.
     pub ipc: bool,
     /// The iceoryx2 service name. Default `hippo/replay/insert`.
@@ -72,6 +75,7 @@ impl Default for ReplayConfig {
             default_sample_timeout_ms: 10_000,
             token: None,
             allow_unauthenticated: false,
+            fsync: true,
             ipc: true,
             ipc_service: crate::ipc::SERVICE.to_owned(),
         }
@@ -195,7 +199,7 @@ impl ReplayService {
         }
         // Shape and size checks before the log sees it, so a refused episode is never written.
         st.buffer.check(&episode).map_err(invalid)?;
-        st.log.append(&episode)?;
+        st.log.append(&episode, self.config.fsync)?;
         let outcome = st.buffer.insert(episode).map_err(invalid)?;
         st.actor_ids.insert(actor_id);
         if let Inserted::Stored { evicted } = outcome
@@ -372,7 +376,7 @@ pub async fn run(
         .add_service(health_service)
         .add_service(reflection)
         .add_service(replay)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .serve_with_incoming_shutdown(nodelay(listener), shutdown)
         .await
         .map_err(|e| format!("replay server: {e}"));
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -380,6 +384,17 @@ pub async fn run(
         let _ = t.join();
     }
     result
+}
+
+/// Accepted connections with Nagle's algorithm off: small gRPC responses would otherwise wait for
+/// delayed ACKs (tens of milliseconds per call).
+pub fn nodelay(listener: TcpListener) -> impl Stream<Item = std::io::Result<tokio::net::TcpStream>> {
+    use tokio_stream::StreamExt;
+    TcpListenerStream::new(listener).map(|s| {
+        let s = s?;
+        s.set_nodelay(true)?;
+        Ok(s)
+    })
 }
 
 impl From<v1::Episode> for Episode {
