@@ -286,3 +286,23 @@ fn an_update_changes_the_parameters_and_lowers_the_critic_loss_on_a_fixed_batch(
         assert!(loss1 < 0.75 * loss0, "{algorithm:?}: critic loss {loss0} -> {loss1}");
     }
 }
+
+#[test]
+fn the_actor_loss_sees_the_critic_frozen() {
+    // q_frozen computes the same Q as q, but no gradient reaches the critic's weights through it.
+    let tiny = Tiny::new(CoreKind::Lstm, OutputKind::Deterministic);
+    let h = tiny.critic.features(&tiny.obs, &tiny.prev).detach();
+    let a = tiny.actor.act(&tiny.obs, &tiny.prev, None);
+    let (q, qf) = (tiny.critic.q(&h, &a), tiny.critic.q_frozen(&h, &a));
+    assert!(f64::try_from((&q - &qf).abs().max()).unwrap() < 1e-12);
+    for (_, mut p) in tiny.critic_vs.variables().into_iter().chain(tiny.actor_vs.variables()) {
+        p.zero_grad();
+    }
+    (-qf.mean(Kind::Double)).backward();
+    for (name, p) in tiny.critic_vs.variables() {
+        let g = p.grad();
+        assert!(!g.defined() || f64::try_from(g.abs().sum(Kind::Double)).unwrap() == 0.0, "critic {name} got a gradient");
+    }
+    let reached: f64 = tiny.actor_vs.variables().values().map(|p| f64::try_from(p.grad().abs().sum(Kind::Double)).unwrap()).sum();
+    assert!(reached > 0.0, "the actor gets the gradient");
+}
