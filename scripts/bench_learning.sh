@@ -37,5 +37,9 @@ for d in "$out"/pendulum-*/; do
     "$(cat "$d/wall_seconds")" "${first:--}"
 done
 args=()
-for d in "$out"/pendulum-*/; do args+=("$(basename "$d" | sed 's/^pendulum-//')=$d"); done
+for d in "$out"/pendulum-*/; do
+  algo=$(basename "$d" | sed -e 's/^pendulum-//' -e 's/-seed[0-9]*$//')
+  case $algo in full-ddpg) label="DDPG, full state (oracle)" ;; *) label=$(echo "$algo" | tr a-z A-Z) ;; esac
+  args+=("$label=$d")
+done
 "$hippo" plot "${args[@]}" --out "$out/pendulum.png" --title "pendulum (angle only): evaluation return, 100 episodes"

@@ -68,13 +68,13 @@ pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Se
     c.rect_outline(LEFT, TOP, W - RIGHT, H - BOTTOM, [0; 3]);
     for (k, s) in series.iter().enumerate() {
         let col = COLOURS[k % COLOURS.len()];
-        let light = col.map(|v| ((u16::from(v) + 3 * 255) / 4) as u8);
+
         let pts: Vec<_> = s.points.iter().filter(|p| p.1.is_finite()).collect();
         for w in pts.windows(2) {
             let (a, b) = (w[0], w[1]);
             let sa = if a.2.is_finite() { a.2 } else { 0.0 };
             let sb = if b.2.is_finite() { b.2 } else { 0.0 };
-            c.band(px(a.0), py(a.1 + sa), py(a.1 - sa), px(b.0), py(b.1 + sb), py(b.1 - sb), light);
+            c.band(px(a.0), py(a.1 + sa), py(a.1 - sa), px(b.0), py(b.1 + sb), py(b.1 - sb), col);
         }
         for w in pts.windows(2) {
             c.line(px(w[0].0), py(w[0].1), px(w[1].0), py(w[1].1), col, 2.5);
@@ -167,7 +167,8 @@ impl Canvas {
             let (u, l) = (ua + t * (ub - ua), la + t * (lb - la));
             for y in u.floor() as i64..=l.ceil() as i64 {
                 let cover = ((y as f64 + 1.0).min(l) - (y as f64).max(u)).clamp(0.0, 1.0);
-                self.blend(x, y, col, cover);
+                // Translucent, so overlapping bands stay readable.
+                self.blend(x, y, col, 0.18 * cover);
             }
         }
     }

@@ -6,7 +6,10 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 
-/// Builds `bin` of `package` (debug profile, like the tests) once per test process and returns its path.
+/// Returns the path of `bin` (of `package`) in the debug profile, building the workspace's binaries
+/// once per test process if needed. `./hippo test` builds them before the tests run; building the whole
+/// workspace (not just `package`) keeps cargo's feature resolution identical to `cargo test --workspace`,
+/// so nothing is compiled twice.
 pub fn binary(package: &str, bin: &str) -> PathBuf {
     static BUILT: Mutex<Vec<String>> = Mutex::new(Vec::new());
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -15,11 +18,11 @@ pub fn binary(package: &str, bin: &str) -> PathBuf {
     if !built.iter().any(|b| b == bin) {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args(["build", "--quiet", "-p", package, "--bin", bin])
+            .args(["build", "--quiet", "--workspace", "--bins"])
             .current_dir(&root)
             .status()
             .expect("cargo runs");
-        assert!(status.success(), "building {bin} failed");
+        assert!(status.success(), "building the binaries failed (wanted {bin} of {package})");
         built.push(bin.to_owned());
     }
     target.join("debug").join(bin)

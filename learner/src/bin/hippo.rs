@@ -72,6 +72,9 @@ enum Command {
         device: DeviceChoice,
     },
     /// Plot several runs' evaluation curves on one chart.
+    ///
+    /// Runs given the same LABEL are one curve: the mean over runs of their mean evaluation return, with
+    /// a band of +-1 std across runs (a single run's band is its std over evaluation episodes).
     Plot {
         /// Run folders (each with eval.csv); a label can be given as LABEL=DIR.
         runs: Vec<String>,
@@ -142,14 +145,36 @@ fn main() -> Result<()> {
             if runs.is_empty() {
                 bail!("give at least one run folder");
             }
-            let mut series = Vec::new();
+            let mut groups: Vec<(String, Vec<Vec<(f64, f64, f64)>>)> = Vec::new();
             for run in &runs {
                 let (label, dir) = match run.split_once('=') {
                     Some((l, d)) => (l.to_owned(), PathBuf::from(d)),
                     None => (Path::new(run).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), PathBuf::from(run)),
                 };
-                series.push(plot::Series { label, points: read_eval_csv(&dir.join("eval.csv"))? });
+                let points = read_eval_csv(&dir.join("eval.csv"))?;
+                match groups.iter_mut().find(|(l, _)| *l == label) {
+                    Some((_, runs)) => runs.push(points),
+                    None => groups.push((label, vec![points])),
+                }
             }
+            let series: Vec<plot::Series> = groups
+                .into_iter()
+                .map(|(label, runs)| {
+                    if runs.len() == 1 {
+                        return plot::Series { label, points: runs.into_iter().next().unwrap_or_default() };
+                    }
+                    let n = runs.iter().map(Vec::len).min().unwrap_or(0);
+                    let points = (0..n)
+                        .map(|i| {
+                            let xs: Vec<f64> = runs.iter().map(|r| r[i].1).collect();
+                            let m = xs.iter().sum::<f64>() / xs.len() as f64;
+                            let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+                            (runs[0][i].0, m, sd)
+                        })
+                        .collect();
+                    plot::Series { label: format!("{label} ({} seeds)", runs.len()), points }
+                })
+                .collect();
             plot::curves(&out, &title, "environment steps", "return", &series)?;
             println!("wrote {}", out.display());
         }
