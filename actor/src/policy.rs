@@ -275,6 +275,11 @@ fn has_avx2_fma() -> bool {
 /// Sixteen independent accumulators (two AVX registers) so the loop vectorises and pipelines.
 #[inline(always)]
 fn dot<const FUSED: bool>(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if FUSED {
+        // SAFETY: `FUSED` is only true on the path `Policy::step` takes after detecting AVX2 and FMA.
+        return unsafe { dot_fma(a, b) };
+    }
     let mut acc = [0.0f32; 16];
     let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -299,8 +304,76 @@ fn relu(v: &mut [f32]) {
     }
 }
 
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+/// `exp(x)` to about 1e-7 relative error, branch-free so loops over it vectorise: `2^n * e^r` with
+/// `n = round(x / ln 2)`, `|r| <= ln 2 / 2` and a degree-7 Taylor polynomial for `e^r`.
+#[inline(always)]
+fn exp_fast(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let x = x.clamp(-87.0, 88.0);
+    // Round to nearest by the 1.5 * 2^23 trick (|x / ln 2| < 2^22 here).
+    let n = (x * LOG2E + 12_582_912.0) - 12_582_912.0;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    p * f32::from_bits(((n as i32 + 127) << 23) as u32)
+}
+
+/// AVX2 + FMA dot product: two 8-lane accumulators, then the scalar tail.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn dot_fma(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let (pa, pb) = (a.as_ptr(), b.as_ptr());
+    let mut i = 0;
+    // SAFETY: every load reads 8 floats at an index `i` with `i + 8 <= n`, inside both slices; the
+    // caller guarantees the instructions exist.
+    unsafe {
+        let mut acc0 = _mm256_setzero_ps();
+        let mut acc1 = _mm256_setzero_ps();
+        while i + 16 <= n {
+            acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(i)), _mm256_loadu_ps(pb.add(i)), acc0);
+            acc1 = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(i + 8)), _mm256_loadu_ps(pb.add(i + 8)), acc1);
+            i += 16;
+        }
+        if i + 8 <= n {
+            acc0 = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(i)), _mm256_loadu_ps(pb.add(i)), acc0);
+            i += 8;
+        }
+        let acc = _mm256_add_ps(acc0, acc1);
+        let hi = _mm256_extractf128_ps(acc, 1);
+        let lo = _mm256_castps256_ps128(acc);
+        let s4 = _mm_add_ps(hi, lo);
+        let s2 = _mm_add_ps(s4, _mm_movehl_ps(s4, s4));
+        let s1 = _mm_add_ss(s2, _mm_shuffle_ps(s2, s2, 1));
+        let mut s = _mm_cvtss_f32(s1);
+        while i < n {
+            s += *pa.add(i) * *pb.add(i);
+            i += 1;
+        }
+        s
+    }
+}
+
+/// Logistic sigmoid on every element, via [`exp_fast`] (absolute error about 1e-7).
+#[inline(always)]
+fn sigmoid_in_place(v: &mut [f32]) {
+    for x in v {
+        *x = 1.0 / (1.0 + exp_fast(-*x));
+    }
+}
+
+/// `tanh` on every element as `2 sigmoid(2x) - 1` (absolute error about 2e-7).
+#[inline(always)]
+fn tanh_in_place(v: &mut [f32]) {
+    for x in v {
+        *x = 2.0 / (1.0 + exp_fast(-2.0 * *x)) - 1.0;
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -398,6 +471,8 @@ struct Scratch {
     core_in: Vec<f32>,
     gates_i: Vec<f32>,
     gates_h: Vec<f32>,
+    /// One hidden-state-sized temporary (tanh of the LSTM cell, the GRU candidate).
+    tmp: Vec<f32>,
     layers: Vec<Vec<f32>>,
 }
 
@@ -451,6 +526,7 @@ impl Policy {
             core_in: vec![0.0; arch.core_input().max(arch.obs_embed)],
             gates_i: vec![0.0; arch.core.gates() * arch.hidden],
             gates_h: vec![0.0; arch.core.gates() * arch.hidden],
+            tmp: vec![0.0; arch.hidden],
             layers: head.iter().map(|d| vec![0.0; d.outputs()]).collect(),
         };
         Ok(Policy { arch, version: snapshot.version, conv, obs_embed, act_embed, w_ih, w_hh, head, out, scratch })
@@ -537,32 +613,43 @@ impl Policy {
                 w_hh.forward::<F>(&state.h, &mut s.gates_h);
                 match a.core {
                     CoreKind::Lstm => {
-                        for (g, gh) in s.gates_i.iter_mut().zip(&s.gates_h) {
-                            *g += gh;
+                        let g = &mut s.gates_i;
+                        for (x, gh) in g.iter_mut().zip(&s.gates_h) {
+                            *x += gh;
                         }
-                        let gates = &s.gates_i;
+                        // Gate order i, f, g, o (PyTorch): squash each block in one vectorisable pass.
+                        sigmoid_in_place(&mut g[..2 * h]);
+                        tanh_in_place(&mut g[2 * h..3 * h]);
+                        sigmoid_in_place(&mut g[3 * h..]);
                         for j in 0..h {
-                            let i = sigmoid(gates[j]);
-                            let f = sigmoid(gates[h + j]);
-                            let g = gates[2 * h + j].tanh();
-                            let o = sigmoid(gates[3 * h + j]);
-                            state.c[j] = f * state.c[j] + i * g;
-                            state.h[j] = o * state.c[j].tanh();
+                            state.c[j] = g[h + j] * state.c[j] + g[j] * g[2 * h + j];
+                        }
+                        s.tmp.copy_from_slice(&state.c);
+                        tanh_in_place(&mut s.tmp);
+                        for j in 0..h {
+                            state.h[j] = g[3 * h + j] * s.tmp[j];
                         }
                     }
                     CoreKind::Gru => {
-                        let (gi, gh) = (&s.gates_i, &s.gates_h);
+                        let (gi, gh) = (&mut s.gates_i, &s.gates_h);
+                        for j in 0..2 * h {
+                            gi[j] += gh[j];
+                        }
+                        sigmoid_in_place(&mut gi[..2 * h]);
                         for j in 0..h {
-                            let r = sigmoid(gi[j] + gh[j]);
-                            let z = sigmoid(gi[h + j] + gh[h + j]);
-                            let n = (gi[2 * h + j] + r * gh[2 * h + j]).tanh();
-                            state.h[j] = (1.0 - z) * n + z * state.h[j];
+                            s.tmp[j] = gi[2 * h + j] + gi[j] * gh[2 * h + j];
+                        }
+                        tanh_in_place(&mut s.tmp);
+                        for j in 0..h {
+                            let z = gi[h + j];
+                            state.h[j] = (1.0 - z) * s.tmp[j] + z * state.h[j];
                         }
                     }
                     CoreKind::Rnn => {
                         for j in 0..h {
-                            state.h[j] = (s.gates_i[j] + s.gates_h[j]).tanh();
+                            state.h[j] = s.gates_i[j] + s.gates_h[j];
                         }
+                        tanh_in_place(&mut state.h);
                     }
                     CoreKind::None => {}
                 }
@@ -661,6 +748,26 @@ mod tests {
         let z = relu(lin(&get("head.0.weight"), &get("head.0.bias"), &h));
         let o = lin(&get("out.weight"), &get("out.bias"), &z);
         assert!((out[0] - o[0]).abs() < 1e-6 && (out[1] - o[1]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fast_exp_sigmoid_and_tanh_are_accurate() {
+        let mut worst = [0.0f64; 3];
+        for i in -20_000..=20_000 {
+            let x = i as f32 * 1e-3;
+            let e = f64::from(exp_fast(x));
+            worst[0] = worst[0].max((e - f64::from(x).exp()).abs() / f64::from(x).exp());
+            let mut v = [x];
+            sigmoid_in_place(&mut v);
+            worst[1] = worst[1].max((f64::from(v[0]) - 1.0 / (1.0 + (-f64::from(x)).exp())).abs());
+            let mut t = [x];
+            tanh_in_place(&mut t);
+            worst[2] = worst[2].max((f64::from(t[0]) - f64::from(x).tanh()).abs());
+        }
+        assert!(worst[0] < 5e-7 && worst[1] < 5e-7 && worst[2] < 5e-7, "{worst:?}");
+        let mut extreme = [-1e30f32, 1e30, -100.0, 100.0];
+        tanh_in_place(&mut extreme);
+        assert_eq!(extreme, [-1.0, 1.0, -1.0, 1.0]);
     }
 
     #[test]
