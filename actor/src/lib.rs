@@ -5,10 +5,9 @@
 //! controllers that show each task is solvable ([`tasks::scripted`]) and the throughput benchmark
 //! ([`bench`]). The actor process (policy snapshots, noise, episode streaming) builds on these.
 
-
 pub mod bench;
 pub mod policy;
 pub mod process;
-pub mod wire;
 pub mod rollout;
 pub mod tasks;
+pub mod wire;

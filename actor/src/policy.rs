@@ -316,7 +316,9 @@ fn exp_fast(x: f32) -> f32 {
     let n = (x * LOG2E + 12_582_912.0) - 12_582_912.0;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     let p = 1.0
-        + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
     p * f32::from_bits(((n as i32 + 127) << 23) as u32)
 }
 
@@ -504,11 +506,8 @@ impl Policy {
             (None, None, None)
         } else {
             let act = src.dense("act_embed", arch.act_dim)?;
-            let w_ih = Dense {
-                w: src.take("core.weight_ih_l0")?,
-                b: src.take("core.bias_ih_l0")?,
-                inputs: arch.core_input(),
-            };
+            let w_ih =
+                Dense { w: src.take("core.weight_ih_l0")?, b: src.take("core.bias_ih_l0")?, inputs: arch.core_input() };
             let w_hh =
                 Dense { w: src.take("core.weight_hh_l0")?, b: src.take("core.bias_hh_l0")?, inputs: arch.hidden };
             (Some(act), Some(w_ih), Some(w_hh))
@@ -730,7 +729,10 @@ mod tests {
         // Recompute by hand from the same tensors.
         let get = |n: &str| snap.tensors.iter().find(|t| t.name == n).unwrap().data.clone();
         let lin = |w: &[f32], b: &[f32], x: &[f32]| -> Vec<f32> {
-            b.iter().enumerate().map(|(i, bi)| bi + (0..x.len()).map(|j| w[i * x.len() + j] * x[j]).sum::<f32>()).collect()
+            b.iter()
+                .enumerate()
+                .map(|(i, bi)| bi + (0..x.len()).map(|j| w[i * x.len() + j] * x[j]).sum::<f32>())
+                .collect()
         };
         let relu = |v: Vec<f32>| v.into_iter().map(|x| x.max(0.0)).collect::<Vec<_>>();
         let e = relu(lin(&get("obs_embed.weight"), &get("obs_embed.bias"), &[0.1, -0.2, 0.3]));

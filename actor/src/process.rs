@@ -100,7 +100,8 @@ pub struct ActorStats {
 
 /// Episode seed for `(seed, actor_id, seq)`: below 2^63, never an evaluation seed.
 pub fn episode_seed(seed: u64, actor_id: u64, seq: u64) -> u64 {
-    let mut r = crate::tasks::rng::SplitMix64::new(seed ^ actor_id.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.rotate_left(32));
+    let mut r =
+        crate::tasks::rng::SplitMix64::new(seed ^ actor_id.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.rotate_left(32));
     r.next_u64() >> 1
 }
 
@@ -114,9 +115,11 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
     }
     let (tx, rx) = mpsc::channel::<replay::Episode>(8);
     let stepper = {
-        let (latest, stop, stats, config) = (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
+        let (latest, stop, stats, config) =
+            (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
         std::thread::spawn(move || -> anyhow::Result<()> {
-            let mut runner = Runner::new(task, config.noise.clone(), config.actor_id, config.seed ^ config.actor_id.rotate_left(17));
+            let mut runner =
+                Runner::new(task, config.noise.clone(), config.actor_id, config.seed ^ config.actor_id.rotate_left(17));
             while !stop.load(Ordering::Relaxed) {
                 if config.max_episodes > 0 && runner.seq() >= config.max_episodes {
                     break;
@@ -129,7 +132,11 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
                         Err(e) => tracing::warn!(error = %e, "refusing a policy snapshot"),
                     }
                 }
-                let mode = if runner.seq() < config.warmup_episodes || runner.policy_version() == 0 { Mode::Random } else { Mode::Explore };
+                let mode = if runner.seq() < config.warmup_episodes || runner.policy_version() == 0 {
+                    Mode::Random
+                } else {
+                    Mode::Explore
+                };
                 let seq = runner.seq();
                 let (episode, _) = runner.run_episode(episode_seed(config.seed, config.actor_id, seq), mode)?;
                 stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
@@ -329,7 +336,12 @@ async fn connect(url: &str, limit: usize) -> anyhow::Result<ReplayClient<Channel
 }
 
 /// Keeps `latest` at the learner's newest snapshot, reconnecting with backoff.
-async fn watch_policies(url: String, latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>>, stop: Arc<AtomicBool>, limit: usize) {
+async fn watch_policies(
+    url: String,
+    latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>>,
+    stop: Arc<AtomicBool>,
+    limit: usize,
+) {
     let mut backoff = Duration::from_millis(100);
     while !stop.load(Ordering::Relaxed) {
         let result: anyhow::Result<()> = async {

@@ -35,7 +35,9 @@ impl NoiseConfig {
         match *self {
             NoiseConfig::None => Ok(()),
             NoiseConfig::Gaussian { sigma } if sigma >= 0.0 && sigma.is_finite() => Ok(()),
-            NoiseConfig::Ou { theta, sigma } if (0.0..=1.0).contains(&theta) && sigma >= 0.0 && sigma.is_finite() => Ok(()),
+            NoiseConfig::Ou { theta, sigma } if (0.0..=1.0).contains(&theta) && sigma >= 0.0 && sigma.is_finite() => {
+                Ok(())
+            }
             _ => Err(format!("invalid noise {self:?}: sigma must be >= 0 and OU theta in [0, 1]")),
         }
     }

@@ -17,7 +17,15 @@ impl From<&PolicySnapshot> for v1::PolicySnapshot {
                 act_dim: a.act_dim as u32,
                 frame_height: a.frame.map_or(0, |f| f.height as u32),
                 frame_width: a.frame.map_or(0, |f| f.width as u32),
-                conv: a.conv.iter().map(|c| v1::ConvLayer { channels: c.channels as u32, kernel: c.kernel as u32, stride: c.stride as u32 }).collect(),
+                conv: a
+                    .conv
+                    .iter()
+                    .map(|c| v1::ConvLayer {
+                        channels: c.channels as u32,
+                        kernel: c.kernel as u32,
+                        stride: c.stride as u32,
+                    })
+                    .collect(),
                 obs_embed: a.obs_embed as u32,
                 act_embed: a.act_embed as u32,
                 core: match a.core {
@@ -36,7 +44,11 @@ impl From<&PolicySnapshot> for v1::PolicySnapshot {
             tensors: s
                 .tensors
                 .iter()
-                .map(|t| v1::Tensor { name: t.name.clone(), shape: t.shape.iter().map(|&d| d as u64).collect(), data: t.data.clone() })
+                .map(|t| v1::Tensor {
+                    name: t.name.clone(),
+                    shape: t.shape.iter().map(|&d| d as u64).collect(),
+                    data: t.data.clone(),
+                })
                 .collect(),
         }
     }
@@ -69,7 +81,15 @@ impl TryFrom<v1::PolicySnapshot> for PolicySnapshot {
                 obs_dim: a.obs_dim as usize,
                 act_dim: a.act_dim as usize,
                 frame,
-                conv: a.conv.iter().map(|c| ConvLayer { channels: c.channels as usize, kernel: c.kernel as usize, stride: c.stride as usize }).collect(),
+                conv: a
+                    .conv
+                    .iter()
+                    .map(|c| ConvLayer {
+                        channels: c.channels as usize,
+                        kernel: c.kernel as usize,
+                        stride: c.stride as usize,
+                    })
+                    .collect(),
                 obs_embed: a.obs_embed as usize,
                 act_embed: a.act_embed as usize,
                 core,
@@ -80,7 +100,11 @@ impl TryFrom<v1::PolicySnapshot> for PolicySnapshot {
             tensors: s
                 .tensors
                 .into_iter()
-                .map(|t| NamedTensor { name: t.name, shape: t.shape.iter().map(|&d| d as usize).collect(), data: t.data })
+                .map(|t| NamedTensor {
+                    name: t.name,
+                    shape: t.shape.iter().map(|&d| d as usize).collect(),
+                    data: t.data,
+                })
                 .collect(),
         })
     }

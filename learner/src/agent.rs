@@ -89,7 +89,8 @@ impl Default for AgentConfig {
 
 impl AgentConfig {
     pub fn validate(&self) -> Result<(), String> {
-        let positive = [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("rnn_lr_scale", self.rnn_lr_scale)];
+        let positive =
+            [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("rnn_lr_scale", self.rnn_lr_scale)];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("{name} must be positive, got {v}"));
@@ -108,7 +109,10 @@ impl AgentConfig {
             if net.obs_embed == 0 || net.head.contains(&0) {
                 return Err(format!("{name}: obs_embed and head widths must be positive"));
             }
-            if self.algorithm != Algorithm::Ddpg && net.core != CoreKind::None && (net.hidden == 0 || net.act_embed == 0) {
+            if self.algorithm != Algorithm::Ddpg
+                && net.core != CoreKind::None
+                && (net.hidden == 0 || net.act_embed == 0)
+            {
                 return Err(format!("{name}: a recurrent core needs hidden > 0 and act_embed > 0"));
             }
         }
@@ -305,7 +309,8 @@ impl Agent {
         tch::no_grad(|| {
             let h = self.critic.features(&batch.obs.narrow(1, 0, t), &batch.prev_action.narrow(1, 0, t));
             let q = self.critic.q(&h, &batch.action);
-            ((&q - y).square() * &batch.mask).sum(Kind::Float).double_value(&[]) / batch.mask.sum(Kind::Float).double_value(&[])
+            ((&q - y).square() * &batch.mask).sum(Kind::Float).double_value(&[])
+                / batch.mask.sum(Kind::Float).double_value(&[])
         })
     }
 

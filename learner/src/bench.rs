@@ -48,24 +48,62 @@ impl LearnerBench {
     }
 }
 
-pub fn learner(config: AgentConfig, batch: usize, steps: usize, updates: usize, device: Device) -> Result<LearnerBench> {
-    let spec = TaskSpec { name: TaskName::Pendulum, full: false, obs_dim: 2, act_dim: 1, horizon: steps, control_dt: 0.05, frame: None };
+pub fn learner(
+    config: AgentConfig,
+    batch: usize,
+    steps: usize,
+    updates: usize,
+    device: Device,
+) -> Result<LearnerBench> {
+    let spec = TaskSpec {
+        name: TaskName::Pendulum,
+        full: false,
+        obs_dim: 2,
+        act_dim: 1,
+        horizon: steps,
+        control_dt: 0.05,
+        frame: None,
+    };
     let mut agent = Agent::new(config, &spec, 0, device).map_err(anyhow::Error::msg)?;
     let mut rng = SplitMix64::new(1);
     let mut buffer = EpisodeBuffer::new(64 * steps);
     for seq in 0..64 {
         let mut v = |n: usize| (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect::<Vec<_>>();
         let (observations, actions, rewards) = (v((steps + 1) * 2), v(steps), v(steps));
-        let e = Episode { actor_id: 0, seq, policy_version: 0, obs_dim: 2, act_dim: 1, observations, actions, rewards, terminated: false, truncated: true };
+        let e = Episode {
+            actor_id: 0,
+            seq,
+            policy_version: 0,
+            obs_dim: 2,
+            act_dim: 1,
+            observations,
+            actions,
+            rewards,
+            terminated: false,
+            truncated: true,
+        };
         buffer.insert(e)?;
     }
     let mut draw = SplitMix64::new(2);
-    let mut sample = |buffer: &EpisodeBuffer| -> Vec<Arc<Episode>> { buffer.sample(batch, Sampling::Uniform, |k| draw.next_u64() % k) };
+    let mut sample = |buffer: &EpisodeBuffer| -> Vec<Arc<Episode>> {
+        buffer.sample(batch, Sampling::Uniform, |k| draw.next_u64() % k)
+    };
     for _ in 0..5 {
         let b = Batch::new(&sample(&buffer), device);
         agent.update(&b);
     }
-    let mut r = LearnerBench { batch, steps, updates, threads: tch::get_num_threads(), device, total_s: 0.0, sample_s: 0.0, forward_s: 0.0, backward_s: 0.0, optimizer_s: 0.0 };
+    let mut r = LearnerBench {
+        batch,
+        steps,
+        updates,
+        threads: tch::get_num_threads(),
+        device,
+        total_s: 0.0,
+        sample_s: 0.0,
+        forward_s: 0.0,
+        backward_s: 0.0,
+        optimizer_s: 0.0,
+    };
     let start = Instant::now();
     for _ in 0..updates {
         let t = Instant::now();

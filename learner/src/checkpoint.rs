@@ -131,8 +131,8 @@ impl Agent {
             )));
         }
         let weights = ckpt.join(WEIGHTS);
-        let tensors = Tensor::read_safetensors(&weights)
-            .map_err(|e| invalid(format!("{WEIGHTS} cannot be read: {e}")))?;
+        let tensors =
+            Tensor::read_safetensors(&weights).map_err(|e| invalid(format!("{WEIGHTS} cannot be read: {e}")))?;
         let find = |key: &str| tensors.iter().find(|(n, _)| n == key).map(|(_, t)| t);
         for (prefix, vs) in [
             ("actor.", &self.actor_vs),

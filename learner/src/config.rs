@@ -113,9 +113,8 @@ impl TrainConfig {
     pub fn with_overrides(&self, overrides: &[String]) -> Result<Self, ConfigError> {
         let mut doc = toml::Value::try_from(self).map_err(|e| ConfigError::Invalid(e.to_string()))?;
         for o in overrides {
-            let (key, value) = o
-                .split_once('=')
-                .ok_or_else(|| ConfigError::Invalid(format!("override {o:?} is not key=value")))?;
+            let (key, value) =
+                o.split_once('=').ok_or_else(|| ConfigError::Invalid(format!("override {o:?} is not key=value")))?;
             let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
                 .ok()
                 .and_then(|mut t| t.remove("v"))

@@ -88,7 +88,8 @@ impl Trunk {
             conv.push(nn::conv2d(p / format!("conv{i}"), in_ch, c.channels as i64, c.kernel as i64, cfg));
             in_ch = c.channels as i64;
         }
-        let obs_embed = nn::linear(p / "obs_embed", arch.obs_embed_input() as i64, arch.obs_embed as i64, Default::default());
+        let obs_embed =
+            nn::linear(p / "obs_embed", arch.obs_embed_input() as i64, arch.obs_embed as i64, Default::default());
         let (act_embed, core) = if arch.core == CoreKind::None {
             (None, Vec::new())
         } else {
@@ -203,10 +204,9 @@ impl Actor {
             (OutputKind::Gaussian, None) => out.narrow(2, 0, a).tanh(),
             (OutputKind::Gaussian, Some(nu)) => {
                 let mean = out.narrow(2, 0, a);
-                let log_std = out.narrow(2, a, a).clamp(
-                    f64::from(actor::policy::LOG_STD_MIN),
-                    f64::from(actor::policy::LOG_STD_MAX),
-                );
+                let log_std = out
+                    .narrow(2, a, a)
+                    .clamp(f64::from(actor::policy::LOG_STD_MIN), f64::from(actor::policy::LOG_STD_MAX));
                 (mean + log_std.exp() * nu).tanh()
             }
         }

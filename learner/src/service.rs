@@ -101,7 +101,11 @@ impl Learner for LearnerService {
     async fn get_policy(&self, r: Request<PolicyRequest>) -> Result<Response<v1::PolicySnapshot>, Status> {
         let p = Arc::clone(&self.policy.borrow());
         if p.version < r.get_ref().min_version {
-            return Err(Status::not_found(format!("newest snapshot is version {}, asked for >= {}", p.version, r.get_ref().min_version)));
+            return Err(Status::not_found(format!(
+                "newest snapshot is version {}, asked for >= {}",
+                p.version,
+                r.get_ref().min_version
+            )));
         }
         Ok(Response::new((*p).clone()))
     }
@@ -116,7 +120,8 @@ impl Learner for LearnerService {
 
     async fn checkpoint(&self, r: Request<CheckpointRequest>) -> Result<Response<CheckpointReply>, Status> {
         let expected = self.token.as_deref().filter(|t| !t.is_empty());
-        let given = r.metadata().get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
+        let given =
+            r.metadata().get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
         if expected.is_none() || given != expected {
             return Err(Status::unauthenticated("missing or wrong admin token"));
         }
@@ -165,18 +170,21 @@ pub async fn run(
     // Prefetch: sample from replay ahead of the update thread.
     let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Arc<Episode>>>(PREFETCH);
     let prefetch = {
-        let (url, stop, limit, n) = (options.replay.clone(), Arc::clone(&stop), options.max_message_bytes, config.run.batch_episodes as u32);
+        let (url, stop, limit, n) =
+            (options.replay.clone(), Arc::clone(&stop), options.max_message_bytes, config.run.batch_episodes as u32);
         tokio::spawn(async move { prefetch(url, n, limit, batch_tx, stop).await })
     };
 
     // The update thread.
     let updater = {
         let (stats, stop, run) = (Arc::clone(&stats), Arc::clone(&stop), config.run.clone());
-        let (ckpt_dir, every_ckpt, max_updates) = (ckpt_dir.clone(), options.checkpoint_every_updates.max(1), options.max_updates);
+        let (ckpt_dir, every_ckpt, max_updates) =
+            (ckpt_dir.clone(), options.checkpoint_every_updates.max(1), options.max_updates);
         std::thread::spawn(move || -> Result<()> {
             let mut window = (Instant::now(), agent.updates);
             let save = |agent: &Agent, stats: &Arc<Mutex<Stats>>| -> Result<(String, u64)> {
-                let (version, sampled) = stats.lock().map(|s| (s.snapshot_version, s.sampled_steps)).unwrap_or_default();
+                let (version, sampled) =
+                    stats.lock().map(|s| (s.snapshot_version, s.sampled_steps)).unwrap_or_default();
                 let extra = serde_json::json!({"snapshot_version": version, "sampled_steps": sampled});
                 let path = agent.save_checkpoint(&ckpt_dir, extra)?;
                 checkpoint::prune(&ckpt_dir, run.keep_checkpoints)?;
@@ -285,7 +293,8 @@ async fn prefetch(
         match c.sample(SampleRequest { batch, timeout_ms: 1000 }).await {
             Ok(r) => {
                 backoff = Duration::from_millis(100);
-                let episodes: Vec<Arc<Episode>> = r.into_inner().episodes.into_iter().map(|e| Arc::new(Episode::from(e))).collect();
+                let episodes: Vec<Arc<Episode>> =
+                    r.into_inner().episodes.into_iter().map(|e| Arc::new(Episode::from(e))).collect();
                 // The replay validated every episode it stored; an invalid one here would be a server bug.
                 if let Some(bad) = episodes.iter().find_map(|e| e.validate().err()) {
                     anyhow::bail!("replay sent an invalid episode: {bad}");
@@ -320,7 +329,9 @@ async fn prefetch(
 /// Prometheus text exposition at `GET /metrics` (anything else: 404).
 async fn serve_metrics(listener: TcpListener, stats: Arc<Mutex<Stats>>, stop: Arc<AtomicBool>) {
     while !stop.load(Ordering::Relaxed) {
-        let Ok(Ok((mut sock, _))) = tokio::time::timeout(Duration::from_millis(200), listener.accept()).await else { continue };
+        let Ok(Ok((mut sock, _))) = tokio::time::timeout(Duration::from_millis(200), listener.accept()).await else {
+            continue;
+        };
         let stats = Arc::clone(&stats);
         tokio::spawn(async move {
             let mut buf = [0u8; 1024];
@@ -337,7 +348,10 @@ async fn serve_metrics(listener: TcpListener, stats: Arc<Mutex<Stats>>, stop: Ar
                      # HELP hippo_learner_updates_per_second Recent update rate.\n# TYPE hippo_learner_updates_per_second gauge\nhippo_learner_updates_per_second {}\n",
                     s.updates, s.snapshot_version, s.sampled_steps, s.critic_loss, s.actor_loss, s.updates_per_second
                 );
-                format!("HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len())
+                format!(
+                    "HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                    body.len()
+                )
             } else {
                 "HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\nConnection: close\r\n\r\n".to_owned()
             };

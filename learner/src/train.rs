@@ -80,7 +80,10 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
     let ckpt_dir = run_dir.join("checkpoints");
     fs::create_dir_all(&ckpt_dir).with_context(|| format!("creating {}", ckpt_dir.display()))?;
     if !resume && checkpoint::latest(&ckpt_dir).is_some() {
-        bail!("{} already holds checkpoints; pass --resume to continue it or choose another --run-dir", run_dir.display());
+        bail!(
+            "{} already holds checkpoints; pass --resume to continue it or choose another --run-dir",
+            run_dir.display()
+        );
     }
     fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
     let run = &config.run;
@@ -145,7 +148,8 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
                         if let Some(s) = &snapshot {
                             runner.update_policy(s)?;
                         }
-                        let mode = if started.fetch_add(1, Ordering::Relaxed) < warmup { Mode::Random } else { Mode::Explore };
+                        let mode =
+                            if started.fetch_add(1, Ordering::Relaxed) < warmup { Mode::Random } else { Mode::Explore };
                         let seq = runner.seq();
                         Ok(runner.run_episode(training_seed(seed, actor_id as u64, seq), mode)?)
                     })();
@@ -201,7 +205,11 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
                     steps_per_s = format!("{:.0}", state.env_steps as f64 / start.elapsed().as_secs_f64()),
                     "progress"
                 );
-                metrics.scalar("charts/steps_per_second", state.env_steps, state.env_steps as f64 / start.elapsed().as_secs_f64())?;
+                metrics.scalar(
+                    "charts/steps_per_second",
+                    state.env_steps,
+                    state.env_steps as f64 / start.elapsed().as_secs_f64(),
+                )?;
                 last_log = Instant::now();
                 (recent_return, recent_n) = (0.0, 0);
             }
@@ -218,7 +226,12 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
                 );
                 metrics.eval(&result)?;
                 state.evals.push(result);
-                plot::learning_curve(&run_dir.join("learning_curve.png"), &config.task.name, &format!("{:?}", config.agent.algorithm), &state.evals)?;
+                plot::learning_curve(
+                    &run_dir.join("learning_curve.png"),
+                    &config.task.name,
+                    &format!("{:?}", config.agent.algorithm),
+                    &state.evals,
+                )?;
                 while state.next_eval <= state.env_steps {
                     state.next_eval += run.eval_every_env_steps;
                 }
@@ -310,7 +323,10 @@ impl Metrics {
         let new_csv = !append || !csv_path.exists();
         let mut eval_csv = BufWriter::new(open("eval.csv")?);
         if new_csv {
-            writeln!(eval_csv, "env_steps,updates,policy_version,episodes,return_mean,return_std,success_rate,attempt1,attempt2,attempt3,ratio2,ratio3")?;
+            writeln!(
+                eval_csv,
+                "env_steps,updates,policy_version,episodes,return_mean,return_std,success_rate,attempt1,attempt2,attempt3,ratio2,ratio3"
+            )?;
         }
         Ok(Metrics { jsonl: BufWriter::new(open("metrics.jsonl")?), eval_csv, tb: EventWriter::create(dir)? })
     }
@@ -364,8 +380,18 @@ impl Metrics {
         writeln!(
             self.eval_csv,
             "{},{},{},{},{},{},{},{},{},{},{},{}",
-            r.env_steps, r.updates, r.policy_version, r.episodes, r.return_mean, r.return_std,
-            opt(r.success_rate), opt(a[0]), opt(a[1]), opt(a[2]), opt(q[0]), opt(q[1])
+            r.env_steps,
+            r.updates,
+            r.policy_version,
+            r.episodes,
+            r.return_mean,
+            r.return_std,
+            opt(r.success_rate),
+            opt(a[0]),
+            opt(a[1]),
+            opt(a[2]),
+            opt(q[0]),
+            opt(q[1])
         )?;
         writeln!(self.jsonl, "{}", serde_json::json!({"kind": "eval", "result": r}))?;
         self.flush()

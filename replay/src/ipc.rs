@@ -23,7 +23,8 @@ const BURST: Duration = Duration::from_millis(20);
 /// Clients (actor processes) one replay server accepts over iceoryx2.
 pub const MAX_CLIENTS: usize = 64;
 
-pub type InsertService = iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
+pub type InsertService =
+    iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
 
 /// Opens (or creates) the insert service with the limits above. Both sides call this, so their settings
 /// always agree.

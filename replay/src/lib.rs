@@ -164,12 +164,7 @@ impl EpisodeBuffer {
         if let Some((want_obs, want_act)) = self.shape
             && (episode.obs_dim, episode.act_dim) != (want_obs, want_act)
         {
-            return Err(EpisodeError::Shape {
-                got_obs: episode.obs_dim,
-                got_act: episode.act_dim,
-                want_obs,
-                want_act,
-            });
+            return Err(EpisodeError::Shape { got_obs: episode.obs_dim, got_act: episode.act_dim, want_obs, want_act });
         }
         Ok(())
     }
@@ -268,7 +263,9 @@ const VERSION: u32 = 1;
 impl Episode {
     /// Appends the binary encoding of this episode (little-endian; see [`EpisodeBuffer::write_to`]).
     pub fn encode(&self, out: &mut Vec<u8>) {
-        for v in [self.actor_id, self.seq, self.policy_version, self.obs_dim as u64, self.act_dim as u64, self.len() as u64] {
+        for v in
+            [self.actor_id, self.seq, self.policy_version, self.obs_dim as u64, self.act_dim as u64, self.len() as u64]
+        {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.push(u8::from(self.terminated) | (u8::from(self.truncated) << 1));

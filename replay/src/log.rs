@@ -51,7 +51,10 @@ impl EpisodeLog {
             file.write_all(&VERSION.to_le_bytes())?;
             file.sync_all()?;
             sync_dir(dir)?;
-            return Ok((EpisodeLog { dir: dir.to_owned(), file, len: HEADER }, Recovery { records: 0, discarded_bytes: 0 }));
+            return Ok((
+                EpisodeLog { dir: dir.to_owned(), file, len: HEADER },
+                Recovery { records: 0, discarded_bytes: 0 },
+            ));
         }
         if bytes.len() < HEADER as usize || &bytes[..8] != MAGIC || bytes[8..12] != VERSION.to_le_bytes() {
             return Err(std::io::Error::new(

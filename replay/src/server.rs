@@ -174,7 +174,11 @@ impl ReplayService {
         );
         let actor_ids = buffer.iter().map(|e| e.actor_id).collect();
         let state = State { buffer, log, sampled_episodes: 0, sampled_batches: 0, actor_ids, rng: 0x9E37_79B9 };
-        Ok(ReplayService { config: Arc::new(config), state: Arc::new(Mutex::new(state)), inserted: Arc::new(Notify::new()) })
+        Ok(ReplayService {
+            config: Arc::new(config),
+            state: Arc::new(Mutex::new(state)),
+            inserted: Arc::new(Notify::new()),
+        })
     }
 
     fn authorized<T>(&self, req: &Request<T>) -> Result<(), Refusal> {
@@ -311,7 +315,8 @@ impl Replay for ReplayService {
         if req.batch == 0 || req.batch > MAX_BATCH {
             return Err(Refusal::BadBatch { got: req.batch, max: MAX_BATCH }.into());
         }
-        let timeout_ms = if req.timeout_ms == 0 { self.config.default_sample_timeout_ms } else { u64::from(req.timeout_ms) };
+        let timeout_ms =
+            if req.timeout_ms == 0 { self.config.default_sample_timeout_ms } else { u64::from(req.timeout_ms) };
         let deadline = tokio::time::Instant::now() + Duration::from_millis(timeout_ms);
         loop {
             let notified = self.inserted.notified();

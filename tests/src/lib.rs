@@ -46,7 +46,10 @@ impl Proc {
 
     /// Like [`Proc::start`], keeping the first `lines` stdout lines.
     pub fn start_reading(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)], lines: usize) -> Proc {
-        let mut child = command(bin, args, envs).stdout(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        let mut child = command(bin, args, envs)
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
         let stdout = child.stdout.take().expect("piped stdout");
         let mut reader = BufReader::new(stdout);
         let mut got = Vec::new();
@@ -55,7 +58,10 @@ impl Proc {
             reader.read_line(&mut line).expect("reading a stdout line");
             got.push(line.trim().to_owned());
         }
-        let addr = got[0].strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected first line {:?}", got[0])).to_owned();
+        let addr = got[0]
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line {:?}", got[0]))
+            .to_owned();
         // Keep draining stdout so the child never blocks on a full pipe.
         std::thread::spawn(move || {
             let mut sink = String::new();
@@ -68,7 +74,10 @@ impl Proc {
 
     /// Starts a client process (no address to read).
     pub fn spawn(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)]) -> Proc {
-        let child = command(bin, args, envs).stdout(Stdio::null()).spawn().unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        let child = command(bin, args, envs)
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
         Proc { child, addr: String::new(), lines: Vec::new() }
     }
 

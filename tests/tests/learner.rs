@@ -52,7 +52,12 @@ fn parity(net: &NetConfig, task: &TaskSpec, output: OutputKind, steps: usize) ->
     assert!(scale > 0.1, "outputs of size {scale} would make the comparison meaningless");
     for t in 0..steps {
         policy
-            .step(&mut state, &obs[t * task.obs_dim..][..task.obs_dim], &prev[t * task.act_dim..][..task.act_dim], &mut out)
+            .step(
+                &mut state,
+                &obs[t * task.obs_dim..][..task.obs_dim],
+                &prev[t * task.act_dim..][..task.act_dim],
+                &mut out,
+            )
             .unwrap();
         for (a, b) in out.iter().zip(&tch_out[t * out_dim..][..out_dim]) {
             worst = worst.max((a - b).abs());
@@ -261,7 +266,8 @@ fn terminated_steps_do_not_bootstrap_and_truncated_ones_do() {
     let mut a = agent(Algorithm::Rdpg);
     let y_trunc = a.targets(&Batch::new(&[truncated.clone()], Device::Cpu));
     let y_term = a.targets(&Batch::new(&[Arc::new(terminated)], Device::Cpu));
-    let (yt, ye) = (Vec::<f32>::try_from(y_trunc.flatten(0, -1)).unwrap(), Vec::<f32>::try_from(y_term.flatten(0, -1)).unwrap());
+    let (yt, ye) =
+        (Vec::<f32>::try_from(y_trunc.flatten(0, -1)).unwrap(), Vec::<f32>::try_from(y_term.flatten(0, -1)).unwrap());
     // Identical before the last step; at the last step the terminated target is the reward alone.
     assert_eq!(&yt[..5], &ye[..5]);
     assert_eq!(ye[5], truncated.rewards[5]);
@@ -301,8 +307,12 @@ fn the_actor_loss_sees_the_critic_frozen() {
     (-qf.mean(Kind::Double)).backward();
     for (name, p) in tiny.critic_vs.variables() {
         let g = p.grad();
-        assert!(!g.defined() || f64::try_from(g.abs().sum(Kind::Double)).unwrap() == 0.0, "critic {name} got a gradient");
+        assert!(
+            !g.defined() || f64::try_from(g.abs().sum(Kind::Double)).unwrap() == 0.0,
+            "critic {name} got a gradient"
+        );
     }
-    let reached: f64 = tiny.actor_vs.variables().values().map(|p| f64::try_from(p.grad().abs().sum(Kind::Double)).unwrap()).sum();
+    let reached: f64 =
+        tiny.actor_vs.variables().values().map(|p| f64::try_from(p.grad().abs().sum(Kind::Double)).unwrap()).sum();
     assert!(reached > 0.0, "the actor gets the gradient");
 }

@@ -32,11 +32,19 @@ fn episode(actor_id: u64, seq: u64, steps: usize) -> Episode {
 }
 
 async fn client(p: &Proc) -> ReplayClient<Channel> {
-    ReplayClient::connect(p.url()).await.expect("connect").max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20)
+    ReplayClient::connect(p.url())
+        .await
+        .expect("connect")
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20)
 }
 
 /// Streams `episodes` with `token`; returns the acks' duplicate flags, or the first error status.
-async fn insert(c: &mut ReplayClient<Channel>, episodes: Vec<Episode>, token: Option<&str>) -> Result<Vec<bool>, tonic::Status> {
+async fn insert(
+    c: &mut ReplayClient<Channel>,
+    episodes: Vec<Episode>,
+    token: Option<&str>,
+) -> Result<Vec<bool>, tonic::Status> {
     let mut req = Request::new(tokio_stream::iter(episodes));
     if let Some(t) = token {
         req.metadata_mut().insert("authorization", format!("Bearer {t}").parse().unwrap());
@@ -60,7 +68,8 @@ async fn inserts_are_acknowledged_deduplicated_and_sampled() {
     let mut c = client(&p).await;
     let acks = insert(&mut c, (0..5).map(|s| episode(3, s, 20)).collect(), Some(TOKEN)).await.unwrap();
     assert_eq!(acks, vec![false; 5]);
-    let again = insert(&mut c, vec![episode(3, 1, 20), episode(3, 4, 20), episode(4, 0, 20)], Some(TOKEN)).await.unwrap();
+    let again =
+        insert(&mut c, vec![episode(3, 1, 20), episode(3, 4, 20), episode(4, 0, 20)], Some(TOKEN)).await.unwrap();
     assert_eq!(again, vec![true, true, false], "resends are acknowledged as duplicates");
     let info = c.info(InfoRequest {}).await.unwrap().into_inner();
     assert_eq!((info.episodes, info.steps, info.actor_ids), (6, 120, vec![3, 4]));
@@ -160,10 +169,10 @@ async fn sampling_waits_for_the_minimum_size_and_times_out_with_a_message() {
 async fn health_and_reflection_answer() {
     use tonic_health::pb::health_client::HealthClient;
     use tonic_health::pb::{HealthCheckRequest, health_check_response::ServingStatus};
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
     use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
-    use tonic_reflection::pb::v1::ServerReflectionRequest;
 
     let data = temp_dir("replay-health");
     let p = server(&data, &[]);
@@ -172,7 +181,10 @@ async fn health_and_reflection_answer() {
     let status = health.check(HealthCheckRequest { service: "hippo.v1.Replay".into() }).await.unwrap().into_inner();
     assert_eq!(status.status, ServingStatus::Serving as i32);
     let mut refl = ServerReflectionClient::new(channel);
-    let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+    let req = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
     let mut resp = refl.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
     let msg = resp.message().await.unwrap().unwrap();
     let Some(MessageResponse::ListServicesResponse(list)) = msg.message_response else { panic!("{msg:?}") };

@@ -41,9 +41,20 @@ fn learner(dir: &std::path::Path, replay: &str) -> Proc {
     std::fs::write(&cfg, CONFIG).unwrap();
     let run_dir = dir.join("run");
     let args = [
-        "--config", cfg.to_str().unwrap(), "--replay", replay, "--listen", "127.0.0.1:0",
-        "--metrics-listen", "127.0.0.1:0", "--run-dir", run_dir.to_str().unwrap(),
-        "--checkpoint-every-updates", "20", "--device", "cpu",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--replay",
+        replay,
+        "--listen",
+        "127.0.0.1:0",
+        "--metrics-listen",
+        "127.0.0.1:0",
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+        "--checkpoint-every-updates",
+        "20",
+        "--device",
+        "cpu",
     ];
     Proc::start_reading(&bin, &args, &ENV, 2)
 }
@@ -56,8 +67,19 @@ fn actor(id: &str, transport: &str, replay: &str, learner: &str) -> Proc {
     let bin = binary("actor", "hippo-actor");
     let ipc = ipc_service();
     let args = [
-        "run", "--task", "pendulum", "--actor-id", id, "--transport", transport, "--replay", replay,
-        "--learner", learner, "--warmup-episodes", "1",
+        "run",
+        "--task",
+        "pendulum",
+        "--actor-id",
+        id,
+        "--transport",
+        transport,
+        "--replay",
+        replay,
+        "--learner",
+        learner,
+        "--warmup-episodes",
+        "1",
     ];
     Proc::spawn(&bin, &args, &[ENV[0], ENV[1], ("HIPPO_IPC_SERVICE", &ipc)])
 }
@@ -75,7 +97,16 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let ipc = ipc_service();
     let replay = Proc::start(
         &replay_bin,
-        &["--listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap(), "--min-episodes", "2", "--ipc-service", &ipc],
+        &[
+            "--listen",
+            "127.0.0.1:0",
+            "--data-dir",
+            data.to_str().unwrap(),
+            "--min-episodes",
+            "2",
+            "--ipc-service",
+            &ipc,
+        ],
         &ENV,
     );
     let replay_url = replay.url();
@@ -144,7 +175,12 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let restarted = learner(&dir, &replay_url);
     let restarted_url = restarted.url();
     let resumed = eventually("the restarted learner", Duration::from_secs(60), || status(&restarted_url)).await;
-    assert!(resumed.updates >= last.last_checkpoint_updates, "resumed at {} < checkpoint {}", resumed.updates, last.last_checkpoint_updates);
+    assert!(
+        resumed.updates >= last.last_checkpoint_updates,
+        "resumed at {} < checkpoint {}",
+        resumed.updates,
+        last.last_checkpoint_updates
+    );
     assert!(resumed.snapshot_version > 1, "snapshot version restored: {}", resumed.snapshot_version);
     let mut lc: LearnerClient<Channel> = LearnerClient::connect(restarted.url()).await.unwrap();
     let p = lc.get_policy(proto::v1::PolicyRequest { min_version: 0 }).await.unwrap().into_inner();

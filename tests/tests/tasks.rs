@@ -255,8 +255,7 @@ fn pixel_reacher_ignores_early_actions_and_cues_only_in_the_first_five_frames() 
         for t in 1..=8 {
             // Frame t (o_t) before step t. `pushed` and `full` share states, so their frames differ only
             // where `full` draws the target that `pushed` no longer shows.
-            let diff: Vec<usize> =
-                (0..size).filter(|&i| o_pushed[i] != o_full[i]).collect();
+            let diff: Vec<usize> = (0..size).filter(|&i| o_pushed[i] != o_full[i]).collect();
             if t <= 5 {
                 assert!(diff.is_empty(), "frame {t} should show the target as full does");
                 assert!(o_pushed[..size].iter().any(|&v| v == 0.6), "frame {t} shows the target disc");
@@ -279,10 +278,12 @@ fn pixel_reacher_ignores_early_actions_and_cues_only_in_the_first_five_frames() 
     }
     // Both targets occur.
     let mut t = actor::tasks::PixelReacher::new(false, 32).unwrap();
-    let picks: usize = (0..40).map(|s| {
-        t.reset_vec(s).unwrap();
-        t.target_index()
-    }).sum();
+    let picks: usize = (0..40)
+        .map(|s| {
+            t.reset_vec(s).unwrap();
+            t.target_index()
+        })
+        .sum();
     assert!((8..=32).contains(&picks), "target 1 chosen {picks} times in 40");
 }
 
@@ -329,8 +330,7 @@ fn scripted_controllers_score_far_above_random() {
         for seed in 0..episodes {
             scripted_total += episode_return(task.as_mut(), 100 + seed, controller).unwrap();
             let mut rng = SplitMix64::new(seed);
-            random_total +=
-                episode_return(task.as_mut(), 100 + seed, |_, a| random_action(&mut rng, a)).unwrap();
+            random_total += episode_return(task.as_mut(), 100 + seed, |_, a| random_action(&mut rng, a)).unwrap();
         }
         let (s, r) = (scripted_total / episodes as f64, random_total / episodes as f64);
         // "Far above": the scripted return closes most of the gap between random and each task's best.

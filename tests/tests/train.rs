@@ -52,9 +52,18 @@ fn batches(n: usize) -> Vec<Batch> {
 }
 
 fn agent(seed: u64, hidden: usize) -> Agent {
-    let spec = TaskSpec { name: TaskName::Pendulum, full: false, obs_dim: 2, act_dim: 1, horizon: 200, control_dt: 0.05, frame: None };
+    let spec = TaskSpec {
+        name: TaskName::Pendulum,
+        full: false,
+        obs_dim: 2,
+        act_dim: 1,
+        horizon: 200,
+        control_dt: 0.05,
+        frame: None,
+    };
     let nets = NetConfig { hidden, ..small_nets() };
-    let config = AgentConfig { algorithm: Algorithm::Rsvg0, actor: nets.clone(), critic: nets, ..AgentConfig::default() };
+    let config =
+        AgentConfig { algorithm: Algorithm::Rsvg0, actor: nets.clone(), critic: nets, ..AgentConfig::default() };
     Agent::new(config, &spec, seed, Device::Cpu).unwrap()
 }
 
@@ -160,15 +169,20 @@ keep_checkpoints = 2
         assert!(dir.join(f).is_file(), "run folder lacks {f}");
     }
     let events = std::fs::read_dir(&dir).unwrap().filter_map(Result::ok);
-    assert!(events.map(|e| e.file_name().to_string_lossy().into_owned()).any(|n| n.starts_with("events.out.tfevents.")));
+    assert!(
+        events.map(|e| e.file_name().to_string_lossy().into_owned()).any(|n| n.starts_with("events.out.tfevents."))
+    );
     let png = std::fs::read(dir.join("learning_curve.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
     assert_eq!(eval.lines().count(), 3, "header and two evaluations:\n{eval}");
     let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     assert!(metrics.lines().any(|l| l.contains("\"kind\":\"update\"")));
-    let episodes: Vec<serde_json::Value> =
-        metrics.lines().map(|l| serde_json::from_str(l).unwrap()).filter(|v: &serde_json::Value| v["kind"] == "episode").collect();
+    let episodes: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|v: &serde_json::Value| v["kind"] == "episode")
+        .collect();
     let actors: std::collections::BTreeSet<u64> = episodes.iter().map(|e| e["actor_id"].as_u64().unwrap()).collect();
     assert_eq!(actors.len(), 2, "both actor threads contributed");
     assert!(episodes.iter().any(|e| e["policy_version"].as_u64().unwrap() > 1), "actors picked up new snapshots");

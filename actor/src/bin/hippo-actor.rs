@@ -117,13 +117,27 @@ impl Select {
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run { config, task, full, actor_id, replay, transport, ipc_service, learner, token, seed, warmup_episodes, max_episodes } => {
+        Command::Run {
+            config,
+            task,
+            full,
+            actor_id,
+            replay,
+            transport,
+            ipc_service,
+            learner,
+            token,
+            seed,
+            warmup_episodes,
+            max_episodes,
+        } => {
             let mut cfg: actor::process::ActorConfig = match &config {
                 Some(path) => {
                     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -135,15 +149,33 @@ fn main() -> Result<()> {
                 }
             };
             cfg.task.validate()?;
-            if let Some(v) = actor_id { cfg.actor_id = v; }
-            if let Some(v) = replay { cfg.replay = v; }
-            if let Some(v) = transport { cfg.transport = v; }
-            if let Some(v) = ipc_service { cfg.ipc_service = v; }
-            if learner.is_some() { cfg.learner = learner; }
-            if token.is_some() { cfg.token = token; }
-            if let Some(v) = seed { cfg.seed = v; }
-            if let Some(v) = warmup_episodes { cfg.warmup_episodes = v; }
-            if let Some(v) = max_episodes { cfg.max_episodes = v; }
+            if let Some(v) = actor_id {
+                cfg.actor_id = v;
+            }
+            if let Some(v) = replay {
+                cfg.replay = v;
+            }
+            if let Some(v) = transport {
+                cfg.transport = v;
+            }
+            if let Some(v) = ipc_service {
+                cfg.ipc_service = v;
+            }
+            if learner.is_some() {
+                cfg.learner = learner;
+            }
+            if token.is_some() {
+                cfg.token = token;
+            }
+            if let Some(v) = seed {
+                cfg.seed = v;
+            }
+            if let Some(v) = warmup_episodes {
+                cfg.warmup_episodes = v;
+            }
+            if let Some(v) = max_episodes {
+                cfg.max_episodes = v;
+            }
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {
                 let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -178,7 +210,9 @@ fn main() -> Result<()> {
             }
         }
         Command::Demo { select, episodes } => {
-            println!("mean return over {episodes} episodes (seeds 0..{episodes}); scripted controllers read the full variant");
+            println!(
+                "mean return over {episodes} episodes (seeds 0..{episodes}); scripted controllers read the full variant"
+            );
             println!("{:<16} {:>14} {:>14} {:>16}", "task", "random", "scripted", "scripted success");
             for config in select.configs()? {
                 let name = config.validate()?;
@@ -224,7 +258,12 @@ fn main() -> Result<()> {
                 output: OutputKind::Deterministic,
             };
             let budget = Duration::from_secs_f64(seconds);
-            for (label, core) in [("LSTM-64", CoreKind::Lstm), ("GRU-64", CoreKind::Gru), ("RNN-64 (tanh)", CoreKind::Rnn), ("MLP (DDPG)", CoreKind::None)] {
+            for (label, core) in [
+                ("LSTM-64", CoreKind::Lstm),
+                ("GRU-64", CoreKind::Gru),
+                ("RNN-64 (tanh)", CoreKind::Rnn),
+                ("MLP (DDPG)", CoreKind::None),
+            ] {
                 let act_embed = if core == CoreKind::None { 0 } else { 8 };
                 let us = bench::policy_step(Architecture { core, act_embed, ..base.clone() }, budget)?;
                 println!("{label:<40} {us:>12.2}");
@@ -232,7 +271,10 @@ fn main() -> Result<()> {
             let pixel = Architecture {
                 obs_dim: 32 * 32,
                 frame: Some(actor::tasks::FrameShape { height: 32, width: 32 }),
-                conv: vec![ConvLayer { channels: 16, kernel: 5, stride: 2 }, ConvLayer { channels: 32, kernel: 5, stride: 2 }],
+                conv: vec![
+                    ConvLayer { channels: 16, kernel: 5, stride: 2 },
+                    ConvLayer { channels: 32, kernel: 5, stride: 2 },
+                ],
                 ..base.clone()
             };
             let us = bench::policy_step(pixel, budget)?;

@@ -106,11 +106,12 @@ pub struct Gripper {
 impl Gripper {
     pub fn new(full: bool) -> Result<Self, TaskError> {
         let sim = Sim::load(TaskName::Gripper, MJCF, 4)?;
-        let geom = |name: &str| {
-            sim.data.model().name_to_id(MjtObjBase::mjOBJ_GEOM, name).map(|id| id as i32).ok_or_else(|| {
-                TaskError::Model { task: TaskName::Gripper, message: format!("no geom named {name}") }
-            })
-        };
+        let geom =
+            |name: &str| {
+                sim.data.model().name_to_id(MjtObjBase::mjOBJ_GEOM, name).map(|id| id as i32).ok_or_else(|| {
+                    TaskError::Model { task: TaskName::Gripper, message: format!("no geom named {name}") }
+                })
+            };
         let finger_geoms = [geom("finger_l")?, geom("finger_r")?];
         let payload_geom = geom("payload")?;
         let spec = TaskSpec {

@@ -15,10 +15,8 @@ pub(crate) struct Sim {
 impl Sim {
     /// Compiles the task's MJCF (written for this project, kept next to the task) and allocates its data.
     pub(crate) fn load(task: TaskName, xml: &str, substeps: usize) -> Result<Self, TaskError> {
-        let model =
-            MjModel::from_xml_string(xml).map_err(|e| TaskError::Model { task, message: e.to_string() })?;
-        let data = MjData::try_new(Box::new(model))
-            .map_err(|e| TaskError::Model { task, message: e.to_string() })?;
+        let model = MjModel::from_xml_string(xml).map_err(|e| TaskError::Model { task, message: e.to_string() })?;
+        let data = MjData::try_new(Box::new(model)).map_err(|e| TaskError::Model { task, message: e.to_string() })?;
         Ok(Sim { data, substeps })
     }
 

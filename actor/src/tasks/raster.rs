@@ -35,34 +35,38 @@ impl<'a> Canvas<'a> {
         let r = radius * self.scale;
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let len2 = dx * dx + dy * dy;
-        self.shade(a[0].min(b[0]) - r, a[0].max(b[0]) + r, a[1].min(b[1]) - r, a[1].max(b[1]) + r, |px, py| {
-            let (qx, qy) = (px - a[0], py - a[1]);
-            let t = if len2 > 0.0 { ((qx * dx + qy * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
-            let (ex, ey) = (qx - t * dx, qy - t * dy);
-            r + 0.5 - (ex * ex + ey * ey).sqrt()
-        }, intensity);
+        self.shade(
+            a[0].min(b[0]) - r,
+            a[0].max(b[0]) + r,
+            a[1].min(b[1]) - r,
+            a[1].max(b[1]) + r,
+            |px, py| {
+                let (qx, qy) = (px - a[0], py - a[1]);
+                let t = if len2 > 0.0 { ((qx * dx + qy * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+                let (ex, ey) = (qx - t * dx, qy - t * dy);
+                r + 0.5 - (ex * ex + ey * ey).sqrt()
+            },
+            intensity,
+        );
     }
 
     /// A filled disc centred at `c`, `radius` in world units.
     pub fn disc(&mut self, c: [f64; 2], radius: f64, intensity: f32) {
         let c = self.to_pixel(c);
         let r = radius * self.scale;
-        self.shade(c[0] - r, c[0] + r, c[1] - r, c[1] + r, |px, py| {
-            r + 0.5 - ((px - c[0]).powi(2) + (py - c[1]).powi(2)).sqrt()
-        }, intensity);
+        self.shade(
+            c[0] - r,
+            c[0] + r,
+            c[1] - r,
+            c[1] + r,
+            |px, py| r + 0.5 - ((px - c[0]).powi(2) + (py - c[1]).powi(2)).sqrt(),
+            intensity,
+        );
     }
 
     /// Visits the pixels whose centres lie in the (padded) box and blends in `coverage(x, y)` clamped to
     /// `[0, 1]`, where `coverage` is the signed distance inside the shape plus half a pixel.
-    fn shade(
-        &mut self,
-        x0: f64,
-        x1: f64,
-        y0: f64,
-        y1: f64,
-        coverage: impl Fn(f64, f64) -> f64,
-        intensity: f32,
-    ) {
+    fn shade(&mut self, x0: f64, x1: f64, y0: f64, y1: f64, coverage: impl Fn(f64, f64) -> f64, intensity: f32) {
         let n = self.size as f64;
         let lo = |v: f64| (v - 1.0).floor().clamp(0.0, n) as usize;
         let hi = |v: f64| (v + 1.0).ceil().clamp(0.0, n) as usize;

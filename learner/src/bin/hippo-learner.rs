@@ -61,7 +61,9 @@ async fn main() -> Result<()> {
     let config = TrainConfig::load(&cli.config)?.with_overrides(&cli.overrides)?;
     let device = device::select(cli.device).map_err(anyhow::Error::msg)?;
     let grpc = tokio::net::TcpListener::bind(cli.listen).await.with_context(|| format!("binding {}", cli.listen))?;
-    let metrics = tokio::net::TcpListener::bind(cli.metrics_listen).await.with_context(|| format!("binding {}", cli.metrics_listen))?;
+    let metrics = tokio::net::TcpListener::bind(cli.metrics_listen)
+        .await
+        .with_context(|| format!("binding {}", cli.metrics_listen))?;
     // The first two stdout lines are the bound addresses (scripts and tests read them).
     println!("listening on {}", grpc.local_addr()?);
     println!("metrics on {}", metrics.local_addr()?);

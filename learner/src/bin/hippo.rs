@@ -96,12 +96,10 @@ fn main() -> Result<()> {
         Command::Train { config, overrides, run_dir, resume, device } => {
             let config = TrainConfig::load(&config)?.with_overrides(&overrides)?;
             let run_dir = run_dir.unwrap_or_else(|| {
-                PathBuf::from(format!(
-                    "runs/{}-{:?}-seed{}",
-                    config.task.name,
-                    config.agent.algorithm,
-                    config.run.seed
-                ).to_lowercase())
+                PathBuf::from(
+                    format!("runs/{}-{:?}-seed{}", config.task.name, config.agent.algorithm, config.run.seed)
+                        .to_lowercase(),
+                )
             });
             let device = device::select(device).map_err(anyhow::Error::msg)?;
             tracing::info!(run_dir = %run_dir.display(), ?device, task = %config.task.name, algorithm = ?config.agent.algorithm, "training");
@@ -149,7 +147,10 @@ fn main() -> Result<()> {
             for run in &runs {
                 let (label, dir) = match run.split_once('=') {
                     Some((l, d)) => (l.to_owned(), PathBuf::from(d)),
-                    None => (Path::new(run).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), PathBuf::from(run)),
+                    None => (
+                        Path::new(run).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+                        PathBuf::from(run),
+                    ),
                 };
                 let points = read_eval_csv(&dir.join("eval.csv"))?;
                 match groups.iter_mut().find(|(l, _)| *l == label) {

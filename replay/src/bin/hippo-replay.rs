@@ -9,7 +9,11 @@ use replay::server::{self, ReplayConfig, ReplayService};
 use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser)]
-#[command(name = "hippo-replay", version, about = "hippo's episode replay server: durable, deduplicating, rate-limited")]
+#[command(
+    name = "hippo-replay",
+    version,
+    about = "hippo's episode replay server: durable, deduplicating, rate-limited"
+)]
 struct Cli {
     /// A TOML config file (fields as in ReplayConfig; flags and HIPPO_* variables override it).
     #[arg(long)]
@@ -81,7 +85,8 @@ async fn main() -> Result<()> {
         config.ipc_service = v;
     }
     let service = ReplayService::open(config.clone()).map_err(anyhow::Error::msg)?;
-    let listener = tokio::net::TcpListener::bind(config.listen).await.with_context(|| format!("binding {}", config.listen))?;
+    let listener =
+        tokio::net::TcpListener::bind(config.listen).await.with_context(|| format!("binding {}", config.listen))?;
     let addr = listener.local_addr()?;
     // The first stdout line is the bound address: scripts and tests read it (port 0 picks one).
     println!("listening on {addr}");

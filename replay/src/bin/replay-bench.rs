@@ -48,7 +48,9 @@ async fn main() -> Result<()> {
     let cli = Cli::parse();
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned()))
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+        })
         .unwrap_or_default();
     println!("machine: {cpu}, {} logical cores", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0));
     println!("fsync per episode: {}", cli.fsync);
@@ -78,7 +80,8 @@ async fn main() -> Result<()> {
                 }
             }));
             let episodes: Vec<Episode> = (0..cli.episodes).map(|s| episode(1, s, steps, obs)).collect();
-            let bytes: usize = episodes.iter().map(|e| 4 * (e.observations.len() + e.actions.len() + e.rewards.len())).sum();
+            let bytes: usize =
+                episodes.iter().map(|e| 4 * (e.observations.len() + e.actions.len() + e.rewards.len())).sum();
             let seconds = match transport {
                 "grpc" => {
                     let mut c = connect(&url).await?;
@@ -149,5 +152,8 @@ async fn main() -> Result<()> {
 }
 
 async fn connect(url: &str) -> Result<ReplayClient<tonic::transport::Channel>> {
-    Ok(ReplayClient::connect(url.to_owned()).await?.max_decoding_message_size(256 << 20).max_encoding_message_size(256 << 20))
+    Ok(ReplayClient::connect(url.to_owned())
+        .await?
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20))
 }
