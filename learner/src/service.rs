@@ -10,7 +10,6 @@
 //!   version, optimiser state restored.
 //! - Prometheus metrics are served over plain HTTP at `/metrics`.
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -358,9 +357,4 @@ async fn serve_metrics(listener: TcpListener, stats: Arc<Mutex<Stats>>, stop: Ar
             let _ = sock.write_all(reply.as_bytes()).await;
         });
     }
-}
-
-/// Resolves `host:port` strings for the CLI.
-pub fn parse_addr(s: &str) -> Result<SocketAddr> {
-    s.parse().with_context(|| format!("{s:?} is not an address like 127.0.0.1:50052"))
 }
