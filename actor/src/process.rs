@@ -22,7 +22,7 @@ use tonic::Request;
 use tonic::transport::Channel;
 
 use crate::policy::PolicySnapshot;
-use crate::rollout::{Mode, NoiseConfig, Runner};
+use crate::rollout::{Mode, NoiseConfig, Runner, training_seed};
 use crate::tasks::{self, TaskConfig};
 
 /// One actor process's config (TOML file, flags and `HIPPO_*` environment).
@@ -98,13 +98,6 @@ pub struct ActorStats {
     pub policy_version: AtomicU64,
 }
 
-/// Episode seed for `(seed, actor_id, seq)`: below 2^63, never an evaluation seed.
-pub fn episode_seed(seed: u64, actor_id: u64, seq: u64) -> u64 {
-    let mut r =
-        crate::tasks::rng::SplitMix64::new(seed ^ actor_id.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.rotate_left(32));
-    r.next_u64() >> 1
-}
-
 /// Runs until `stop` is set (or `max_episodes` are acknowledged).
 pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Arc<ActorStats>> {
     let task = tasks::make(&config.task)?;
@@ -138,7 +131,7 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
                     Mode::Explore
                 };
                 let seq = runner.seq();
-                let (episode, _) = runner.run_episode(episode_seed(config.seed, config.actor_id, seq), mode)?;
+                let (episode, _) = runner.run_episode(training_seed(config.seed, config.actor_id, seq), mode)?;
                 stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
                 stats.episodes.fetch_add(1, Ordering::Relaxed);
                 if tx.blocking_send(episode).is_err() {

@@ -11,6 +11,17 @@ use crate::policy::{OutputKind, Policy, PolicyError, PolicySnapshot};
 use crate::tasks::rng::SplitMix64;
 use crate::tasks::{Task, TaskError};
 
+/// Training episode seeds stay below this; evaluation seeds are this plus the episode index, so the
+/// two never overlap.
+pub const EVAL_SEED_BASE: u64 = 1 << 63;
+
+/// The seed of episode `seq` of actor `actor_id` in a run seeded `run_seed` (embedded and distributed
+/// actors alike): below [`EVAL_SEED_BASE`], so never an evaluation seed.
+pub fn training_seed(run_seed: u64, actor_id: u64, seq: u64) -> u64 {
+    let mut r = SplitMix64::new(run_seed ^ actor_id.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.rotate_left(32));
+    r.next_u64() % EVAL_SEED_BASE
+}
+
 /// Exploration noise added to a deterministic policy's actions (Gaussian policies sample their own).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, tag = "kind", rename_all = "lowercase")]

@@ -8,8 +8,7 @@ use actor::tasks::{self, TaskConfig};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
-/// Evaluation seeds are `EVAL_SEED_BASE + i`; training seeds stay below it (see `train`).
-pub const EVAL_SEED_BASE: u64 = 1 << 63;
+pub use actor::rollout::EVAL_SEED_BASE;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalResult {

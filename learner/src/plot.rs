@@ -183,45 +183,30 @@ impl Canvas {
     }
 
     fn text(&mut self, x: f64, y: f64, s: &str, scale: usize, col: [u8; 3]) {
-        let mut cx = x.round() as i64;
-        for ch in s.chars() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for colx in 0..5 {
-                    if bits >> (4 - colx) & 1 == 1 {
-                        for dy in 0..scale {
-                            for dx in 0..scale {
-                                let px = cx + (colx * scale + dx) as i64;
-                                let py = y.round() as i64 + (row * scale + dy) as i64;
-                                self.blend(px, py, col, 1.0);
-                            }
-                        }
-                    }
-                }
-            }
-            cx += (6 * scale) as i64;
-        }
+        let (x, y) = (x.round() as i64, y.round() as i64);
+        self.glyphs(s, scale, col, |along, across| (x + along, y + across));
     }
 
     /// Text rotated 90° counter-clockwise, starting at the bottom.
     fn text_vertical(&mut self, x: f64, y: f64, s: &str, scale: usize, col: [u8; 3]) {
-        let mut cy = y.round() as i64;
-        for ch in s.chars() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for colx in 0..5 {
-                    if bits >> (4 - colx) & 1 == 1 {
-                        for dy in 0..scale {
-                            for dx in 0..scale {
-                                let px = x.round() as i64 + (row * scale + dx) as i64;
-                                let py = cy - (colx * scale + dy) as i64;
-                                self.blend(px, py, col, 1.0);
-                            }
+        let (x, y) = (x.round() as i64, y.round() as i64);
+        self.glyphs(s, scale, col, |along, across| (x + across, y - along));
+    }
+
+    /// Draws `s` with pixel offsets `along` the line of text and `across` it, placed by `at`.
+    fn glyphs(&mut self, s: &str, scale: usize, col: [u8; 3], at: impl Fn(i64, i64) -> (i64, i64)) {
+        for (k, ch) in s.chars().enumerate() {
+            for (row, bits) in glyph(ch).iter().enumerate() {
+                for colx in (0..5).filter(|c| bits >> (4 - c) & 1 == 1) {
+                    for dy in 0..scale {
+                        for dx in 0..scale {
+                            let along = (k * 6 * scale + colx * scale + dx) as i64;
+                            let (px, py) = at(along, (row * scale + dy) as i64);
+                            self.blend(px, py, col, 1.0);
                         }
                     }
                 }
             }
-            cy -= (6 * scale) as i64;
         }
     }
 

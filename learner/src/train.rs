@@ -22,7 +22,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use actor::policy::PolicySnapshot;
-use actor::rollout::{EpisodeInfo, Mode, Runner};
+use actor::rollout::{EpisodeInfo, Mode, Runner, training_seed};
 use actor::tasks::rng::SplitMix64;
 use actor::tasks::{self};
 use anyhow::{Context, Result, bail};
@@ -33,7 +33,7 @@ use tch::Device;
 use crate::agent::{Agent, UpdateStats};
 use crate::batch::Batch;
 use crate::config::TrainConfig;
-use crate::eval::{self, EVAL_SEED_BASE, EvalResult};
+use crate::eval::{self, EvalResult};
 use crate::tensorboard::EventWriter;
 use crate::{checkpoint, plot};
 
@@ -63,12 +63,6 @@ pub struct Summary {
     pub episodes: u64,
     pub final_eval: Option<EvalResult>,
     pub seconds: f64,
-}
-
-/// Training seed of an actor's episode: below `EVAL_SEED_BASE`, so never an evaluation seed.
-pub fn training_seed(run_seed: u64, actor_id: u64, seq: u64) -> u64 {
-    let mut r = SplitMix64::new(run_seed ^ actor_id.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.rotate_left(32));
-    r.next_u64() % EVAL_SEED_BASE
 }
 
 /// The newest published snapshot, shared by the actor threads.

@@ -123,6 +123,26 @@ where
     }
 }
 
+/// The `[task]` and `[agent]` tables of a tiny RDPG agent on `pendulum` (8-unit LSTMs, 16-unit heads) for
+/// runs that must finish in seconds; tests append their own `[run]` table.
+pub const TINY_PENDULUM_AGENT: &str = r#"
+[task]
+name = "pendulum"
+[agent]
+algorithm = "rdpg"
+gamma = 0.9
+[agent.actor]
+hidden = 8
+obs_embed = 8
+act_embed = 4
+head = [16]
+[agent.critic]
+hidden = 8
+obs_embed = 8
+act_embed = 4
+head = [16]
+"#;
+
 /// A fresh directory under the system temp dir.
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hippo-it-{name}-{}", std::process::id()));

@@ -13,22 +13,7 @@ use tonic::transport::Channel;
 const TOKEN: &str = "e2e-token";
 const ENV: [(&str, &str); 2] = [("HIPPO_TOKEN", TOKEN), ("RUST_LOG", "warn")];
 
-const CONFIG: &str = r#"
-[task]
-name = "pendulum"
-[agent]
-algorithm = "rdpg"
-gamma = 0.9
-[agent.actor]
-hidden = 8
-obs_embed = 8
-act_embed = 4
-head = [16]
-[agent.critic]
-hidden = 8
-obs_embed = 8
-act_embed = 4
-head = [16]
+const RUN: &str = r#"
 [run]
 batch_episodes = 4
 publish_every_updates = 5
@@ -38,7 +23,7 @@ torch_threads = 1
 fn learner(dir: &std::path::Path, replay: &str) -> Proc {
     let bin = binary("learner", "hippo-learner");
     let cfg = dir.join("learner.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
+    std::fs::write(&cfg, format!("{}{RUN}", tests::TINY_PENDULUM_AGENT)).unwrap();
     let run_dir = dir.join("run");
     let args = [
         "--config",

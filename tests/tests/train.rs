@@ -131,23 +131,7 @@ fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
 #[test]
 fn a_short_embedded_run_trains_writes_its_run_folder_and_resumes() {
     let dir = temp_dir("train");
-    let config = TrainConfig::parse(
-        r#"
-[task]
-name = "pendulum"
-[agent]
-algorithm = "rdpg"
-gamma = 0.9
-[agent.actor]
-hidden = 8
-obs_embed = 8
-act_embed = 4
-head = [16]
-[agent.critic]
-hidden = 8
-obs_embed = 8
-act_embed = 4
-head = [16]
+    let run = r#"
 [run]
 env_steps = 1200
 actors = 2
@@ -159,9 +143,8 @@ eval_every_env_steps = 600
 eval_episodes = 3
 checkpoint_every_env_steps = 600
 keep_checkpoints = 2
-"#,
-    )
-    .unwrap();
+"#;
+    let config = TrainConfig::parse(&format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
     let first = learner::train::train(&config, &dir, false, Device::Cpu).unwrap();
     assert!(first.env_steps >= 1200);
     assert!(first.updates >= 250, "updates: {}", first.updates);
