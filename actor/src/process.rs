@@ -30,9 +30,11 @@ use crate::tasks::{self, TaskConfig};
 #[serde(deny_unknown_fields)]
 pub struct ActorConfig {
     pub task: TaskConfig,
-    /// Distinguishes this actor's episodes; with the episode counter it keys every episode. Default 0.
+    /// Distinguishes this actor's episodes; with the episode counter it keys every episode. Default:
+    /// none, and the process draws a fresh random id at every start (what replicas want). A fixed id asks
+    /// replay where its numbering stopped and continues there, so a restart never reuses a key.
     #[serde(default)]
-    pub actor_id: u64,
+    pub actor_id: Option<u64>,
     /// Replay server URL. Default `http://127.0.0.1:50051`.
     #[serde(default = "default_replay")]
     pub replay: String,
@@ -99,8 +101,15 @@ pub struct ActorStats {
 }
 
 /// Runs until `stop` is set (or `max_episodes` are acknowledged).
-pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Arc<ActorStats>> {
+pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Arc<ActorStats>> {
     let task = tasks::make(&config.task)?;
+    config.noise.validate().map_err(anyhow::Error::msg)?;
+    let (actor_id, first_seq) = match config.actor_id {
+        Some(id) => (id, next_seq(&config, id, &stop).await?),
+        None => (random_actor_id(), 0),
+    };
+    config.actor_id = Some(actor_id);
+    tracing::info!(actor_id, first_seq, task = %config.task.name, replay = %config.replay, transport = ?config.transport, "actor starting");
     let stats = Arc::new(ActorStats::default());
     let latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>> = Arc::new(Mutex::new(None));
     if let Some(url) = config.learner.clone() {
@@ -111,10 +120,10 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
         let (latest, stop, stats, config) =
             (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
         std::thread::spawn(move || -> anyhow::Result<()> {
-            let mut runner =
-                Runner::new(task, config.noise.clone(), config.actor_id, config.seed ^ config.actor_id.rotate_left(17));
+            let mut runner = Runner::new(task, config.noise.clone(), actor_id, config.seed ^ actor_id.rotate_left(17));
+            runner.set_seq(first_seq);
             while !stop.load(Ordering::Relaxed) {
-                if config.max_episodes > 0 && runner.seq() >= config.max_episodes {
+                if config.max_episodes > 0 && runner.seq() - first_seq >= config.max_episodes {
                     break;
                 }
                 let snapshot = latest.lock().ok().and_then(|s| s.clone());
@@ -125,13 +134,13 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
                         Err(e) => tracing::warn!(error = %e, "refusing a policy snapshot"),
                     }
                 }
-                let mode = if runner.seq() < config.warmup_episodes || runner.policy_version() == 0 {
+                let mode = if runner.seq() - first_seq < config.warmup_episodes || runner.policy_version() == 0 {
                     Mode::Random
                 } else {
                     Mode::Explore
                 };
                 let seq = runner.seq();
-                let (episode, _) = runner.run_episode(training_seed(config.seed, config.actor_id, seq), mode)?;
+                let (episode, _) = runner.run_episode(training_seed(config.seed, actor_id, seq), mode)?;
                 stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
                 stats.episodes.fetch_add(1, Ordering::Relaxed);
                 if tx.blocking_send(episode).is_err() {
@@ -155,7 +164,7 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
         if last.0.elapsed() >= Duration::from_secs(10) {
             let steps = stats.steps.load(Ordering::Relaxed);
             tracing::info!(
-                actor_id = config.actor_id,
+                actor_id,
                 steps,
                 episodes = stats.episodes.load(Ordering::Relaxed),
                 acked = stats.acked.load(Ordering::Relaxed),
@@ -175,6 +184,41 @@ pub async fn run(config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<A
     upload_result??;
     tracing::info!(seconds = start.elapsed().as_secs_f64(), "actor stopped");
     Ok(stats)
+}
+
+/// A random actor id from the OS's entropy (time and pid mixed in should `/dev/urandom` be missing).
+fn random_actor_id() -> u64 {
+    use std::io::Read;
+    let mut bytes = [0u8; 8];
+    let from_os = std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut bytes)).is_ok();
+    let mut seed = u64::from_le_bytes(bytes);
+    if !from_os {
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+        seed ^= (nanos as u64) ^ (u64::from(std::process::id()) << 32);
+    }
+    crate::tasks::rng::SplitMix64::new(seed).next_u64() >> 1
+}
+
+/// Where a fixed actor id's numbering continues: replay's `next_seq` for it. Retries with backoff until
+/// replay answers (nothing can be delivered before that anyway).
+async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> anyhow::Result<u64> {
+    let mut backoff = Duration::from_millis(100);
+    loop {
+        let answer = async {
+            let mut client = connect(&config.replay, config.max_message_bytes).await?;
+            let info = client.info(v1::InfoRequest { actor_id: Some(actor_id) }).await?.into_inner();
+            anyhow::Ok(info.next_seq)
+        };
+        match answer.await {
+            Ok(seq) => return Ok(seq),
+            Err(e) if !stop.load(Ordering::Relaxed) => {
+                tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "asking replay where actor {actor_id} stopped");
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(10));
+            }
+            Err(e) => return Err(e.context("stopped before replay answered")),
+        }
+    }
 }
 
 /// Sends episodes over iceoryx2 one at a time, each until the server answers; without an answer in 2 s

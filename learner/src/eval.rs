@@ -68,3 +68,34 @@ pub fn evaluate(
         attempt_ratio: is_maze.then(|| [avg(&ratios[0]), avg(&ratios[1])]),
     })
 }
+
+/// Reads a run folder's `eval.csv` (as the run folder's metric writer wrote it) back into results.
+pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
+    use anyhow::Context;
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut results = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1).filter(|(_, l)| !l.trim().is_empty()) {
+        let cols: Vec<&str> = line.split(',').collect();
+        if cols.len() != 12 {
+            anyhow::bail!("{}:{}: expected 12 columns, found {}", path.display(), i + 1, cols.len());
+        }
+        let num = |k: usize| -> anyhow::Result<f64> {
+            cols[k].parse().with_context(|| format!("{}:{}: column {} is not a number", path.display(), i + 1, k + 1))
+        };
+        let opt =
+            |k: usize| -> anyhow::Result<Option<f64>> { if cols[k].is_empty() { Ok(None) } else { num(k).map(Some) } };
+        let (a, q) = ([opt(7)?, opt(8)?, opt(9)?], [opt(10)?, opt(11)?]);
+        results.push(EvalResult {
+            env_steps: num(0)? as u64,
+            updates: num(1)? as u64,
+            policy_version: num(2)? as u64,
+            episodes: num(3)? as usize,
+            return_mean: num(4)?,
+            return_std: num(5)?,
+            success_rate: opt(6)?,
+            attempt_steps: a[0].map(|_| a.map(|v| v.unwrap_or(f64::NAN))),
+            attempt_ratio: q[0].map(|_| q.map(|v| v.unwrap_or(f64::NAN))),
+        });
+    }
+    Ok(results)
+}

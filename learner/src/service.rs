@@ -8,6 +8,9 @@
 //!   checkpoints every `checkpoint_every_updates` updates and on the `Checkpoint` RPC (token required).
 //! - On start it resumes from the newest checkpoint in the run folder: same update count, same snapshot
 //!   version, optimiser state restored.
+//! - An evaluation task runs the protocol of [`crate::eval`] on the newest snapshot every
+//!   `eval_every_updates` updates, appends it to the run folder's `eval.csv` (with TensorBoard events and
+//!   `learning_curve.png`, as the embedded mode writes them) and serves the history by `EvalResults`.
 //! - Prometheus metrics are served over plain HTTP at `/metrics`.
 
 use std::path::PathBuf;
@@ -19,7 +22,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use proto::v1::learner_server::{Learner, LearnerServer};
 use proto::v1::replay_client::ReplayClient;
-use proto::v1::{self, CheckpointReply, CheckpointRequest, LearnerStatus, PolicyRequest, SampleRequest, StatusRequest};
+use proto::v1::{
+    self, CheckpointReply, CheckpointRequest, EvalResultsReply, EvalResultsRequest, InfoRequest, LearnerStatus,
+    PolicyRequest, SampleRequest, StatusRequest,
+};
 use replay::Episode;
 use serde::{Deserialize, Serialize};
 use tch::Device;
@@ -34,6 +40,9 @@ use crate::agent::Agent;
 use crate::batch::Batch;
 use crate::checkpoint;
 use crate::config::TrainConfig;
+use crate::eval::{self, EvalResult};
+use crate::plot;
+use crate::train::Metrics;
 
 /// Sampled batches kept ready ahead of the update thread.
 pub const PREFETCH: usize = 2;
@@ -53,6 +62,8 @@ pub struct LearnerOptions {
     pub token: Option<String>,
     /// Largest gRPC message, bytes.
     pub max_message_bytes: usize,
+    /// Updates between evaluations (`run.eval_episodes` episodes each); 0 turns evaluation off.
+    pub eval_every_updates: u64,
 }
 
 #[derive(Debug, Default, Clone)]
@@ -64,6 +75,7 @@ struct Stats {
     actor_loss: f64,
     updates_per_second: f64,
     last_checkpoint_updates: u64,
+    last_eval_return: f64,
 }
 
 type CheckpointReq = oneshot::Sender<Result<(String, u64), String>>;
@@ -76,6 +88,7 @@ struct LearnerService {
     token: Option<String>,
     algorithm: String,
     task: String,
+    evals: Arc<Mutex<Vec<EvalResult>>>,
 }
 
 #[tonic::async_trait]
@@ -132,6 +145,25 @@ impl Learner for LearnerService {
             Err(_) => Err(Status::unavailable("the update thread has stopped")),
         }
     }
+
+    async fn eval_results(&self, _r: Request<EvalResultsRequest>) -> Result<Response<EvalResultsReply>, Status> {
+        let evals = self.evals.lock().map_err(|_| Status::internal("learner state poisoned"))?;
+        Ok(Response::new(EvalResultsReply { results: evals.iter().map(wire_eval).collect() }))
+    }
+}
+
+fn wire_eval(r: &EvalResult) -> v1::EvalResult {
+    v1::EvalResult {
+        env_steps: r.env_steps,
+        updates: r.updates,
+        policy_version: r.policy_version,
+        episodes: r.episodes as u32,
+        return_mean: r.return_mean,
+        return_std: r.return_std,
+        success_rate: r.success_rate,
+        attempt_steps: r.attempt_steps.map(Vec::from).unwrap_or_default(),
+        attempt_ratio: r.attempt_ratio.map(Vec::from).unwrap_or_default(),
+    }
 }
 
 /// Runs the learner until `stop` is set or `max_updates` are done.
@@ -151,7 +183,7 @@ pub async fn run(
     }
     let spec = actor::tasks::make(&config.task)?.spec().clone();
     let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, device).map_err(anyhow::Error::msg)?;
-    let mut stats = Stats::default();
+    let mut stats = Stats { last_eval_return: f64::NAN, ..Stats::default() };
     if let Some(latest) = checkpoint::latest(&ckpt_dir) {
         let saved = agent.load_checkpoint(&latest)?;
         stats.snapshot_version = saved.extra.get("snapshot_version").and_then(|v| v.as_u64()).unwrap_or(0);
@@ -232,7 +264,24 @@ pub async fn run(
         })
     };
 
+    // Evaluation history: what this run folder recorded before a restart, then every new evaluation.
+    let eval_csv = options.run_dir.join("eval.csv");
+    let evals = Arc::new(Mutex::new(if eval_csv.exists() { eval::read_csv(&eval_csv)? } else { Vec::new() }));
+    if options.eval_every_updates > 0 {
+        let metrics = Metrics::open(&options.run_dir, true)?;
+        let job = Evaluator {
+            config: config.clone(),
+            every: options.eval_every_updates,
+            replay: options.replay.clone(),
+            run_dir: options.run_dir.clone(),
+            stats: Arc::clone(&stats),
+            evals: Arc::clone(&evals),
+            policy: policy_rx.clone(),
+        };
+        tokio::spawn(job.run(metrics, Arc::clone(&stop)));
+    }
     let service = LearnerService {
+        evals,
         stats: Arc::clone(&stats),
         policy: policy_rx,
         checkpoints: ckpt_tx,
@@ -241,17 +290,13 @@ pub async fn run(
         task: config.task.name.clone(),
     };
     tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), Arc::clone(&stop)));
-    let (health, health_service) = tonic_health::server::health_reporter();
-    health.set_serving::<LearnerServer<LearnerService>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::v1::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    let mut builder = tonic::transport::Server::builder();
+    let router = replay::server::with_health_and_reflection::<LearnerServer<LearnerService>>(&mut builder)
+        .await
+        .map_err(anyhow::Error::msg)?;
     let limit = options.max_message_bytes;
     let stop_serving = Arc::clone(&stop);
-    tonic::transport::Server::builder()
-        .add_service(health_service)
-        .add_service(reflection)
+    router
         .add_service(LearnerServer::new(service).max_encoding_message_size(limit).max_decoding_message_size(limit))
         .serve_with_incoming_shutdown(replay::server::nodelay(grpc), async move {
             while !stop_serving.load(Ordering::Relaxed) {
@@ -264,6 +309,69 @@ pub async fn run(
     match updater.join() {
         Ok(r) => r,
         Err(_) => anyhow::bail!("the update thread panicked"),
+    }
+}
+
+/// Evaluates the newest snapshot every `every` updates.
+struct Evaluator {
+    config: TrainConfig,
+    every: u64,
+    replay: String,
+    run_dir: PathBuf,
+    stats: Arc<Mutex<Stats>>,
+    evals: Arc<Mutex<Vec<EvalResult>>>,
+    policy: watch::Receiver<Arc<v1::PolicySnapshot>>,
+}
+
+impl Evaluator {
+    async fn run(self, mut metrics: Metrics, stop: Arc<AtomicBool>) {
+        let updates = || self.stats.lock().map(|s| s.updates).unwrap_or(0);
+        let mut next = (updates() / self.every + 1) * self.every;
+        while !stop.load(Ordering::Relaxed) {
+            tokio::time::sleep(Duration::from_millis(250)).await;
+            if updates() < next {
+                continue;
+            }
+            match self.evaluate_once(&mut metrics).await {
+                Ok(r) => tracing::info!(
+                    updates = r.updates,
+                    env_steps = r.env_steps,
+                    return_mean = format!("{:.1}", r.return_mean),
+                    return_std = format!("{:.1}", r.return_std),
+                    "evaluation"
+                ),
+                Err(e) => tracing::warn!(error = %e, "evaluation failed"),
+            }
+            next = (updates() / self.every + 1) * self.every;
+        }
+    }
+
+    async fn evaluate_once(&self, metrics: &mut Metrics) -> Result<EvalResult> {
+        let snapshot = Arc::new(actor::policy::PolicySnapshot::try_from((**self.policy.borrow()).clone())?);
+        // Environment steps: what replay has taken in so far (the actors' steps that reached it).
+        let env_steps = match Channel::from_shared(self.replay.clone())?.connect().await {
+            Ok(ch) => ReplayClient::new(ch).info(InfoRequest::default()).await.map(|r| r.into_inner().inserted_steps),
+            Err(e) => Err(Status::unavailable(e.to_string())),
+        }
+        .unwrap_or_else(|e| {
+            tracing::warn!(status = %e, "replay info unavailable; recording 0 env steps");
+            0
+        });
+        let (task, episodes) = (self.config.task.clone(), self.config.run.eval_episodes);
+        let result =
+            tokio::task::spawn_blocking(move || eval::evaluate(&task, &snapshot, episodes, env_steps)).await??;
+        metrics.eval(&result)?;
+        let history = {
+            let mut evals = self.evals.lock().map_err(|_| anyhow::anyhow!("evaluation history poisoned"))?;
+            evals.push(result.clone());
+            evals.clone()
+        };
+        let algorithm = format!("{:?}", self.config.agent.algorithm);
+        plot::learning_curve(&self.run_dir.join("learning_curve.png"), &self.config.task.name, &algorithm, &history)?;
+        if let Ok(mut s) = self.stats.lock() {
+            s.last_eval_return = result.return_mean;
+        }
+        Ok(result)
     }
 }
 
@@ -344,8 +452,15 @@ async fn serve_metrics(listener: TcpListener, stats: Arc<Mutex<Stats>>, stop: Ar
                      # HELP hippo_learner_sampled_steps_total Environment steps in sampled batches.\n# TYPE hippo_learner_sampled_steps_total counter\nhippo_learner_sampled_steps_total {}\n\
                      # HELP hippo_learner_critic_loss Critic loss of the last update.\n# TYPE hippo_learner_critic_loss gauge\nhippo_learner_critic_loss {}\n\
                      # HELP hippo_learner_actor_loss Actor loss of the last update.\n# TYPE hippo_learner_actor_loss gauge\nhippo_learner_actor_loss {}\n\
-                     # HELP hippo_learner_updates_per_second Recent update rate.\n# TYPE hippo_learner_updates_per_second gauge\nhippo_learner_updates_per_second {}\n",
-                    s.updates, s.snapshot_version, s.sampled_steps, s.critic_loss, s.actor_loss, s.updates_per_second
+                     # HELP hippo_learner_updates_per_second Recent update rate.\n# TYPE hippo_learner_updates_per_second gauge\nhippo_learner_updates_per_second {}\n\
+                     # HELP hippo_learner_eval_return_mean Mean return of the newest evaluation.\n# TYPE hippo_learner_eval_return_mean gauge\nhippo_learner_eval_return_mean {}\n",
+                    s.updates,
+                    s.snapshot_version,
+                    s.sampled_steps,
+                    s.critic_loss,
+                    s.actor_loss,
+                    s.updates_per_second,
+                    s.last_eval_return
                 );
                 format!(
                     "HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",

@@ -300,14 +300,14 @@ impl Progress {
 }
 
 /// The run folder's metric files.
-struct Metrics {
+pub(crate) struct Metrics {
     jsonl: BufWriter<fs::File>,
     eval_csv: BufWriter<fs::File>,
     tb: EventWriter,
 }
 
 impl Metrics {
-    fn open(dir: &Path, append: bool) -> Result<Self> {
+    pub(crate) fn open(dir: &Path, append: bool) -> Result<Self> {
         let open = |name: &str| -> Result<fs::File> {
             let path = dir.join(name);
             let f = fs::OpenOptions::new().create(true).append(append).write(true).truncate(!append).open(&path);
@@ -362,7 +362,7 @@ impl Metrics {
         Ok(())
     }
 
-    fn eval(&mut self, r: &EvalResult) -> Result<()> {
+    pub(crate) fn eval(&mut self, r: &EvalResult) -> Result<()> {
         self.tb.scalar("eval/return_mean", r.env_steps, r.return_mean)?;
         self.tb.scalar("eval/return_std", r.env_steps, r.return_std)?;
         if let Some(s) = r.success_rate {

@@ -6,11 +6,11 @@
 //! - `Sample` draws whole episodes uniformly once the rate limiter allows it: at least `min_episodes`
 //!   stored, and with `samples_per_insert` set, sampled episodes may run ahead of
 //!   `samples_per_insert * inserted` by at most `spi_tolerance`. A blocked call waits up to its timeout.
-//! - `Info` reports sizes and the actor ids seen. Health and reflection are served beside it.
+//! - `Info` reports sizes, the actor ids seen and, for an asked actor id, the seq it should continue at. Health and reflection are served beside it.
 //!
 //! Errors map to gRPC codes in one place ([`Refusal`]); nothing is stored when an insert is refused.
 
-use std::collections::BTreeSet;
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
@@ -140,7 +140,8 @@ struct State {
     log: EpisodeLog,
     sampled_episodes: u64,
     sampled_batches: u64,
-    actor_ids: BTreeSet<u64>,
+    /// Per actor id: one past the highest seq stored.
+    next_seq: BTreeMap<u64, u64>,
     rng: u64,
 }
 
@@ -172,8 +173,12 @@ impl ReplayService {
             steps = buffer.steps(),
             "episode log recovered"
         );
-        let actor_ids = buffer.iter().map(|e| e.actor_id).collect();
-        let state = State { buffer, log, sampled_episodes: 0, sampled_batches: 0, actor_ids, rng: 0x9E37_79B9 };
+        let mut next_seq = BTreeMap::new();
+        for e in buffer.iter() {
+            let next = next_seq.entry(e.actor_id).or_insert(0);
+            *next = (*next).max(e.seq + 1);
+        }
+        let state = State { buffer, log, sampled_episodes: 0, sampled_batches: 0, next_seq, rng: 0x9E37_79B9 };
         Ok(ReplayService {
             config: Arc::new(config),
             state: Arc::new(Mutex::new(state)),
@@ -205,7 +210,8 @@ impl ReplayService {
         st.buffer.check(&episode).map_err(invalid)?;
         st.log.append(&episode, self.config.fsync)?;
         let outcome = st.buffer.insert(episode).map_err(invalid)?;
-        st.actor_ids.insert(actor_id);
+        let next = st.next_seq.entry(actor_id).or_insert(0);
+        *next = (*next).max(seq + 1);
         if let Inserted::Stored { evicted } = outcome
             && evicted > 0
         {
@@ -339,7 +345,8 @@ impl Replay for ReplayService {
         }
     }
 
-    async fn info(&self, _request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
+    async fn info(&self, request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
+        let asked = request.into_inner().actor_id;
         let st = self.state.lock().map_err(|_| Status::from(Refusal::Poisoned))?;
         Ok(Response::new(ReplayInfo {
             episodes: st.buffer.len() as u64,
@@ -348,7 +355,8 @@ impl Replay for ReplayService {
             inserted_episodes: st.buffer.inserted_episodes(),
             inserted_steps: st.buffer.inserted_steps(),
             sampled_batches: st.sampled_batches,
-            actor_ids: st.actor_ids.iter().copied().collect(),
+            actor_ids: st.next_seq.keys().copied().collect(),
+            next_seq: asked.and_then(|id| st.next_seq.get(&id).copied()).unwrap_or(0),
         }))
     }
 }
@@ -360,13 +368,8 @@ pub async fn run(
     shutdown: impl std::future::Future<Output = ()> + Send,
 ) -> Result<(), String> {
     let limit = service.config.max_message_bytes;
-    let (health, health_service) = tonic_health::server::health_reporter();
-    health.set_serving::<ReplayServer<ReplayService>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(proto::v1::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| format!("reflection: {e}"))?;
+    let mut builder = tonic::transport::Server::builder();
+    let router = with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let ipc = service.config.ipc.then(|| {
         let (svc, stop) = (service.clone(), Arc::clone(&stop));
@@ -377,9 +380,7 @@ pub async fn run(
         })
     });
     let replay = ReplayServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
-    let result = tonic::transport::Server::builder()
-        .add_service(health_service)
-        .add_service(reflection)
+    let result = router
         .add_service(replay)
         .serve_with_incoming_shutdown(nodelay(listener), shutdown)
         .await
@@ -389,6 +390,25 @@ pub async fn run(
         let _ = t.join();
     }
     result
+}
+
+/// What every hippo gRPC server serves beside its own service: gRPC health (reporting `S` and the whole
+/// server as serving) and reflection, both v1 and v1alpha (grpcurl 1.8 and older clients ask v1alpha).
+pub async fn with_health_and_reflection<S: tonic::server::NamedService>(
+    builder: &mut tonic::transport::Server,
+) -> Result<tonic::transport::server::Router, String> {
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<S>().await;
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(proto::v1::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .with_service_name(S::NAME)
+            .with_service_name("grpc.health.v1.Health")
+    };
+    let v1 = reflection().build_v1().map_err(|e| format!("reflection: {e}"))?;
+    let v1alpha = reflection().build_v1alpha().map_err(|e| format!("reflection: {e}"))?;
+    Ok(builder.add_service(health_service).add_service(v1).add_service(v1alpha))
 }
 
 /// Accepted connections with Nagle's algorithm off: small gRPC responses would otherwise wait for

@@ -58,7 +58,7 @@ async fn insert(
 }
 
 async fn stored(c: &mut ReplayClient<Channel>) -> u64 {
-    c.info(InfoRequest {}).await.expect("info").into_inner().episodes
+    c.info(InfoRequest::default()).await.expect("info").into_inner().episodes
 }
 
 #[tokio::test]
@@ -71,8 +71,12 @@ async fn inserts_are_acknowledged_deduplicated_and_sampled() {
     let again =
         insert(&mut c, vec![episode(3, 1, 20), episode(3, 4, 20), episode(4, 0, 20)], Some(TOKEN)).await.unwrap();
     assert_eq!(again, vec![true, true, false], "resends are acknowledged as duplicates");
-    let info = c.info(InfoRequest {}).await.unwrap().into_inner();
+    let info = c.info(InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!((info.episodes, info.steps, info.actor_ids), (6, 120, vec![3, 4]));
+    let next = |id| InfoRequest { actor_id: Some(id) };
+    assert_eq!(c.info(next(3)).await.unwrap().into_inner().next_seq, 5, "actor 3 continues after seq 4");
+    assert_eq!(c.info(next(4)).await.unwrap().into_inner().next_seq, 1);
+    assert_eq!(c.info(next(9)).await.unwrap().into_inner().next_seq, 0, "an unseen actor starts at 0");
     let batch = c.sample(SampleRequest { batch: 16, timeout_ms: 1000 }).await.unwrap().into_inner();
     assert_eq!(batch.episodes.len(), 16);
     assert!(batch.episodes.iter().all(|e| e.rewards.len() == 20 && e.observations.len() == 42));
@@ -141,7 +145,7 @@ async fn bad_input_is_refused_with_the_matching_status_and_nothing_is_stored() {
         raw.write_all(&[0xAB; 4096]).await.unwrap();
     }
     assert_eq!(stored(&mut c).await, 1, "nothing refused was stored");
-    let fresh = client(&p).await.info(InfoRequest {}).await.unwrap().into_inner();
+    let fresh = client(&p).await.info(InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(fresh.episodes, 1);
     std::fs::remove_dir_all(&data).ok();
 }

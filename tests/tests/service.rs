@@ -107,7 +107,7 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let seen = eventually("both actors' episodes in replay", Duration::from_secs(120), || {
         let mut rc = rc.clone();
         async move {
-            let info = rc.info(InfoRequest {}).await.ok()?.into_inner();
+            let info = rc.info(InfoRequest::default()).await.ok()?.into_inner();
             (info.actor_ids == vec![1, 2] && info.episodes >= 6).then_some(info)
         }
     })
@@ -141,12 +141,12 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
 
     // kill -9 one actor in the middle of whatever episode it is stepping: replay holds only whole ones.
     a1.kill9();
-    let before = rc.info(InfoRequest {}).await.unwrap().into_inner().episodes;
+    let before = rc.info(InfoRequest::default()).await.unwrap().into_inner().episodes;
     let batch = rc.sample(SampleRequest { batch: 256, timeout_ms: 1000 }).await.unwrap().into_inner();
     assert!(batch.episodes.iter().all(|e| e.rewards.len() == 200 && e.observations.len() == 201 * 2));
     eventually("the other actor to keep going", Duration::from_secs(60), || {
         let mut rc = rc.clone();
-        async move { (rc.info(InfoRequest {}).await.ok()?.into_inner().episodes > before).then_some(()) }
+        async move { (rc.info(InfoRequest::default()).await.ok()?.into_inner().episodes > before).then_some(()) }
     })
     .await;
 

@@ -35,13 +35,14 @@ enum Command {
         /// A TOML actor config (task, actor_id, replay, learner, token, noise, seed, ...).
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Task name (when no config file is given).
-        #[arg(long)]
+        /// Task name when no config file is given (HIPPO_TASK).
+        #[arg(long, env = "HIPPO_TASK")]
         task: Option<String>,
-        /// Use the full oracle variant.
-        #[arg(long)]
+        /// Use the full oracle variant (HIPPO_FULL).
+        #[arg(long, env = "HIPPO_FULL")]
         full: bool,
-        /// This actor's id (HIPPO_ACTOR_ID).
+        /// This actor's id (HIPPO_ACTOR_ID). Without one, a random id per process start; with one, the
+        /// actor asks replay where that id's numbering stopped.
         #[arg(long, env = "HIPPO_ACTOR_ID")]
         actor_id: Option<u64>,
         /// Replay server URL (HIPPO_REPLAY_URL).
@@ -121,6 +122,7 @@ fn main() -> Result<()> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     match cli.command {
@@ -149,8 +151,8 @@ fn main() -> Result<()> {
                 }
             };
             cfg.task.validate()?;
-            if let Some(v) = actor_id {
-                cfg.actor_id = v;
+            if actor_id.is_some() {
+                cfg.actor_id = actor_id;
             }
             if let Some(v) = replay {
                 cfg.replay = v;
@@ -188,7 +190,6 @@ fn main() -> Result<()> {
                     }
                     flag.store(true, std::sync::atomic::Ordering::Relaxed);
                 });
-                tracing::info!(actor_id = cfg.actor_id, task = %cfg.task.name, replay = %cfg.replay, "actor starting");
                 actor::process::run(cfg, stop).await.map(|_| ())
             })?;
         }

@@ -17,8 +17,9 @@ use tracing_subscriber::EnvFilter;
 #[derive(Debug, Parser)]
 #[command(name = "hippo-learner", version, about = "hippo's learner process: replay in, policy snapshots out")]
 struct Cli {
-    /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses.
-    #[arg(long, default_value = "configs/pendulum-rdpg.toml")]
+    /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses
+    /// (HIPPO_CONFIG).
+    #[arg(long, env = "HIPPO_CONFIG", default_value = "configs/pendulum-rdpg.toml")]
     config: PathBuf,
     /// Override a config value, e.g. --set run.batch_episodes=8.
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -35,9 +36,13 @@ struct Cli {
     /// Run folder for checkpoints; an existing one is resumed.
     #[arg(long, env = "HIPPO_RUN_DIR", default_value = "runs/learner")]
     run_dir: PathBuf,
-    /// Updates between checkpoints.
-    #[arg(long, default_value_t = 1000)]
+    /// Updates between checkpoints (HIPPO_CHECKPOINT_EVERY_UPDATES).
+    #[arg(long, env = "HIPPO_CHECKPOINT_EVERY_UPDATES", default_value_t = 1000)]
     checkpoint_every_updates: u64,
+    /// Updates between evaluations of the newest policy (run.eval_episodes episodes on held-out seeds,
+    /// written to the run folder's eval.csv and learning_curve.png); 0: never (HIPPO_EVAL_EVERY_UPDATES).
+    #[arg(long, env = "HIPPO_EVAL_EVERY_UPDATES", default_value_t = 2000)]
+    eval_every_updates: u64,
     /// Stop after this many updates (0: run until stopped).
     #[arg(long, default_value_t = 0)]
     max_updates: u64,
@@ -56,6 +61,7 @@ async fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     let config = TrainConfig::load(&cli.config)?.with_overrides(&cli.overrides)?;
@@ -85,6 +91,7 @@ async fn main() -> Result<()> {
         max_updates: cli.max_updates,
         token: cli.token,
         max_message_bytes: cli.max_message_bytes,
+        eval_every_updates: cli.eval_every_updates,
     };
     service::run(config, options, grpc, metrics, device, stop).await
 }

@@ -71,6 +71,19 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DeviceChoice::Cpu)]
         device: DeviceChoice,
     },
+    /// Ask a running service how training goes: the learner's updates, snapshot version, losses and
+    /// newest evaluation, and the replay server's size and actors (gRPC, read-only, no token).
+    Status {
+        /// The learner's gRPC URL (HIPPO_LEARNER_URL).
+        #[arg(long, env = "HIPPO_LEARNER_URL", default_value = "http://127.0.0.1:50052")]
+        learner: String,
+        /// The replay server's gRPC URL; "" skips it (HIPPO_REPLAY_URL).
+        #[arg(long, env = "HIPPO_REPLAY_URL", default_value = "http://127.0.0.1:50051")]
+        replay: String,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
     /// Plot several runs' evaluation curves on one chart.
     ///
     /// Runs given the same LABEL are one curve: the mean over runs of their mean evaluation return, with
@@ -91,6 +104,7 @@ fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match Cli::parse().command {
         Command::Train { config, overrides, run_dir, resume, device } => {
@@ -139,6 +153,10 @@ fn main() -> Result<()> {
                 toml::from_str(&format!("algorithm = \"{algorithm}\"")).context("--algorithm")?;
             learner::bench::learner(config, batch, steps, updates, device)?.print();
         }
+        Command::Status { learner, replay, json } => {
+            let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+            runtime.block_on(status(&learner, &replay, json))?;
+        }
         Command::Plot { runs, out, title } => {
             if runs.is_empty() {
                 bail!("give at least one run folder");
@@ -152,7 +170,10 @@ fn main() -> Result<()> {
                         PathBuf::from(run),
                     ),
                 };
-                let points = read_eval_csv(&dir.join("eval.csv"))?;
+                let points: Vec<(f64, f64, f64)> = eval::read_csv(&dir.join("eval.csv"))?
+                    .iter()
+                    .map(|r| (r.env_steps as f64, r.return_mean, r.return_std))
+                    .collect();
                 match groups.iter_mut().find(|(l, _)| *l == label) {
                     Some((_, runs)) => runs.push(points),
                     None => groups.push((label, vec![points])),
@@ -199,17 +220,85 @@ fn print_eval(e: &eval::EvalResult) {
     }
 }
 
-fn read_eval_csv(path: &Path) -> Result<Vec<(f64, f64, f64)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut points = Vec::new();
-    for (i, line) in text.lines().enumerate().skip(1) {
-        let cols: Vec<&str> = line.split(',').collect();
-        let num = |k: usize| -> Result<f64> {
-            cols.get(k)
-                .and_then(|v| v.parse().ok())
-                .with_context(|| format!("{}:{}: column {k} is not a number", path.display(), i + 1))
-        };
-        points.push((num(0)?, num(4)?, num(5)?));
+async fn status(learner: &str, replay: &str, json: bool) -> Result<()> {
+    use proto::v1::learner_client::LearnerClient;
+    use proto::v1::replay_client::ReplayClient;
+    use proto::v1::{EvalResultsRequest, InfoRequest, PolicyRequest, StatusRequest};
+    let connect = |url: &str| {
+        let url = url.to_owned();
+        async move {
+            tonic::transport::Endpoint::from_shared(url.clone())
+                .with_context(|| format!("bad URL {url}"))?
+                .connect_timeout(std::time::Duration::from_secs(5))
+                .connect()
+                .await
+                .with_context(|| format!("cannot reach {url}"))
+        }
+    };
+    let mut lc = LearnerClient::new(connect(learner).await?).max_decoding_message_size(256 << 20);
+    let st = lc.status(StatusRequest {}).await.context("learner Status")?.into_inner();
+    let policy = lc.get_policy(PolicyRequest { min_version: 0 }).await.context("learner GetPolicy")?.into_inner();
+    let evals = lc.eval_results(EvalResultsRequest {}).await.context("learner EvalResults")?.into_inner().results;
+    let params: usize = policy.tensors.iter().map(|t| t.data.len()).sum();
+    let info = if replay.is_empty() {
+        None
+    } else {
+        let mut rc = ReplayClient::new(connect(replay).await?);
+        Some(rc.info(InfoRequest::default()).await.context("replay Info")?.into_inner())
+    };
+    let last = evals.last();
+    if json {
+        let value = serde_json::json!({
+            "learner": {
+                "algorithm": st.algorithm, "task": st.task, "updates": st.updates,
+                "snapshot_version": st.snapshot_version, "sampled_steps": st.sampled_steps,
+                "critic_loss": st.critic_loss, "actor_loss": st.actor_loss,
+                "updates_per_second": st.updates_per_second, "last_checkpoint_updates": st.last_checkpoint_updates,
+                "policy_parameters": params, "evaluations": evals.len(),
+                "last_eval": last.map(|e| serde_json::json!({
+                    "updates": e.updates, "env_steps": e.env_steps, "return_mean": e.return_mean,
+                    "return_std": e.return_std, "success_rate": e.success_rate,
+                })),
+            },
+            "replay": info.as_ref().map(|i| serde_json::json!({
+                "episodes": i.episodes, "steps": i.steps, "capacity_steps": i.capacity_steps,
+                "inserted_episodes": i.inserted_episodes, "inserted_steps": i.inserted_steps,
+                "sampled_batches": i.sampled_batches, "actor_ids": i.actor_ids,
+            })),
+        });
+        println!("{value}");
+        return Ok(());
     }
-    Ok(points)
+    println!("learner   {learner}");
+    println!(
+        "  {} on {}: {} updates ({:.1}/s), snapshot v{} ({params} parameters), last checkpoint at {} updates",
+        st.algorithm, st.task, st.updates, st.updates_per_second, st.snapshot_version, st.last_checkpoint_updates
+    );
+    println!("  losses: critic {:.4}, actor {:.4}; {} steps sampled", st.critic_loss, st.actor_loss, st.sampled_steps);
+    match last {
+        Some(e) => println!(
+            "  evaluation {} of {}: return {:.1} +- {:.1} over {} episodes at {} updates, {} env steps",
+            evals.len(),
+            evals.len(),
+            e.return_mean,
+            e.return_std,
+            e.episodes,
+            e.updates,
+            e.env_steps
+        ),
+        None => println!("  no evaluation yet"),
+    }
+    if let Some(i) = info {
+        println!("replay    {replay}");
+        println!(
+            "  {} episodes, {} / {} steps; {} episodes inserted, {} batches sampled; {} actors",
+            i.episodes,
+            i.steps,
+            i.capacity_steps,
+            i.inserted_episodes,
+            i.sampled_batches,
+            i.actor_ids.len()
+        );
+    }
+    Ok(())
 }

@@ -1,0 +1,119 @@
+# hippo as a service: the replay server, the learner and any number of actors.
+#
+#   ./hippo images                                      # build hippo/{replay,learner,actor}:local (no registry)
+#   cp deploy/env.example deploy/.env                   # then put a token of your own in it
+#   docker-compose -f deploy/docker-compose.yml up -d   # or: docker compose -f ... up -d
+#   docker-compose -f deploy/docker-compose.yml up -d --scale actor=3
+#   ./hippo status                                      # the learner and replay, from the host
+#
+# Networks: `backend` is internal (no route out); the learner and replay also sit on `frontend` only so
+# that their ports can be published, and they are published on the host's loopback only.
+# Same-host actors (`actor`) send episodes over iceoryx2 through replay's IPC namespace and the shared
+# /tmp/iceoryx2 volume; `actor-grpc` shows an actor sending over gRPC, as one on another host would.
+# Every variable below has a default; deploy/.env (see env.example) sets the token and may set the rest.
+
+x-service: &service
+  init: true                      # tini as PID 1: signals forwarded, dead children reaped
+  restart: unless-stopped
+  env_file: ${HIPPO_ENV_FILE:-.env}   # HIPPO_TOKEN, the shared write token (never committed)
+  stop_grace_period: 20s
+
+x-actor: &actor
+  <<: *service
+  image: hippo/actor:${HIPPO_TAG:-local}
+  command: ["run"]
+  cpus: ${HIPPO_ACTOR_CPUS:-0.5}
+  depends_on:
+    replay:
+      condition: service_healthy
+    learner:
+      condition: service_healthy
+  networks: [backend]
+
+services:
+  replay:
+    <<: *service
+    image: hippo/replay:${HIPPO_TAG:-local}
+    command:
+      - --listen=0.0.0.0:50051
+      - --data-dir=/data/replay
+      - --capacity-steps=${HIPPO_REPLAY_CAPACITY_STEPS:-1000000}
+      - --min-episodes=${HIPPO_REPLAY_MIN_EPISODES:-10}
+    environment:
+      RUST_LOG: ${RUST_LOG:-info}
+    ipc: shareable                # same-host actors join this IPC namespace for iceoryx2
+    volumes:
+      - replay-data:/data         # the fsynced episode log: survives restarts and `down` (not `down -v`)
+      - iceoryx2:/tmp/iceoryx2
+    networks: [backend, frontend]
+    ports:
+      - "127.0.0.1:${HIPPO_REPLAY_PORT:-50051}:50051"
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/hippo-health", "127.0.0.1:50051"]
+      interval: 5s
+      timeout: 3s
+      retries: 5
+      start_period: 20s
+
+  learner:
+    <<: *service
+    image: hippo/learner:${HIPPO_TAG:-local}
+    command:
+      - --listen=0.0.0.0:50052
+      - --metrics-listen=0.0.0.0:9090
+      - --replay=http://replay:50051
+      - --run-dir=/data/runs/learner
+      - --config=${HIPPO_CONFIG:-configs/pendulum-rdpg.toml}
+      - --set=run.torch_threads=${HIPPO_TORCH_THREADS:-2}
+      - --checkpoint-every-updates=${HIPPO_CHECKPOINT_EVERY_UPDATES:-500}
+      - --eval-every-updates=${HIPPO_EVAL_EVERY_UPDATES:-1000}
+      - --device=cpu
+    environment:
+      RUST_LOG: ${RUST_LOG:-info}
+      OMP_NUM_THREADS: ${HIPPO_TORCH_THREADS:-2}   # libtorch's intra-op threads in this container
+    depends_on:
+      replay:
+        condition: service_healthy
+    volumes:
+      - learner-runs:/data        # checkpoints, eval.csv, learning_curve.png, TensorBoard events
+    networks: [backend, frontend]
+    ports:
+      - "127.0.0.1:${HIPPO_LEARNER_PORT:-50052}:50052"
+      - "127.0.0.1:${HIPPO_METRICS_PORT:-9090}:9090"
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/hippo-health", "127.0.0.1:50052"]
+      interval: 5s
+      timeout: 3s
+      retries: 5
+      start_period: 30s
+
+  actor:
+    <<: *actor
+    environment:
+      RUST_LOG: ${RUST_LOG:-info}
+      HIPPO_TASK: ${HIPPO_TASK:-pendulum}
+      HIPPO_TRANSPORT: ipc
+      HIPPO_REPLAY_URL: http://replay:50051
+      HIPPO_LEARNER_URL: http://learner:50052
+    ipc: "service:replay"
+    volumes:
+      - iceoryx2:/tmp/iceoryx2
+
+  actor-grpc:
+    <<: *actor
+    environment:
+      RUST_LOG: ${RUST_LOG:-info}
+      HIPPO_TASK: ${HIPPO_TASK:-pendulum}
+      HIPPO_TRANSPORT: grpc
+      HIPPO_REPLAY_URL: http://replay:50051
+      HIPPO_LEARNER_URL: http://learner:50052
+
+networks:
+  backend:
+    internal: true
+  frontend: {}
+
+volumes:
+  replay-data: {}
+  learner-runs: {}
+  iceoryx2: {}
