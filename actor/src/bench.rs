@@ -138,6 +138,52 @@ pub fn policy_step(arch: Architecture, budget: Duration) -> Result<f64, PolicyEr
     }
 }
 
+/// The pendulum-shaped actor of the policy benchmarks for `spec`: LSTM-64, embeddings 32/8, head
+/// 128x128, deterministic output.
+pub fn lstm64_actor(obs_dim: usize, act_dim: usize) -> Architecture {
+    Architecture {
+        obs_dim,
+        act_dim,
+        frame: None,
+        conv: vec![],
+        obs_embed: 32,
+        act_embed: 8,
+        core: crate::policy::CoreKind::Lstm,
+        hidden: 64,
+        head: vec![128, 128],
+        output: crate::policy::OutputKind::Deterministic,
+    }
+}
+
+/// Steps per second of an actor's stepping loop — `envs` instances of `config`'s task, the LSTM-64
+/// policy batched over them, Gaussian exploration noise, whole episodes — for about `budget`.
+pub fn actor(config: &TaskConfig, envs: usize, budget: Duration) -> Result<Row, crate::rollout::RolloutError> {
+    use crate::rollout::{Mode, NoiseConfig, Runner};
+    let tasks = (0..envs).map(|_| tasks::make(config)).collect::<Result<Vec<_>, _>>()?;
+    let spec = tasks[0].spec().clone();
+    if spec.frame.is_some() {
+        return Err(TaskError::Config("the actor benchmark takes tasks without frames".into()).into());
+    }
+    let mut runner = Runner::batched(tasks, NoiseConfig::Gaussian { sigma: 0.1 }, 0, 5)?;
+    runner.update_policy(&std::sync::Arc::new(random_snapshot(lstm64_actor(spec.obs_dim, spec.act_dim), 3)))?;
+    let mut steps = 0u64;
+    let mut run = |steps: &mut u64| -> Result<(), crate::rollout::RolloutError> {
+        let seeds: Vec<u64> = (0..envs as u64).map(|k| runner.seq() + k).collect();
+        for (e, _) in runner.run_episodes(&seeds, Mode::Explore)? {
+            *steps += e.len() as u64;
+        }
+        Ok(())
+    };
+    run(&mut steps)?; // warm-up
+    let start = Instant::now();
+    steps = 0;
+    while start.elapsed() < budget {
+        run(&mut steps)?;
+    }
+    let label = format!("actor, {envs} {} instance{}", spec.name, if envs == 1 { "" } else { "s" });
+    Ok(Row { label, steps, seconds: start.elapsed().as_secs_f64() })
+}
+
 /// A one-line description of the machine: CPU model, logical cores, OS.
 pub fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")

@@ -235,23 +235,119 @@ pub enum PolicyError {
     Input { what: &'static str, got: usize, expected: usize },
 }
 
-/// A dense layer `y = W x + b`, `W` row-major `[out, in]`.
+/// A dense layer `y = W x + b`: `w` row-major `[out, in]` as the snapshot holds it, and `wt`, the same
+/// weights transposed to `[in, out]` with the outputs padded to a multiple of 16, for the kernel that
+/// vectorises over outputs.
 #[derive(Debug, Clone)]
 struct Dense {
     w: Vec<f32>,
     b: Vec<f32>,
+    wt: Vec<f32>,
     inputs: usize,
 }
 
+/// Outputs per vector group of the batched kernel (two AVX registers).
+const LANES: usize = 16;
+
 impl Dense {
+    fn new(w: Vec<f32>, b: Vec<f32>, inputs: usize) -> Dense {
+        let outputs = b.len();
+        let padded = outputs.div_ceil(LANES) * LANES;
+        let mut wt = vec![0.0; inputs * padded];
+        for o in 0..outputs {
+            for i in 0..inputs {
+                wt[i * padded + o] = w[o * inputs + i];
+            }
+        }
+        Dense { w, b, wt, inputs }
+    }
+
     fn outputs(&self) -> usize {
         self.b.len()
     }
 
+    /// `n` rows at once: row `r` reads `x[r * ldx..][..inputs]` and writes `y[r * ldy..][..outputs]`.
+    /// Narrow layers take one dot product per output; wide ones the register-blocked kernel, which
+    /// loads each weight once for up to 4 rows (or, for a single row, keeps 2 output groups in flight).
     #[inline(always)]
-    fn forward<const F: bool>(&self, x: &[f32], y: &mut [f32]) {
-        for ((yo, row), b) in y.iter_mut().zip(self.w.chunks_exact(self.inputs)).zip(&self.b) {
-            *yo = b + dot::<F>(row, x);
+    fn forward<const F: bool>(&self, x: &[f32], ldx: usize, y: &mut [f32], ldy: usize, n: usize) {
+        let (ni, no) = (self.inputs, self.outputs());
+        assert!(n == 0 || (x.len() >= (n - 1) * ldx + ni && y.len() >= (n - 1) * ldy + no));
+        if no < LANES {
+            for r in 0..n {
+                let xr = &x[r * ldx..][..ni];
+                for ((yo, row), b) in y[r * ldy..][..no].iter_mut().zip(self.w.chunks_exact(ni)).zip(&self.b) {
+                    *yo = b + dot::<F>(row, xr);
+                }
+            }
+            return;
+        }
+        let groups = no.div_ceil(LANES);
+        let mut r = 0;
+        while r + 4 <= n {
+            for g in 0..groups {
+                self.block::<F, 4, 1>(x, ldx, y, ldy, r, g);
+            }
+            r += 4;
+        }
+        while r < n {
+            let mut g = 0;
+            while g + 2 <= groups {
+                self.block::<F, 1, 2>(x, ldx, y, ldy, r, g);
+                g += 2;
+            }
+            while g < groups {
+                self.block::<F, 1, 1>(x, ldx, y, ldy, r, g);
+                g += 1;
+            }
+            r += 1;
+        }
+    }
+
+    /// Rows `r0..r0 + R` times output groups `g0..g0 + G`: `R * G * 2` vector accumulators.
+    #[inline(always)]
+    fn block<const F: bool, const R: usize, const G: usize>(
+        &self,
+        x: &[f32],
+        ldx: usize,
+        y: &mut [f32],
+        ldy: usize,
+        r0: usize,
+        g0: usize,
+    ) {
+        let (ni, no) = (self.inputs, self.outputs());
+        let padded = self.wt.len() / ni.max(1);
+        let xs: [&[f32]; R] = std::array::from_fn(|k| &x[(r0 + k) * ldx..][..ni]);
+        let mut acc = [[[0.0f32; LANES]; G]; R];
+        assert!((g0 + G) * LANES <= padded && self.wt.len() >= ni * padded);
+        #[cfg(target_arch = "x86_64")]
+        if F {
+            // SAFETY: `F` is only true on the path `Policy::step_batch` takes after detecting AVX2 and
+            // FMA; the bounds the kernel relies on are asserted above.
+            unsafe { block_fma::<R, G>(&self.wt, padded, g0, &xs, &mut acc) };
+        }
+        if !F || cfg!(not(target_arch = "x86_64")) {
+            for i in 0..ni {
+                let (wrow, _) = self.wt[i * padded + g0 * LANES..][..G * LANES].as_chunks::<LANES>();
+                for r in 0..R {
+                    let xv = xs[r][i];
+                    for g in 0..G {
+                        let (w, a) = (&wrow[g], &mut acc[r][g]);
+                        for k in 0..LANES {
+                            a[k] += xv * w[k];
+                        }
+                    }
+                }
+            }
+        }
+        for (k, acc_r) in acc.iter().enumerate() {
+            let row = &mut y[(r0 + k) * ldy..][..no];
+            for (g, a) in acc_r.iter().enumerate() {
+                let o0 = (g0 + g) * LANES;
+                for (j, v) in a.iter().enumerate().take(no.saturating_sub(o0)) {
+                    row[o0 + j] = v + self.b[o0 + j];
+                }
+            }
         }
     }
 }
@@ -298,6 +394,53 @@ fn dot<const FUSED: bool>(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
+/// One recurrent cell update of one row from its gate pre-activations (`gi` input part, `gh` hidden
+/// part; PyTorch's layouts), in place on `h` (and `c` for the LSTM).
+#[inline(always)]
+fn cell(core: CoreKind, gi: &mut [f32], gh: &[f32], h: &mut [f32], c: &mut [f32], tmp: &mut [f32]) {
+    let n = h.len();
+    match core {
+        CoreKind::Lstm => {
+            for (x, y) in gi.iter_mut().zip(gh) {
+                *x += y;
+            }
+            // Gate order i, f, g, o (PyTorch): squash each block in one vectorisable pass.
+            sigmoid_in_place(&mut gi[..2 * n]);
+            tanh_in_place(&mut gi[2 * n..3 * n]);
+            sigmoid_in_place(&mut gi[3 * n..]);
+            for j in 0..n {
+                c[j] = gi[n + j] * c[j] + gi[j] * gi[2 * n + j];
+            }
+            tmp.copy_from_slice(c);
+            tanh_in_place(tmp);
+            for j in 0..n {
+                h[j] = gi[3 * n + j] * tmp[j];
+            }
+        }
+        CoreKind::Gru => {
+            for j in 0..2 * n {
+                gi[j] += gh[j];
+            }
+            sigmoid_in_place(&mut gi[..2 * n]);
+            for j in 0..n {
+                tmp[j] = gi[2 * n + j] + gi[j] * gh[2 * n + j];
+            }
+            tanh_in_place(tmp);
+            for j in 0..n {
+                let z = gi[n + j];
+                h[j] = (1.0 - z) * tmp[j] + z * h[j];
+            }
+        }
+        CoreKind::Rnn => {
+            for j in 0..n {
+                h[j] = gi[j] + gh[j];
+            }
+            tanh_in_place(h);
+        }
+        CoreKind::None => {}
+    }
+}
+
 fn relu(v: &mut [f32]) {
     for x in v {
         *x = x.max(0.0);
@@ -320,6 +463,52 @@ fn exp_fast(x: f32) -> f32 {
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
     p * f32::from_bits(((n as i32 + 127) << 23) as u32)
+}
+
+/// The AVX2 + FMA kernel of [`Dense::block`]: `acc[r][g]` (16 lanes) gets `sum_i xs[r][i] * wt[i][g0 + g]`
+/// for `R` rows and `G` 16-output groups, every weight vector loaded once per input for all rows.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; `wt` holds `xs[r].len()` rows of `padded` floats and
+/// `(g0 + G) * 16 <= padded`.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn block_fma<const R: usize, const G: usize>(
+    wt: &[f32],
+    padded: usize,
+    g0: usize,
+    xs: &[&[f32]; R],
+    acc: &mut [[[f32; LANES]; G]; R],
+) {
+    use std::arch::x86_64::*;
+    let ni = xs.first().map_or(0, |x| x.len());
+    // SAFETY: every load reads inside `wt` (row `i < ni`, columns below `(g0 + G) * 16 <= padded`) or
+    // inside `xs[r]` (index `i < ni`); the stores write the caller's array.
+    unsafe {
+        let mut v = [[[_mm256_setzero_ps(); 2]; G]; R];
+        let wp = wt.as_ptr().add(g0 * LANES);
+        for i in 0..ni {
+            let row = wp.add(i * padded);
+            let mut w = [[_mm256_setzero_ps(); 2]; G];
+            for (g, wg) in w.iter_mut().enumerate() {
+                wg[0] = _mm256_loadu_ps(row.add(g * LANES));
+                wg[1] = _mm256_loadu_ps(row.add(g * LANES + 8));
+            }
+            for r in 0..R {
+                let xv = _mm256_broadcast_ss(&*xs[r].as_ptr().add(i));
+                for g in 0..G {
+                    v[r][g][0] = _mm256_fmadd_ps(xv, w[g][0], v[r][g][0]);
+                    v[r][g][1] = _mm256_fmadd_ps(xv, w[g][1], v[r][g][1]);
+                }
+            }
+        }
+        for r in 0..R {
+            for g in 0..G {
+                _mm256_storeu_ps(acc[r][g].as_mut_ptr(), v[r][g][0]);
+                _mm256_storeu_ps(acc[r][g].as_mut_ptr().add(8), v[r][g][1]);
+            }
+        }
+    }
 }
 
 /// AVX2 + FMA dot product: two 8-lane accumulators, then the scalar tail.
@@ -415,12 +604,29 @@ impl Conv {
     }
 }
 
-/// The recurrent state carried between steps of one episode (zeros at its start).
+/// The recurrent state carried between steps of one episode (zeros at its start), for `n` episodes
+/// stepped together: row `r` of each is `[r * hidden..][..hidden]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PolicyState {
     pub h: Vec<f32>,
     /// LSTM cell state (empty for the other cores).
     pub c: Vec<f32>,
+    n: usize,
+}
+
+impl PolicyState {
+    /// How many episodes this state steps together.
+    pub fn batch(&self) -> usize {
+        self.n
+    }
+
+    /// Zeros row `r` (an episode that starts again while the others go on).
+    pub fn reset_row(&mut self, r: usize) {
+        let h = self.h.len() / self.n.max(1);
+        self.h[r * h..][..h].fill(0.0);
+        let c = self.c.len() / self.n.max(1);
+        self.c[r * c..][..c].fill(0.0);
+    }
 }
 
 /// The snapshot's tensors, checked one by one against the architecture as they are taken.
@@ -447,7 +653,7 @@ impl Source<'_> {
     }
 
     fn dense(&mut self, name: &str, inputs: usize) -> Result<Dense, PolicyError> {
-        Ok(Dense { w: self.take(&format!("{name}.weight"))?, b: self.take(&format!("{name}.bias"))?, inputs })
+        Ok(Dense::new(self.take(&format!("{name}.weight"))?, self.take(&format!("{name}.bias"))?, inputs))
     }
 }
 
@@ -466,14 +672,17 @@ pub struct Policy {
     scratch: Scratch,
 }
 
+/// Per-row working buffers, grown to the largest batch seen (never shrunk, so a step allocates nothing
+/// once warm). Row strides: the width of each buffer's layer.
 #[derive(Debug, Clone, Default)]
 struct Scratch {
+    rows: usize,
     conv: Vec<Vec<f32>>,
     embed_in: Vec<f32>,
     core_in: Vec<f32>,
     gates_i: Vec<f32>,
     gates_h: Vec<f32>,
-    /// One hidden-state-sized temporary (tanh of the LSTM cell, the GRU candidate).
+    /// One hidden-state-sized temporary per row (tanh of the LSTM cell, the GRU candidate).
     tmp: Vec<f32>,
     layers: Vec<Vec<f32>>,
 }
@@ -506,10 +715,8 @@ impl Policy {
             (None, None, None)
         } else {
             let act = src.dense("act_embed", arch.act_dim)?;
-            let w_ih =
-                Dense { w: src.take("core.weight_ih_l0")?, b: src.take("core.bias_ih_l0")?, inputs: arch.core_input() };
-            let w_hh =
-                Dense { w: src.take("core.weight_hh_l0")?, b: src.take("core.bias_hh_l0")?, inputs: arch.hidden };
+            let w_ih = Dense::new(src.take("core.weight_ih_l0")?, src.take("core.bias_ih_l0")?, arch.core_input());
+            let w_hh = Dense::new(src.take("core.weight_hh_l0")?, src.take("core.bias_hh_l0")?, arch.hidden);
             (Some(act), Some(w_ih), Some(w_hh))
         };
         let mut features = if arch.core == CoreKind::None { arch.obs_embed } else { arch.hidden };
@@ -519,16 +726,20 @@ impl Policy {
             features = width;
         }
         let out = src.dense("out", features)?;
-        let scratch = Scratch {
-            conv: conv.iter().map(|c| vec![0.0; c.layer.channels * c.out_side.0 * c.out_side.1]).collect(),
-            embed_in: vec![0.0; arch.obs_embed_input()],
-            core_in: vec![0.0; arch.core_input().max(arch.obs_embed)],
-            gates_i: vec![0.0; arch.core.gates() * arch.hidden],
-            gates_h: vec![0.0; arch.core.gates() * arch.hidden],
-            tmp: vec![0.0; arch.hidden],
-            layers: head.iter().map(|d| vec![0.0; d.outputs()]).collect(),
+        let mut policy = Policy {
+            arch,
+            version: snapshot.version,
+            conv,
+            obs_embed,
+            act_embed,
+            w_ih,
+            w_hh,
+            head,
+            out,
+            scratch: Scratch::default(),
         };
-        Ok(Policy { arch, version: snapshot.version, conv, obs_embed, act_embed, w_ih, w_hh, head, out, scratch })
+        policy.grow_scratch(1);
+        Ok(policy)
     }
 
     pub fn arch(&self) -> &Architecture {
@@ -541,9 +752,31 @@ impl Policy {
 
     /// The state at the start of an episode.
     pub fn initial_state(&self) -> PolicyState {
+        self.initial_states(1)
+    }
+
+    /// The start state of `n` episodes stepped together by [`Policy::step_batch`].
+    pub fn initial_states(&self, n: usize) -> PolicyState {
         let h = if self.arch.core == CoreKind::None { 0 } else { self.arch.hidden };
         let c = if self.arch.core == CoreKind::Lstm { h } else { 0 };
-        PolicyState { h: vec![0.0; h], c: vec![0.0; c] }
+        PolicyState { h: vec![0.0; n * h], c: vec![0.0; n * c], n }
+    }
+
+    fn grow_scratch(&mut self, rows: usize) {
+        let s = &mut self.scratch;
+        if s.rows >= rows {
+            return;
+        }
+        let a = &self.arch;
+        let g = a.core.gates() * a.hidden;
+        s.conv = self.conv.iter().map(|c| vec![0.0; c.layer.channels * c.out_side.0 * c.out_side.1]).collect();
+        s.embed_in = vec![0.0; rows * a.obs_embed_input()];
+        s.core_in = vec![0.0; rows * a.core_input().max(a.obs_embed)];
+        s.gates_i = vec![0.0; rows * g];
+        s.gates_h = vec![0.0; rows * g];
+        s.tmp = vec![0.0; rows * a.hidden];
+        s.layers = self.head.iter().map(|d| vec![0.0; rows * d.outputs()]).collect();
+        s.rows = rows;
     }
 
     /// One step: reads `obs` and the previous action, updates `state`, writes the raw output layer
@@ -555,13 +788,31 @@ impl Policy {
         prev_action: &[f32],
         out: &mut [f32],
     ) -> Result<(), PolicyError> {
+        self.step_batch(state, obs, prev_action, out)
+    }
+
+    /// One step of `state.batch()` episodes at once, each layer as one matrix product over the rows:
+    /// `obs` is `[n, obs_dim]`, `prev_action` `[n, act_dim]`, `out` `[n, out_dim]`, row-major. Row `r`
+    /// gives what [`Policy::step`] gives for episode `r` alone (to float rounding).
+    pub fn step_batch(
+        &mut self,
+        state: &mut PolicyState,
+        obs: &[f32],
+        prev_action: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), PolicyError> {
         let a = &self.arch;
+        let n = state.n;
         let check = |what, got: usize, expected| {
             if got == expected { Ok(()) } else { Err(PolicyError::Input { what, got, expected }) }
         };
-        check("observation", obs.len(), a.obs_dim)?;
-        check("previous action", prev_action.len(), a.act_dim)?;
-        check("output", out.len(), a.out_dim())?;
+        check("observation", obs.len(), n * a.obs_dim)?;
+        check("previous action", prev_action.len(), n * a.act_dim)?;
+        check("output", out.len(), n * a.out_dim())?;
+        let (h, c) =
+            (if a.core == CoreKind::None { 0 } else { a.hidden }, if a.core == CoreKind::Lstm { a.hidden } else { 0 });
+        check("recurrent state", state.h.len() + state.c.len(), n * (h + c))?;
+        self.grow_scratch(n);
         #[cfg(target_arch = "x86_64")]
         if has_avx2_fma() {
             // SAFETY: the CPU supports AVX2 and FMA (detected at run time).
@@ -578,92 +829,71 @@ impl Policy {
         self.step_impl::<true>(state, obs, prev_action, out);
     }
 
-    /// The forward pass proper; sizes were checked by [`Policy::step`]. `F`: fused multiply-add.
+    /// The forward pass proper; sizes were checked by [`Policy::step_batch`]. `F`: fused multiply-add.
     #[inline(always)]
     fn step_impl<const F: bool>(&mut self, state: &mut PolicyState, obs: &[f32], prev_action: &[f32], out: &mut [f32]) {
         let a = &self.arch;
         let s = &mut self.scratch;
-        // 1. Encoder.
+        let n = state.n;
+        let (od, ad, ei) = (a.obs_dim, a.act_dim, a.obs_embed_input());
+        // 1. Encoder (per row: a convolution reads one frame).
         match a.frame {
-            None => s.embed_in.copy_from_slice(obs),
+            None => s.embed_in[..n * od].copy_from_slice(obs),
             Some(f) => {
                 let pixels = f.height * f.width;
-                let mut input: &[f32] = &obs[..pixels];
-                for (conv, buf) in self.conv.iter().zip(s.conv.iter_mut()) {
-                    conv.forward::<F>(input, buf);
-                    input = buf;
+                for r in 0..n {
+                    let o = &obs[r * od..][..od];
+                    let mut input: &[f32] = &o[..pixels];
+                    for (conv, buf) in self.conv.iter().zip(s.conv.iter_mut()) {
+                        conv.forward::<F>(input, buf);
+                        input = buf;
+                    }
+                    let k = input.len();
+                    let row = &mut s.embed_in[r * ei..][..ei];
+                    row[..k].copy_from_slice(input);
+                    row[k..].copy_from_slice(&o[pixels..]);
                 }
-                let n = input.len();
-                s.embed_in[..n].copy_from_slice(input);
-                s.embed_in[n..].copy_from_slice(&obs[pixels..]);
             }
         }
-        // 2. Observation embedding.
-        let e = a.obs_embed;
-        self.obs_embed.forward::<F>(&s.embed_in, &mut s.core_in[..e]);
-        relu(&mut s.core_in[..e]);
+        // 2. Observation embedding, into the first `e` columns of the core input.
+        let (e, ci) = (a.obs_embed, a.core_input().max(a.obs_embed));
+        self.obs_embed.forward::<F>(&s.embed_in, ei, &mut s.core_in, ci, n);
         // 3. Core.
-        let features: &[f32] = match (&self.act_embed, &self.w_ih, &self.w_hh) {
+        let (features, ld): (&[f32], usize) = match (&self.act_embed, &self.w_ih, &self.w_hh) {
             (Some(act), Some(w_ih), Some(w_hh)) => {
-                act.forward::<F>(prev_action, &mut s.core_in[e..]);
-                relu(&mut s.core_in[e..]);
-                let h = a.hidden;
-                w_ih.forward::<F>(&s.core_in, &mut s.gates_i);
-                w_hh.forward::<F>(&state.h, &mut s.gates_h);
-                match a.core {
-                    CoreKind::Lstm => {
-                        let g = &mut s.gates_i;
-                        for (x, gh) in g.iter_mut().zip(&s.gates_h) {
-                            *x += gh;
-                        }
-                        // Gate order i, f, g, o (PyTorch): squash each block in one vectorisable pass.
-                        sigmoid_in_place(&mut g[..2 * h]);
-                        tanh_in_place(&mut g[2 * h..3 * h]);
-                        sigmoid_in_place(&mut g[3 * h..]);
-                        for j in 0..h {
-                            state.c[j] = g[h + j] * state.c[j] + g[j] * g[2 * h + j];
-                        }
-                        s.tmp.copy_from_slice(&state.c);
-                        tanh_in_place(&mut s.tmp);
-                        for j in 0..h {
-                            state.h[j] = g[3 * h + j] * s.tmp[j];
-                        }
-                    }
-                    CoreKind::Gru => {
-                        let (gi, gh) = (&mut s.gates_i, &s.gates_h);
-                        for j in 0..2 * h {
-                            gi[j] += gh[j];
-                        }
-                        sigmoid_in_place(&mut gi[..2 * h]);
-                        for j in 0..h {
-                            s.tmp[j] = gi[2 * h + j] + gi[j] * gh[2 * h + j];
-                        }
-                        tanh_in_place(&mut s.tmp);
-                        for j in 0..h {
-                            let z = gi[h + j];
-                            state.h[j] = (1.0 - z) * s.tmp[j] + z * state.h[j];
-                        }
-                    }
-                    CoreKind::Rnn => {
-                        for j in 0..h {
-                            state.h[j] = s.gates_i[j] + s.gates_h[j];
-                        }
-                        tanh_in_place(&mut state.h);
-                    }
-                    CoreKind::None => {}
+                act.forward::<F>(prev_action, ad, &mut s.core_in[e..], ci, n);
+                relu(&mut s.core_in[..n * ci]);
+                let (h, g) = (a.hidden, a.core.gates() * a.hidden);
+                w_ih.forward::<F>(&s.core_in, ci, &mut s.gates_i, g, n);
+                w_hh.forward::<F>(&state.h, h, &mut s.gates_h, g, n);
+                for r in 0..n {
+                    let c = if a.core == CoreKind::Lstm { &mut state.c[r * h..][..h] } else { &mut [][..] };
+                    cell(
+                        a.core,
+                        &mut s.gates_i[r * g..][..g],
+                        &s.gates_h[r * g..][..g],
+                        &mut state.h[r * h..][..h],
+                        c,
+                        &mut s.tmp[r * h..][..h],
+                    );
                 }
-                &state.h
+                (&state.h, h)
             }
-            _ => &s.core_in[..e],
+            _ => {
+                relu(&mut s.core_in[..n * ci]);
+                (&s.core_in, ci)
+            }
         };
         // 4. Head.
-        let mut input = features;
+        let (mut input, mut ldx) = (features, ld);
         for (layer, buf) in self.head.iter().zip(s.layers.iter_mut()) {
-            layer.forward::<F>(input, buf);
-            relu(buf);
-            input = buf;
+            let w = layer.outputs();
+            layer.forward::<F>(input, ldx, buf, w, n);
+            relu(&mut buf[..n * w]);
+            (input, ldx) = (buf, w);
         }
-        self.out.forward::<F>(input, out);
+        let o = a.out_dim();
+        self.out.forward::<F>(input, ldx, out, o, n);
     }
 
     /// The action from a raw output: `tanh(out)`, or for Gaussian policies `tanh(mean + std * nu)` with
@@ -750,6 +980,49 @@ mod tests {
         let z = relu(lin(&get("head.0.weight"), &get("head.0.bias"), &h));
         let o = lin(&get("out.weight"), &get("out.bias"), &z);
         assert!((out[0] - o[0]).abs() < 1e-6 && (out[1] - o[1]).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_batch_step_matches_single_steps_row_by_row() {
+        for core in [CoreKind::Lstm, CoreKind::Gru, CoreKind::Rnn, CoreKind::None] {
+            // Wide enough for the blocked kernel (gates 4 x 20 = 80: five 16-lane groups; head 40: a
+            // partial group) and 6 rows: one block of 4 and two single rows.
+            let arch = Architecture {
+                obs_embed: 32,
+                act_embed: if core == CoreKind::None { 0 } else { 8 },
+                hidden: 20,
+                head: vec![40],
+                ..arch(core)
+            };
+            let snap = snapshot(arch);
+            let (mut single, mut batch) =
+                (Policy::from_snapshot(&snap).unwrap(), Policy::from_snapshot(&snap).unwrap());
+            let n = 6;
+            let mut states: Vec<PolicyState> = (0..n).map(|_| single.initial_state()).collect();
+            let mut bstate = batch.initial_states(n);
+            for t in 0..5 {
+                let obs: Vec<f32> = (0..n * 3).map(|i| ((i * 13 + t * 7) % 17) as f32 / 8.0 - 1.0).collect();
+                let prev: Vec<f32> = (0..n * 2).map(|i| ((i * 5 + t) % 9) as f32 / 4.5 - 1.0).collect();
+                let mut bout = vec![0.0; n * 2];
+                batch.step_batch(&mut bstate, &obs, &prev, &mut bout).unwrap();
+                for r in 0..n {
+                    let mut out = [0.0; 2];
+                    single.step(&mut states[r], &obs[r * 3..][..3], &prev[r * 2..][..2], &mut out).unwrap();
+                    for j in 0..2 {
+                        assert!((out[j] - bout[r * 2 + j]).abs() < 1e-5, "{core:?} t {t} row {r}: {out:?} vs batch");
+                    }
+                    let hs = states[r].h.len();
+                    for (x, y) in states[r].h.iter().zip(&bstate.h[r * hs..][..hs]) {
+                        assert!((x - y).abs() < 1e-5, "{core:?} hidden state of row {r}");
+                    }
+                }
+            }
+            bstate.reset_row(2);
+            assert!(
+                core == CoreKind::None
+                    || bstate.h[40..60].iter().all(|&v| v == 0.0) && bstate.h[60..80].iter().any(|&v| v != 0.0)
+            );
+        }
     }
 
     #[test]

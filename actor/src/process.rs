@@ -63,6 +63,10 @@ pub struct ActorConfig {
     /// Stop after this many episodes (0: run until stopped). Default 0.
     #[serde(default)]
     pub max_episodes: u64,
+    /// Task instances stepped side by side, their policy steps batched into one forward pass (more
+    /// steps per second per core; episodes are sent as each batch of them ends). Default 1.
+    #[serde(default = "default_envs")]
+    pub envs: usize,
     /// Largest gRPC message, bytes. Default 64 MiB.
     #[serde(default = "default_max_message")]
     pub max_message_bytes: usize,
@@ -84,6 +88,9 @@ pub enum Transport {
     Ipc,
 }
 
+fn default_envs() -> usize {
+    1
+}
 fn default_warmup() -> u64 {
     5
 }
@@ -102,7 +109,10 @@ pub struct ActorStats {
 
 /// Runs until `stop` is set (or `max_episodes` are acknowledged).
 pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Arc<ActorStats>> {
-    let task = tasks::make(&config.task)?;
+    if !(1..=4096).contains(&config.envs) {
+        anyhow::bail!("envs must be between 1 and 4096, got {}", config.envs);
+    }
+    let instances = (0..config.envs).map(|_| tasks::make(&config.task)).collect::<Result<Vec<_>, _>>()?;
     config.noise.validate().map_err(anyhow::Error::msg)?;
     let (actor_id, first_seq) = match config.actor_id {
         Some(id) => (id, next_seq(&config, id, &stop).await?),
@@ -120,7 +130,8 @@ pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Resu
         let (latest, stop, stats, config) =
             (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
         std::thread::spawn(move || -> anyhow::Result<()> {
-            let mut runner = Runner::new(task, config.noise.clone(), actor_id, config.seed ^ actor_id.rotate_left(17));
+            let mut runner =
+                Runner::batched(instances, config.noise.clone(), actor_id, config.seed ^ actor_id.rotate_left(17))?;
             runner.set_seq(first_seq);
             while !stop.load(Ordering::Relaxed) {
                 if config.max_episodes > 0 && runner.seq() - first_seq >= config.max_episodes {
@@ -139,12 +150,14 @@ pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Resu
                 } else {
                     Mode::Explore
                 };
-                let seq = runner.seq();
-                let (episode, _) = runner.run_episode(training_seed(config.seed, actor_id, seq), mode)?;
-                stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
-                stats.episodes.fetch_add(1, Ordering::Relaxed);
-                if tx.blocking_send(episode).is_err() {
-                    break;
+                let seqs = runner.seq()..runner.seq() + runner.instances() as u64;
+                let seeds: Vec<u64> = seqs.map(|seq| training_seed(config.seed, actor_id, seq)).collect();
+                for (episode, _) in runner.run_episodes(&seeds, mode)? {
+                    stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
+                    stats.episodes.fetch_add(1, Ordering::Relaxed);
+                    if tx.blocking_send(episode).is_err() {
+                        return Ok(());
+                    }
                 }
             }
             Ok(())

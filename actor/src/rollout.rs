@@ -97,12 +97,13 @@ pub enum RolloutError {
     Policy(#[from] PolicyError),
 }
 
-/// One task instance, the current policy and the noise process of one actor.
+/// The task instances, the current policy and the noise processes of one actor. With several instances
+/// their episodes run side by side, and each step of the policy is one batched forward pass over them.
 #[derive(Debug)]
 pub struct Runner {
-    task: Box<dyn Task>,
+    tasks: Vec<Box<dyn Task>>,
     policy: Option<Policy>,
-    noise: Noise,
+    noise: Vec<Noise>,
     rng: SplitMix64,
     actor_id: u64,
     seq: u64,
@@ -110,6 +111,7 @@ pub struct Runner {
     out: Vec<f32>,
     nu: Vec<f32>,
     action: Vec<f32>,
+    prev: Vec<f32>,
 }
 
 /// What a finished episode also reports, beyond the [`Episode`] itself.
@@ -122,23 +124,50 @@ pub struct EpisodeInfo {
 
 impl Runner {
     pub fn new(task: Box<dyn Task>, noise: NoiseConfig, actor_id: u64, rng_seed: u64) -> Self {
-        let spec = task.spec().clone();
-        Runner {
-            task,
+        Self::batched(vec![task], noise, actor_id, rng_seed).expect("one task is always a valid batch")
+    }
+
+    /// Several instances of one task, stepped together by [`Runner::run_episodes`].
+    pub fn batched(
+        tasks: Vec<Box<dyn Task>>,
+        noise: NoiseConfig,
+        actor_id: u64,
+        rng_seed: u64,
+    ) -> Result<Self, TaskError> {
+        let Some(first) = tasks.first() else {
+            return Err(TaskError::Config("an actor needs at least one task instance".into()));
+        };
+        let spec = first.spec().clone();
+        if let Some(other) = tasks.iter().find(|t| t.spec() != &spec) {
+            return Err(TaskError::Config(format!(
+                "task instances of one actor must be alike: {} and {}",
+                spec.name,
+                other.spec().name
+            )));
+        }
+        let n = tasks.len();
+        Ok(Runner {
+            tasks,
             policy: None,
-            noise: Noise { config: noise, state: vec![0.0; spec.act_dim] },
+            noise: (0..n).map(|_| Noise { config: noise.clone(), state: vec![0.0; spec.act_dim] }).collect(),
             rng: SplitMix64::new(rng_seed),
             actor_id,
             seq: 0,
-            obs: vec![0.0; spec.obs_dim],
-            out: vec![0.0; 2 * spec.act_dim],
-            nu: vec![0.0; spec.act_dim],
-            action: vec![0.0; spec.act_dim],
-        }
+            obs: vec![0.0; n * spec.obs_dim],
+            out: vec![0.0; n * 2 * spec.act_dim],
+            nu: vec![0.0; n * spec.act_dim],
+            action: vec![0.0; n * spec.act_dim],
+            prev: vec![0.0; n * spec.act_dim],
+        })
     }
 
     pub fn task(&self) -> &dyn Task {
-        self.task.as_ref()
+        self.tasks[0].as_ref()
+    }
+
+    /// How many episodes [`Runner::run_episodes`] runs at once.
+    pub fn instances(&self) -> usize {
+        self.tasks.len()
     }
 
     /// Swaps in a new snapshot if it is newer than the current one (call between episodes only).
@@ -147,7 +176,7 @@ impl Runner {
             return Ok(false);
         }
         let policy = Policy::from_snapshot(snapshot)?;
-        let (a, s) = (policy.arch(), self.task.spec());
+        let (a, s) = (policy.arch(), self.tasks[0].spec());
         if a.obs_dim != s.obs_dim || a.act_dim != s.act_dim {
             return Err(PolicyError::Architecture(format!(
                 "snapshot for obs_dim {} act_dim {} cannot drive {} (obs_dim {}, act_dim {})",
@@ -172,72 +201,102 @@ impl Runner {
         self.policy.as_ref().map_or(0, Policy::version)
     }
 
-    /// Runs one whole episode from `seed`. Without a policy, every mode acts randomly.
+    /// Runs one whole episode from `seed` (a runner of one instance). Without a policy, every mode acts
+    /// randomly.
     pub fn run_episode(&mut self, seed: u64, mode: Mode) -> Result<(Episode, EpisodeInfo), RolloutError> {
-        let spec = self.task.spec().clone();
+        let mut done = self.run_episodes(&[seed], mode)?;
+        Ok(done.remove(0))
+    }
+
+    /// Runs one whole episode on every instance, instance `k` from `seeds[k]` with sequence number
+    /// `seq() + k`; returns them in that order once all have ended.
+    pub fn run_episodes(&mut self, seeds: &[u64], mode: Mode) -> Result<Vec<(Episode, EpisodeInfo)>, RolloutError> {
+        let n = self.tasks.len();
+        if seeds.len() != n {
+            return Err(TaskError::Config(format!("{} seeds for {n} task instances", seeds.len())).into());
+        }
+        let spec = self.tasks[0].spec().clone();
         let (od, ad) = (spec.obs_dim, spec.act_dim);
-        let mut episode = Episode {
-            actor_id: self.actor_id,
-            seq: self.seq,
-            policy_version: self.policy_version(),
-            obs_dim: od,
-            act_dim: ad,
-            observations: Vec::with_capacity((spec.horizon + 1) * od),
-            actions: Vec::with_capacity(spec.horizon * ad),
-            rewards: Vec::with_capacity(spec.horizon),
-            terminated: false,
-            truncated: false,
-        };
-        let mut info = EpisodeInfo::default();
-        let mut attempt_start = 0;
-        self.task.reset(seed, &mut self.obs)?;
-        episode.observations.extend_from_slice(&self.obs);
-        self.noise.reset();
-        let mut state = self.policy.as_ref().map(Policy::initial_state);
-        let mut prev = vec![0.0f32; ad];
-        loop {
+        let mut episodes: Vec<Episode> = (0..n)
+            .map(|k| Episode {
+                actor_id: self.actor_id,
+                seq: self.seq + k as u64,
+                policy_version: self.policy_version(),
+                obs_dim: od,
+                act_dim: ad,
+                observations: Vec::with_capacity((spec.horizon + 1) * od),
+                actions: Vec::with_capacity(spec.horizon * ad),
+                rewards: Vec::with_capacity(spec.horizon),
+                terminated: false,
+                truncated: false,
+            })
+            .collect();
+        let mut infos = vec![EpisodeInfo::default(); n];
+        let mut attempt_start = vec![0; n];
+        let mut running = vec![true; n];
+        for (k, task) in self.tasks.iter_mut().enumerate() {
+            task.reset(seeds[k], &mut self.obs[k * od..][..od])?;
+            episodes[k].observations.extend_from_slice(&self.obs[k * od..][..od]);
+            self.noise[k].reset();
+        }
+        let mut state = self.policy.as_ref().map(|p| p.initial_states(n));
+        self.prev.fill(0.0);
+        while running.iter().any(|&r| r) {
             match (&mut self.policy, &mut state, mode) {
                 (Some(policy), Some(state), Mode::Explore | Mode::Greedy) => {
-                    let out = &mut self.out[..policy.arch().out_dim()];
-                    policy.step(state, &self.obs, &prev, out)?;
+                    let o = policy.arch().out_dim();
+                    policy.step_batch(state, &self.obs, &self.prev, &mut self.out[..n * o])?;
                     let gaussian = policy.arch().output == OutputKind::Gaussian;
-                    for nu in &mut self.nu {
-                        *nu = if gaussian && mode == Mode::Explore { self.rng.normal() as f32 } else { 0.0 };
-                    }
-                    policy.action(out, &self.nu, &mut self.action);
-                    if !gaussian && mode == Mode::Explore {
-                        for j in 0..ad {
-                            let n = self.noise.sample(&mut self.rng, j);
-                            self.action[j] = (f64::from(self.action[j]) + n).clamp(-1.0, 1.0) as f32;
+                    for k in (0..n).filter(|&k| running[k]) {
+                        let nu = &mut self.nu[k * ad..][..ad];
+                        for v in nu.iter_mut() {
+                            *v = if gaussian && mode == Mode::Explore { self.rng.normal() as f32 } else { 0.0 };
+                        }
+                        let action = &mut self.action[k * ad..][..ad];
+                        policy.action(&self.out[k * o..][..o], nu, action);
+                        if !gaussian && mode == Mode::Explore {
+                            for (j, a) in action.iter_mut().enumerate() {
+                                let noise = self.noise[k].sample(&mut self.rng, j);
+                                *a = (f64::from(*a) + noise).clamp(-1.0, 1.0) as f32;
+                            }
                         }
                     }
                 }
                 _ => {
-                    for a in &mut self.action {
-                        *a = self.rng.uniform(-1.0, 1.0) as f32;
+                    for k in (0..n).filter(|&k| running[k]) {
+                        for a in &mut self.action[k * ad..][..ad] {
+                            *a = self.rng.uniform(-1.0, 1.0) as f32;
+                        }
                     }
                 }
             }
-            let out = self.task.step(&self.action, &mut self.obs)?;
-            episode.actions.extend_from_slice(&self.action);
-            episode.rewards.push(out.reward);
-            episode.observations.extend_from_slice(&self.obs);
-            prev.copy_from_slice(&self.action);
-            let t = episode.rewards.len();
-            match out.event {
-                Some(crate::tasks::TaskEvent::GoalReached) => info.attempt_steps.push(t - attempt_start),
-                Some(crate::tasks::TaskEvent::Relocated) => attempt_start = t,
-                None => {}
+            for k in 0..n {
+                if !running[k] {
+                    continue;
+                }
+                let (action, obs) = (&self.action[k * ad..][..ad], &mut self.obs[k * od..][..od]);
+                let out = self.tasks[k].step(action, obs)?;
+                let e = &mut episodes[k];
+                e.actions.extend_from_slice(action);
+                e.rewards.push(out.reward);
+                e.observations.extend_from_slice(obs);
+                let t = e.rewards.len();
+                match out.event {
+                    Some(crate::tasks::TaskEvent::GoalReached) => infos[k].attempt_steps.push(t - attempt_start[k]),
+                    Some(crate::tasks::TaskEvent::Relocated) => attempt_start[k] = t,
+                    None => {}
+                }
+                if out.terminated || out.truncated {
+                    e.terminated = out.terminated;
+                    e.truncated = out.truncated && !out.terminated;
+                    infos[k].success = self.tasks[k].success();
+                    running[k] = false;
+                }
             }
-            if out.terminated || out.truncated {
-                episode.terminated = out.terminated;
-                episode.truncated = out.truncated && !out.terminated;
-                break;
-            }
+            self.prev.copy_from_slice(&self.action);
         }
-        info.success = self.task.success();
-        self.seq += 1;
-        Ok((episode, info))
+        self.seq += n as u64;
+        Ok(episodes.into_iter().zip(infos).collect())
     }
 }
 

@@ -360,14 +360,15 @@ impl Evaluator {
         let (task, episodes) = (self.config.task.clone(), self.config.run.eval_episodes);
         let result =
             tokio::task::spawn_blocking(move || eval::evaluate(&task, &snapshot, episodes, env_steps)).await??;
-        metrics.eval(&result)?;
-        let history = {
-            let mut evals = self.evals.lock().map_err(|_| anyhow::anyhow!("evaluation history poisoned"))?;
-            evals.push(result.clone());
-            evals.clone()
-        };
+        // The curve and eval.csv first, then the history that EvalResults serves: a client that sees a
+        // result finds it in the run folder too.
+        let poisoned = || anyhow::anyhow!("evaluation history poisoned");
+        let mut history = self.evals.lock().map_err(|_| poisoned())?.clone();
+        history.push(result.clone());
         let algorithm = format!("{:?}", self.config.agent.algorithm);
         plot::learning_curve(&self.run_dir.join("learning_curve.png"), &self.config.task.name, &algorithm, &history)?;
+        metrics.eval(&result)?;
+        self.evals.lock().map_err(|_| poisoned())?.push(result.clone());
         if let Ok(mut s) = self.stats.lock() {
             s.last_eval_return = result.return_mean;
         }

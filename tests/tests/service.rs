@@ -38,6 +38,8 @@ fn learner(dir: &std::path::Path, replay: &str) -> Proc {
         run_dir.to_str().unwrap(),
         "--checkpoint-every-updates",
         "20",
+        "--eval-every-updates",
+        "25",
         "--device",
         "cpu",
     ];
@@ -48,7 +50,7 @@ fn ipc_service() -> String {
     format!("hippo/test/e2e-{}", std::process::id())
 }
 
-fn actor(id: &str, transport: &str, replay: &str, learner: &str) -> Proc {
+fn actor(id: &str, transport: &str, replay: &str, learner: &str, envs: &str) -> Proc {
     let bin = binary("actor", "hippo-actor");
     let ipc = ipc_service();
     let args = [
@@ -66,7 +68,7 @@ fn actor(id: &str, transport: &str, replay: &str, learner: &str) -> Proc {
         "--warmup-episodes",
         "1",
     ];
-    Proc::spawn(&bin, &args, &[ENV[0], ENV[1], ("HIPPO_IPC_SERVICE", &ipc)])
+    Proc::spawn(&bin, &args, &[ENV[0], ENV[1], ("HIPPO_IPC_SERVICE", &ipc), ("HIPPO_ENVS", envs)])
 }
 
 async fn status(url: &str) -> Option<LearnerStatus> {
@@ -98,9 +100,9 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let mut learner_proc = learner(&dir, &replay_url);
     let learner_url = learner_proc.url();
     let metrics_addr = learner_proc.lines[1].strip_prefix("metrics on ").unwrap().to_owned();
-    // One actor over iceoryx2 (same host), one over gRPC.
-    let mut a1 = actor("1", "ipc", &replay_url, &learner_url);
-    let _a2 = actor("2", "grpc", &replay_url, &learner_url);
+    // One actor over iceoryx2 (same host), one over gRPC stepping three task instances batched.
+    let mut a1 = actor("1", "ipc", &replay_url, &learner_url, "1");
+    let _a2 = actor("2", "grpc", &replay_url, &learner_url, "3");
 
     let mut rc = ReplayClient::connect(replay_url.clone()).await.unwrap();
     // Replay fills from both actors; the learner updates and publishes.
@@ -138,6 +140,19 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
         out
     };
     assert!(body.starts_with("HTTP/1.1 200") && body.contains("hippo_learner_updates_total "), "{body}");
+    // The learner evaluates its newest policy, serves the history and writes the run folder's curve.
+    let evals = eventually("an evaluation", Duration::from_secs(120), || async {
+        let mut c = LearnerClient::connect(learner_url.clone()).await.ok()?;
+        let r = c.eval_results(proto::v1::EvalResultsRequest {}).await.ok()?.into_inner().results;
+        (!r.is_empty()).then_some(r)
+    })
+    .await;
+    assert!(evals[0].episodes > 0 && evals[0].return_mean.is_finite() && evals[0].updates >= 25, "{evals:?}");
+    assert!(evals[0].env_steps > 0, "env steps come from replay's inserted steps");
+    let run_dir = dir.join("run");
+    let csv = learner::eval::read_csv(&run_dir.join("eval.csv")).unwrap();
+    assert_eq!(csv[0].return_mean, evals[0].return_mean, "eval.csv holds what EvalResults serves");
+    assert!(run_dir.join("learning_curve.png").exists());
 
     // kill -9 one actor in the middle of whatever episode it is stepping: replay holds only whole ones.
     a1.kill9();
@@ -147,6 +162,17 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     eventually("the other actor to keep going", Duration::from_secs(60), || {
         let mut rc = rc.clone();
         async move { (rc.info(InfoRequest::default()).await.ok()?.into_inner().episodes > before).then_some(()) }
+    })
+    .await;
+    // The same actor id started again continues its numbering where replay says it stopped: its new
+    // episodes are stored, not taken for resends of the old ones.
+    let ask = |id| InfoRequest { actor_id: Some(id) };
+    let stopped_at = rc.info(ask(1)).await.unwrap().into_inner().next_seq;
+    assert!(stopped_at > 0);
+    let _a1 = actor("1", "ipc", &replay_url, &learner_url, "1");
+    eventually("the restarted actor 1 adds new episodes", Duration::from_secs(60), || {
+        let mut rc = rc.clone();
+        async move { (rc.info(ask(1)).await.ok()?.into_inner().next_seq > stopped_at).then_some(()) }
     })
     .await;
 

@@ -66,9 +66,25 @@ enum Command {
         /// Random-action episodes before the policy acts.
         #[arg(long)]
         warmup_episodes: Option<u64>,
-        /// Stop after this many episodes (0: run until stopped).
+        /// Stop after this many episodes (0: run until stopped; with --envs, rounded up to whole batches).
         #[arg(long)]
         max_episodes: Option<u64>,
+        /// Task instances stepped side by side with one batched policy forward pass (HIPPO_ENVS).
+        #[arg(long, env = "HIPPO_ENVS")]
+        envs: Option<usize>,
+    },
+    /// Steps per second of one actor thread — task steps plus the LSTM-64 policy step — with 1 and with
+    /// many task instances batched, next to the bare task step rate, on one core.
+    BenchActor {
+        /// Task name.
+        #[arg(long, default_value = "pendulum")]
+        task: String,
+        /// Instance counts to measure.
+        #[arg(long, value_delimiter = ',', default_value = "1,4,16,64")]
+        envs: Vec<usize>,
+        /// Seconds per row.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
     },
     /// Microseconds per plain-Rust policy step (the actors' forward pass), per recurrent core.
     BenchPolicy {
@@ -139,6 +155,7 @@ fn main() -> Result<()> {
             seed,
             warmup_episodes,
             max_episodes,
+            envs,
         } => {
             let mut cfg: actor::process::ActorConfig = match &config {
                 Some(path) => {
@@ -177,6 +194,9 @@ fn main() -> Result<()> {
             }
             if let Some(v) = max_episodes {
                 cfg.max_episodes = v;
+            }
+            if let Some(v) = envs {
+                cfg.envs = v;
             }
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {
@@ -280,6 +300,37 @@ fn main() -> Result<()> {
             };
             let us = bench::policy_step(pixel, budget)?;
             println!("{:<40} {us:>12.2}", "conv 32x32 + LSTM-64");
+        }
+        Command::BenchActor { task, envs, seconds } => {
+            if !(seconds.is_finite() && seconds > 0.0) {
+                bail!("--seconds must be a positive number, got {seconds}");
+            }
+            if cfg!(debug_assertions) {
+                eprintln!("warning: this is a debug build; run `./hippo bench-actor` for release figures");
+            }
+            let config = TaskConfig::new(task.parse()?);
+            let budget = Duration::from_secs_f64(seconds);
+            println!("machine: {}", bench::machine());
+            println!(
+                "one thread; {task} with an LSTM-64 snapshot (embeddings 32/8, head 128x128), Gaussian noise, {seconds} s per row"
+            );
+            let bare = bench::task(&config, budget)?;
+            println!("{:<36} {:>14} {:>12}", "", "steps/s", "vs bare task");
+            println!(
+                "{:<36} {:>14.0} {:>12}",
+                format!("bare {task} step (random actions)"),
+                bare.steps_per_second(),
+                "1.00"
+            );
+            for n in envs {
+                let row = bench::actor(&config, n, budget)?;
+                println!(
+                    "{:<36} {:>14.0} {:>11.2}x",
+                    row.label,
+                    row.steps_per_second(),
+                    row.steps_per_second() / bare.steps_per_second()
+                );
+            }
         }
         Command::Bench { select, seconds } => {
             if !(seconds.is_finite() && seconds > 0.0) {
