@@ -234,8 +234,9 @@ async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> any
     }
 }
 
-/// Sends episodes over iceoryx2 one at a time, each until the server answers; without an answer in 2 s
-/// (no server, or a restarting one) it reconnects with backoff and sends the same episode again.
+/// Sends episodes over iceoryx2 one at a time, each until the server answers; without an answer in 10 s
+/// (no server, or a restarting one; a busy server answers within milliseconds, or within seconds while it
+/// compacts its log) it reconnects with backoff and sends the same episode again.
 fn upload_ipc(
     config: ActorConfig,
     mut episodes: mpsc::Receiver<replay::Episode>,
@@ -263,7 +264,7 @@ fn upload_ipc(
                     }
                 },
             };
-            match c.insert(&episode, Duration::from_secs(2)) {
+            match c.insert(&episode, Duration::from_secs(10)) {
                 Ok(Some(Answer::Stored | Answer::Duplicate)) => {
                     stats.acked.fetch_add(1, Ordering::Relaxed);
                     backoff = Duration::from_millis(100);

@@ -108,7 +108,7 @@ impl std::fmt::Debug for IpcClient {
 
 impl IpcClient {
     pub fn connect(service: &str, token: &str) -> Result<Self, String> {
-        let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+        let node = node_builder().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
         let factory = open_service(&node, service)?;
         let client = factory
             .client_builder()
@@ -143,13 +143,21 @@ impl IpcClient {
     }
 }
 
+/// A node that leaves SIGINT and SIGTERM to the process (iceoryx2's default handler would swallow them,
+/// and a server or actor would then ignore `docker stop`). iceoryx2's own log says only errors unless
+/// `IOX2_LOG_LEVEL` asks for more (its warning that no config file exists is expected here).
+fn node_builder() -> NodeBuilder {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    NodeBuilder::new().signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
+}
+
 /// The server's side: answers requests with `handle(token, episode_bytes)` until `stop` is set.
 pub fn serve(
     service: &str,
     stop: &std::sync::atomic::AtomicBool,
     mut handle: impl FnMut(&[u8], &[u8]) -> (Answer, u64, u64),
 ) -> Result<(), String> {
-    let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+    let node = node_builder().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
     let factory = open_service(&node, service)?;
     let server = factory
         .server_builder()

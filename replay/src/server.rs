@@ -6,6 +6,9 @@
 //! - `Sample` draws whole episodes uniformly once the rate limiter allows it: at least `min_episodes`
 //!   stored, and with `samples_per_insert` set, sampled episodes may run ahead of
 //!   `samples_per_insert * inserted` by at most `spi_tolerance`. A blocked call waits up to its timeout.
+//! - The same ratio holds inserts back: once `min_episodes` are stored, an insert waits (up to
+//!   `insert_timeout_ms`, then `DEADLINE_EXCEEDED`; nothing stored) while the sampler lags more than
+//!   `spi_tolerance` behind. Actors wait for their acknowledgements, so they slow to the learner's pace.
 //! - `Info` reports sizes, the actor ids seen and, for an asked actor id, the seq it should continue at. Health and reflection are served beside it.
 //!
 //! Errors map to gRPC codes in one place ([`Refusal`]); nothing is stored when an insert is refused.
@@ -41,10 +44,15 @@ pub struct ReplayConfig {
     pub capacity_steps: usize,
     /// Episodes stored before `Sample` answers. Default 1.
     pub min_episodes: usize,
-    /// Sampled episodes allowed per inserted episode; 0 turns the ratio off. Default 0.
+    /// Sampled episodes per inserted episode that the rate limiter keeps (both ways: samples wait when
+    /// ahead, inserts when behind); 0 turns the ratio off. Default 0.
     pub samples_per_insert: f64,
-    /// How far (in sampled episodes) sampling may run ahead of the ratio. Default 1000.
+    /// How far (in sampled episodes) sampling may run ahead of or behind the ratio; at least
+    /// `samples_per_insert`. Default 1000.
     pub spi_tolerance: f64,
+    /// Longest an insert waits for the rate limiter before it is refused with DEADLINE_EXCEEDED, ms.
+    /// Default 30 000.
+    pub insert_timeout_ms: u64,
     /// Largest gRPC message accepted or sent, bytes (pixel episodes exceed tonic's 4 MiB). Default 64 MiB.
     pub max_message_bytes: usize,
     /// Longest a `Sample` call waits when its request gives no timeout, ms. Default 10 000.
@@ -71,6 +79,7 @@ impl Default for ReplayConfig {
             min_episodes: 1,
             samples_per_insert: 0.0,
             spi_tolerance: 1000.0,
+            insert_timeout_ms: 30_000,
             max_message_bytes: 64 << 20,
             default_sample_timeout_ms: 10_000,
             token: None,
@@ -89,6 +98,12 @@ impl ReplayConfig {
         }
         if !(self.samples_per_insert >= 0.0 && self.spi_tolerance >= 0.0) {
             return Err("samples_per_insert and spi_tolerance must be >= 0".into());
+        }
+        if self.samples_per_insert > 0.0 && self.spi_tolerance < self.samples_per_insert {
+            return Err(format!(
+                "spi_tolerance ({}) must be at least samples_per_insert ({}), or inserts and samples could block each other",
+                self.spi_tolerance, self.samples_per_insert
+            ));
         }
         if self.max_message_bytes < 1024 {
             return Err("max_message_bytes must be at least 1024".into());
@@ -151,6 +166,11 @@ pub struct ReplayService {
     config: Arc<ReplayConfig>,
     state: Arc<Mutex<State>>,
     inserted: Arc<Notify>,
+    /// Signalled after every sample, for inserts the rate limiter holds back.
+    sampled: Arc<std::sync::Condvar>,
+    /// True once the server begins to shut down: held-back inserts give up and insert streams end, so
+    /// the graceful shutdown does not wait for actors' endless streams.
+    closing: Arc<tokio::sync::watch::Sender<bool>>,
 }
 
 impl std::fmt::Debug for ReplayService {
@@ -183,6 +203,8 @@ impl ReplayService {
             config: Arc::new(config),
             state: Arc::new(Mutex::new(state)),
             inserted: Arc::new(Notify::new()),
+            sampled: Arc::new(std::sync::Condvar::new()),
+            closing: Arc::new(tokio::sync::watch::Sender::new(false)),
         })
     }
 
@@ -208,6 +230,35 @@ impl ReplayService {
         }
         // Shape and size checks before the log sees it, so a refused episode is never written.
         st.buffer.check(&episode).map_err(invalid)?;
+        let spi = self.config.samples_per_insert;
+        if spi > 0.0 {
+            let timeout = Duration::from_millis(self.config.insert_timeout_ms);
+            let start = std::time::Instant::now();
+            let behind = |st: &State| {
+                st.buffer.len() >= self.config.min_episodes
+                    && (st.buffer.inserted_episodes() + 1) as f64 * spi - st.sampled_episodes as f64
+                        > self.config.spi_tolerance
+            };
+            while behind(&st) {
+                if *self.closing.borrow() {
+                    return Err(Refusal::RateLimited("replay is shutting down".into()));
+                }
+                if start.elapsed() >= timeout {
+                    return Err(Refusal::RateLimited(format!(
+                        "insert held back {} ms: the sampler is more than {} episodes behind {} samples per insert ({} sampled for {} inserted)",
+                        timeout.as_millis(),
+                        self.config.spi_tolerance,
+                        spi,
+                        st.sampled_episodes,
+                        st.buffer.inserted_episodes()
+                    )));
+                }
+                st = self.sampled.wait_timeout(st, Duration::from_millis(200)).map_err(|_| Refusal::Poisoned)?.0;
+                if st.buffer.contains(actor_id, seq) {
+                    return Ok(InsertAck { actor_id, seq, duplicate: true });
+                }
+            }
+        }
         st.log.append(&episode, self.config.fsync)?;
         let outcome = st.buffer.insert(episode).map_err(invalid)?;
         let next = st.next_seq.entry(actor_id).or_insert(0);
@@ -257,11 +308,13 @@ impl ReplayService {
             return Ok(None);
         }
         let spi = self.config.samples_per_insert;
-        if spi > 0.0 {
-            let allowed = spi * st.buffer.inserted_episodes() as f64 + self.config.spi_tolerance;
-            if (st.sampled_episodes + batch as u64) as f64 > allowed {
-                return Ok(None);
-            }
+        // Ahead of the ratio by more than the tolerance: wait for inserts. (The check is on the episodes
+        // sampled so far, not with this batch, so that with tolerance >= ratio the two sides never both
+        // wait.)
+        if spi > 0.0
+            && st.sampled_episodes as f64 > spi * st.buffer.inserted_episodes() as f64 + self.config.spi_tolerance
+        {
+            return Ok(None);
         }
         let mut rng = st.rng;
         let episodes = st.buffer.sample(batch, Sampling::Uniform, |k| {
@@ -274,6 +327,7 @@ impl ReplayService {
         st.rng = rng;
         st.sampled_episodes += batch as u64;
         st.sampled_batches += 1;
+        self.sampled.notify_all();
         Ok(Some(episodes))
     }
 }
@@ -291,9 +345,17 @@ impl Replay for ReplayService {
         let mut incoming = request.into_inner();
         let (tx, rx) = mpsc::channel(64);
         let service = self.clone();
+        let mut closing = self.closing.subscribe();
         tokio::spawn(async move {
             loop {
-                let msg = match incoming.message().await {
+                let next = tokio::select! {
+                    next = incoming.message() => next,
+                    () = async { let _ = closing.wait_for(|&c| c).await; } => {
+                        let _ = tx.send(Err(Status::unavailable("replay is shutting down; resend unacknowledged episodes"))).await;
+                        return;
+                    }
+                };
+                let msg = match next {
                     Ok(Some(msg)) => msg,
                     Ok(None) => return,
                     Err(status) => {
@@ -361,6 +423,9 @@ impl Replay for ReplayService {
     }
 }
 
+/// How long a shutting-down server waits for open connections to finish.
+pub const DRAIN: Duration = Duration::from_secs(5);
+
 /// Serves replay, health and reflection on an already bound `listener` until `shutdown` resolves.
 pub async fn run(
     listener: TcpListener,
@@ -368,6 +433,12 @@ pub async fn run(
     shutdown: impl std::future::Future<Output = ()> + Send,
 ) -> Result<(), String> {
     let limit = service.config.max_message_bytes;
+    let closing = Arc::clone(&service.closing);
+    let mut drained = closing.subscribe();
+    let shutdown = async move {
+        shutdown.await;
+        closing.send_replace(true);
+    };
     let mut builder = tonic::transport::Server::builder();
     let router = with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -380,15 +451,25 @@ pub async fn run(
         })
     });
     let replay = ReplayServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
-    let result = router
-        .add_service(replay)
-        .serve_with_incoming_shutdown(nodelay(listener), shutdown)
-        .await
-        .map_err(|e| format!("replay server: {e}"));
+    let serve = router.add_service(replay).serve_with_incoming_shutdown(nodelay(listener), shutdown);
+    // Every acknowledged episode is already durable, so the drain is bounded: clients that keep idle
+    // connections open do not keep the process alive.
+    let result = tokio::select! {
+        r = serve => r.map_err(|e| format!("replay server: {e}")),
+        () = async {
+            let _ = drained.wait_for(|&c| c).await;
+            tokio::time::sleep(DRAIN).await;
+        } => {
+            tracing::warn!(seconds = DRAIN.as_secs(), "connections still open after draining; stopping anyway");
+            Ok(())
+        }
+    };
+    tracing::info!("gRPC stopped; stopping the iceoryx2 ingest");
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     if let Some(t) = ipc {
         let _ = t.join();
     }
+    tracing::info!("replay stopped");
     result
 }
 

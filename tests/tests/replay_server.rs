@@ -197,3 +197,32 @@ async fn health_and_reflection_answer() {
     assert!(names.iter().any(|n| n == "grpc.health.v1.Health"), "{names:?}");
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test]
+async fn the_samples_per_insert_ratio_holds_inserts_back_until_the_learner_samples() {
+    let data = temp_dir("replay-spi");
+    let p = server(&data, &["--min-episodes", "1", "--samples-per-insert", "1", "--spi-tolerance", "2"]);
+    let mut c = client(&p).await;
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    for seq in 0..3 {
+        tx.send(episode(5, seq, 10)).await.unwrap();
+    }
+    let mut acks = c.insert(req).await.unwrap().into_inner();
+    // The first episode fills the minimum and the second fits the tolerance (2 inserted x 1 - 0 sampled
+    // <= 2); the third would put the sampler 3 behind, so it waits.
+    for seq in 0..2 {
+        assert_eq!(acks.message().await.unwrap().unwrap().seq, seq);
+    }
+    let held = tokio::time::timeout(std::time::Duration::from_millis(700), acks.message()).await;
+    assert!(held.is_err(), "the third insert should wait for the sampler, got {held:?}");
+    assert_eq!(stored(&mut c).await, 2, "a held-back episode is not stored");
+    // The learner samples one episode: the ratio lets the third in.
+    c.sample(SampleRequest { batch: 1, timeout_ms: 1000 }).await.unwrap();
+    let ack = tokio::time::timeout(std::time::Duration::from_secs(5), acks.message()).await;
+    assert_eq!(ack.expect("released").unwrap().unwrap().seq, 2);
+    assert_eq!(stored(&mut c).await, 3);
+    drop(tx);
+    std::fs::remove_dir_all(&data).ok();
+}

@@ -169,7 +169,7 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let ask = |id| InfoRequest { actor_id: Some(id) };
     let stopped_at = rc.info(ask(1)).await.unwrap().into_inner().next_seq;
     assert!(stopped_at > 0);
-    let _a1 = actor("1", "ipc", &replay_url, &learner_url, "1");
+    let mut a1_again = actor("1", "ipc", &replay_url, &learner_url, "1");
     eventually("the restarted actor 1 adds new episodes", Duration::from_secs(60), || {
         let mut rc = rc.clone();
         async move { (rc.info(ask(1)).await.ok()?.into_inner().next_seq > stopped_at).then_some(()) }
@@ -199,7 +199,12 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     // An unauthenticated admin call is refused.
     let denied = lc.checkpoint(proto::v1::CheckpointRequest {}).await.unwrap_err();
     assert_eq!(denied.code(), tonic::Code::Unauthenticated);
-    drop(replay);
+    // SIGTERM stops every process promptly (iceoryx2 must not swallow the signal), the actor first.
+    let status = a1_again.terminate(Duration::from_secs(15)).expect("the iceoryx2 actor exits on SIGTERM");
+    assert!(status.success(), "actor exit status {status}");
+    let mut replay = replay;
+    let status = replay.terminate(Duration::from_secs(15)).expect("replay exits on SIGTERM");
+    assert!(status.success(), "replay exit status {status}");
     std::fs::remove_dir_all(&dir).ok();
     let _ = &mut rc;
 }

@@ -30,6 +30,12 @@ struct Cli {
     /// Episodes stored before sampling answers (default 1).
     #[arg(long)]
     min_episodes: Option<usize>,
+    /// Sampled episodes per inserted episode the rate limiter keeps, both ways (default 0: off).
+    #[arg(long)]
+    samples_per_insert: Option<f64>,
+    /// How far sampling may run ahead of or behind that ratio, in episodes (default 1000).
+    #[arg(long)]
+    spi_tolerance: Option<f64>,
     /// Largest gRPC message in bytes (default 64 MiB).
     #[arg(long)]
     max_message_bytes: Option<usize>,
@@ -73,6 +79,12 @@ async fn main() -> Result<()> {
     }
     if let Some(v) = cli.min_episodes {
         config.min_episodes = v;
+    }
+    if let Some(v) = cli.samples_per_insert {
+        config.samples_per_insert = v;
+    }
+    if let Some(v) = cli.spi_tolerance {
+        config.spi_tolerance = v;
     }
     if let Some(v) = cli.max_message_bytes {
         config.max_message_bytes = v;
