@@ -39,6 +39,8 @@ services:
       - --data-dir=/data/replay
       - --capacity-steps=${HIPPO_REPLAY_CAPACITY_STEPS:-1000000}
       - --min-episodes=${HIPPO_REPLAY_MIN_EPISODES:-10}
+      - --samples-per-insert=${HIPPO_REPLAY_SAMPLES_PER_INSERT:-0}   # >0: actors slow to the learner's pace
+      - --spi-tolerance=${HIPPO_REPLAY_SPI_TOLERANCE:-1000}
     environment:
       RUST_LOG: ${RUST_LOG:-info}
     ipc: shareable                # same-host actors join this IPC namespace for iceoryx2
