@@ -19,6 +19,8 @@ use proto::v1::{InfoRequest, ReplayInfo, StatusRequest};
 use tests::{binary, eventually, temp_dir};
 
 const TOKEN: &str = "compose-test-token";
+/// The tag the test builds and removes again (never the user's `local` images).
+const IMAGE_TAG: &str = "compose-test";
 
 fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
@@ -106,6 +108,9 @@ impl Drop for Stack {
             eprintln!("--- compose logs ---\n{}", String::from_utf8_lossy(&out.stdout));
         }
         let _ = self.compose(&["down", "-v", "--remove-orphans", "-t", "5"]).output();
+        // The images are rebuilt by every run; leave no layers behind.
+        let images = ["replay", "learner", "actor"].map(|r| format!("hippo/{r}:{IMAGE_TAG}"));
+        let _ = Command::new("docker").arg("rmi").args(&images).output();
     }
 }
 
@@ -128,14 +133,14 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
         "neither `docker compose` nor `docker-compose` works; set HIPPO_SKIP_COMPOSE=1 to skip explicitly"
     );
     // The test command built the debug binaries already; the images take them as they are.
-    run(Command::new(repo_root().join("deploy/build-images.sh")).args(["--profile", "debug", "--tag", "test"]));
+    run(Command::new(repo_root().join("deploy/build-images.sh")).args(["--profile", "debug", "--tag", IMAGE_TAG]));
 
     let dir = temp_dir("compose");
     let env_file = dir.join("test.env");
     std::fs::write(&env_file, format!("HIPPO_TOKEN={TOKEN}\nRUST_LOG=info\n")).unwrap();
     let ports = BTreeMap::from([("replay", free_port()), ("learner", free_port()), ("metrics", free_port())]);
     let env = vec![
-        ("HIPPO_TAG", "test".to_owned()),
+        ("HIPPO_TAG", IMAGE_TAG.to_owned()),
         ("HIPPO_ENV_FILE", env_file.display().to_string()),
         ("HIPPO_REPLAY_PORT", ports["replay"].to_string()),
         ("HIPPO_LEARNER_PORT", ports["learner"].to_string()),
