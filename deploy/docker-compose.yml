@@ -67,6 +67,7 @@ services:
       - --run-dir=/data/runs/learner
       - --config=${HIPPO_CONFIG:-configs/pendulum-rdpg.toml}
       - --set=run.torch_threads=${HIPPO_TORCH_THREADS:-2}
+      - --set=run.publish_every_updates=${HIPPO_PUBLISH_EVERY_UPDATES:-50}
       - --checkpoint-every-updates=${HIPPO_CHECKPOINT_EVERY_UPDATES:-500}
       - --eval-every-updates=${HIPPO_EVAL_EVERY_UPDATES:-1000}
       - --device=cpu

@@ -70,6 +70,9 @@ pub struct ActorConfig {
     /// Largest gRPC message, bytes. Default 64 MiB.
     #[serde(default = "default_max_message")]
     pub max_message_bytes: usize,
+    /// CA certificate (PEM) that `https://` replay and learner URLs are checked against. Default none.
+    #[serde(default)]
+    pub tls_ca: Option<std::path::PathBuf>,
 }
 
 fn default_replay() -> String {
@@ -123,7 +126,8 @@ pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Resu
     let stats = Arc::new(ActorStats::default());
     let latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>> = Arc::new(Mutex::new(None));
     if let Some(url) = config.learner.clone() {
-        tokio::spawn(watch_policies(url, Arc::clone(&latest), Arc::clone(&stop), config.max_message_bytes));
+        let endpoint = replay::net::endpoint(&url, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
+        tokio::spawn(watch_policies(endpoint, Arc::clone(&latest), Arc::clone(&stop), config.max_message_bytes));
     }
     let (tx, rx) = mpsc::channel::<replay::Episode>(8);
     let stepper = {
@@ -218,7 +222,7 @@ async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> any
     let mut backoff = Duration::from_millis(100);
     loop {
         let answer = async {
-            let mut client = connect(&config.replay, config.max_message_bytes).await?;
+            let mut client = connect(&config).await?;
             let info = client.info(v1::InfoRequest { actor_id: Some(actor_id) }).await?.into_inner();
             anyhow::Ok(info.next_seq)
         };
@@ -297,7 +301,7 @@ async fn upload(
         if stop.load(Ordering::Relaxed) || (closed && unacked.is_empty()) {
             return Ok(());
         }
-        let client = match connect(&config.replay, config.max_message_bytes).await {
+        let client = match connect(&config).await {
             Ok(c) => c,
             Err(e) => {
                 tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "replay unreachable");
@@ -381,14 +385,16 @@ async fn upload(
     }
 }
 
-async fn connect(url: &str, limit: usize) -> anyhow::Result<ReplayClient<Channel>> {
-    let channel = Channel::from_shared(url.to_owned())?.connect_timeout(Duration::from_secs(5)).connect().await?;
+async fn connect(config: &ActorConfig) -> anyhow::Result<ReplayClient<Channel>> {
+    let limit = config.max_message_bytes;
+    let channel =
+        replay::net::endpoint(&config.replay, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?.connect().await?;
     Ok(ReplayClient::new(channel).max_decoding_message_size(limit).max_encoding_message_size(limit))
 }
 
 /// Keeps `latest` at the learner's newest snapshot, reconnecting with backoff.
 async fn watch_policies(
-    url: String,
+    endpoint: tonic::transport::Endpoint,
     latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>>,
     stop: Arc<AtomicBool>,
     limit: usize,
@@ -396,7 +402,7 @@ async fn watch_policies(
     let mut backoff = Duration::from_millis(100);
     while !stop.load(Ordering::Relaxed) {
         let result: anyhow::Result<()> = async {
-            let channel = Channel::from_shared(url.clone())?.connect_timeout(Duration::from_secs(5)).connect().await?;
+            let channel = endpoint.connect().await?;
             let mut client = LearnerClient::new(channel).max_decoding_message_size(limit);
             let have = latest.lock().ok().and_then(|s| s.as_ref().map(|s| s.version)).unwrap_or(0);
             let mut stream = client.watch_policy(PolicyRequest { min_version: have }).await?.into_inner();

@@ -64,6 +64,11 @@ pub struct LearnerOptions {
     pub max_message_bytes: usize,
     /// Updates between evaluations (`run.eval_episodes` episodes each); 0 turns evaluation off.
     pub eval_every_updates: u64,
+    /// CA certificate (PEM) for an `https://` replay URL.
+    pub tls_ca: Option<PathBuf>,
+    /// Serve gRPC over TLS with this certificate and key (PEM).
+    pub tls_cert: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
 }
 
 #[derive(Debug, Default, Clone)]
@@ -201,9 +206,9 @@ pub async fn run(
     // Prefetch: sample from replay ahead of the update thread.
     let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Arc<Episode>>>(PREFETCH);
     let prefetch = {
-        let (url, stop, limit, n) =
-            (options.replay.clone(), Arc::clone(&stop), options.max_message_bytes, config.run.batch_episodes as u32);
-        tokio::spawn(async move { prefetch(url, n, limit, batch_tx, stop).await })
+        let endpoint = replay::net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
+        let (stop, limit, n) = (Arc::clone(&stop), options.max_message_bytes, config.run.batch_episodes as u32);
+        tokio::spawn(async move { prefetch(endpoint, n, limit, batch_tx, stop).await })
     };
 
     // The update thread.
@@ -272,7 +277,7 @@ pub async fn run(
         let job = Evaluator {
             config: config.clone(),
             every: options.eval_every_updates,
-            replay: options.replay.clone(),
+            replay: replay::net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?,
             run_dir: options.run_dir.clone(),
             stats: Arc::clone(&stats),
             evals: Arc::clone(&evals),
@@ -290,15 +295,17 @@ pub async fn run(
         task: config.task.name.clone(),
     };
     tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), Arc::clone(&stop)));
-    let mut builder = tonic::transport::Server::builder();
-    let router = replay::server::with_health_and_reflection::<LearnerServer<LearnerService>>(&mut builder)
+    let tls =
+        replay::net::tls_pair(options.tls_cert.as_deref(), options.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
+    let mut builder = replay::net::server(tls).map_err(anyhow::Error::msg)?;
+    let router = replay::net::with_health_and_reflection::<LearnerServer<LearnerService>>(&mut builder)
         .await
         .map_err(anyhow::Error::msg)?;
     let limit = options.max_message_bytes;
     let stop_serving = Arc::clone(&stop);
     router
         .add_service(LearnerServer::new(service).max_encoding_message_size(limit).max_decoding_message_size(limit))
-        .serve_with_incoming_shutdown(replay::server::nodelay(grpc), async move {
+        .serve_with_incoming_shutdown(replay::net::nodelay(grpc), async move {
             while !stop_serving.load(Ordering::Relaxed) {
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
@@ -316,7 +323,7 @@ pub async fn run(
 struct Evaluator {
     config: TrainConfig,
     every: u64,
-    replay: String,
+    replay: tonic::transport::Endpoint,
     run_dir: PathBuf,
     stats: Arc<Mutex<Stats>>,
     evals: Arc<Mutex<Vec<EvalResult>>>,
@@ -349,7 +356,7 @@ impl Evaluator {
     async fn evaluate_once(&self, metrics: &mut Metrics) -> Result<EvalResult> {
         let snapshot = Arc::new(actor::policy::PolicySnapshot::try_from((**self.policy.borrow()).clone())?);
         // Environment steps: what replay has taken in so far (the actors' steps that reached it).
-        let env_steps = match Channel::from_shared(self.replay.clone())?.connect().await {
+        let env_steps = match self.replay.connect().await {
             Ok(ch) => ReplayClient::new(ch).info(InfoRequest::default()).await.map(|r| r.into_inner().inserted_steps),
             Err(e) => Err(Status::unavailable(e.to_string())),
         }
@@ -377,7 +384,7 @@ impl Evaluator {
 }
 
 async fn prefetch(
-    url: String,
+    endpoint: tonic::transport::Endpoint,
     batch: u32,
     limit: usize,
     out: std::sync::mpsc::SyncSender<Vec<Arc<Episode>>>,
@@ -388,7 +395,7 @@ async fn prefetch(
     while !stop.load(Ordering::Relaxed) {
         let c = match &mut client {
             Some(c) => c,
-            None => match Channel::from_shared(url.clone())?.connect_timeout(Duration::from_secs(5)).connect().await {
+            None => match endpoint.connect().await {
                 Ok(ch) => client.insert(ReplayClient::new(ch).max_decoding_message_size(limit)),
                 Err(e) => {
                     tracing::warn!(error = %e, "replay unreachable");

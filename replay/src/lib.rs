@@ -8,6 +8,7 @@
 
 pub mod ipc;
 pub mod log;
+pub mod net;
 pub mod server;
 
 use std::collections::{HashSet, VecDeque};

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::{Notify, mpsc};
 use tokio_stream::Stream;
-use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::log::EpisodeLog;
@@ -68,6 +68,10 @@ pub struct ReplayConfig {
     pub ipc: bool,
     /// The iceoryx2 service name. Default `hippo/replay/insert`.
     pub ipc_service: String,
+    /// Serve gRPC over TLS with this certificate (PEM; with `tls_key`). Default none: plain text.
+    pub tls_cert: Option<PathBuf>,
+    /// The TLS certificate's private key (PEM).
+    pub tls_key: Option<PathBuf>,
 }
 
 impl Default for ReplayConfig {
@@ -87,6 +91,8 @@ impl Default for ReplayConfig {
             fsync: true,
             ipc: true,
             ipc_service: crate::ipc::SERVICE.to_owned(),
+            tls_cert: None,
+            tls_key: None,
         }
     }
 }
@@ -108,6 +114,7 @@ impl ReplayConfig {
         if self.max_message_bytes < 1024 {
             return Err("max_message_bytes must be at least 1024".into());
         }
+        crate::net::tls_pair(self.tls_cert.as_deref(), self.tls_key.as_deref())?;
         if self.token.as_deref().is_none_or(str::is_empty) && !self.allow_unauthenticated {
             return Err("a write token is required: set token in the config or HIPPO_TOKEN (or allow_unauthenticated = true for local experiments)".into());
         }
@@ -439,8 +446,9 @@ pub async fn run(
         shutdown.await;
         closing.send_replace(true);
     };
-    let mut builder = tonic::transport::Server::builder();
-    let router = with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
+    let tls = crate::net::tls_pair(service.config.tls_cert.as_deref(), service.config.tls_key.as_deref())?;
+    let mut builder = crate::net::server(tls)?;
+    let router = crate::net::with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let ipc = service.config.ipc.then(|| {
         let (svc, stop) = (service.clone(), Arc::clone(&stop));
@@ -451,7 +459,7 @@ pub async fn run(
         })
     });
     let replay = ReplayServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
-    let serve = router.add_service(replay).serve_with_incoming_shutdown(nodelay(listener), shutdown);
+    let serve = router.add_service(replay).serve_with_incoming_shutdown(crate::net::nodelay(listener), shutdown);
     // Every acknowledged episode is already durable, so the drain is bounded: clients that keep idle
     // connections open do not keep the process alive.
     let result = tokio::select! {
@@ -471,36 +479,6 @@ pub async fn run(
     }
     tracing::info!("replay stopped");
     result
-}
-
-/// What every hippo gRPC server serves beside its own service: gRPC health (reporting `S` and the whole
-/// server as serving) and reflection, both v1 and v1alpha (grpcurl 1.8 and older clients ask v1alpha).
-pub async fn with_health_and_reflection<S: tonic::server::NamedService>(
-    builder: &mut tonic::transport::Server,
-) -> Result<tonic::transport::server::Router, String> {
-    let (health, health_service) = tonic_health::server::health_reporter();
-    health.set_serving::<S>().await;
-    let reflection = || {
-        tonic_reflection::server::Builder::configure()
-            .register_encoded_file_descriptor_set(proto::v1::FILE_DESCRIPTOR_SET)
-            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-            .with_service_name(S::NAME)
-            .with_service_name("grpc.health.v1.Health")
-    };
-    let v1 = reflection().build_v1().map_err(|e| format!("reflection: {e}"))?;
-    let v1alpha = reflection().build_v1alpha().map_err(|e| format!("reflection: {e}"))?;
-    Ok(builder.add_service(health_service).add_service(v1).add_service(v1alpha))
-}
-
-/// Accepted connections with Nagle's algorithm off: small gRPC responses would otherwise wait for
-/// delayed ACKs (tens of milliseconds per call).
-pub fn nodelay(listener: TcpListener) -> impl Stream<Item = std::io::Result<tokio::net::TcpStream>> {
-    use tokio_stream::StreamExt;
-    TcpListenerStream::new(listener).map(|s| {
-        let s = s?;
-        s.set_nodelay(true)?;
-        Ok(s)
-    })
 }
 
 impl From<v1::Episode> for Episode {

@@ -149,6 +149,7 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
         ("HIPPO_REPLAY_CAPACITY_STEPS", "20000000".to_owned()),
         ("HIPPO_CHECKPOINT_EVERY_UPDATES", "20".to_owned()),
         ("HIPPO_EVAL_EVERY_UPDATES", "30".to_owned()),
+        ("HIPPO_PUBLISH_EVERY_UPDATES", "5".to_owned()),
         ("HIPPO_TORCH_THREADS", "1".to_owned()),
         ("HIPPO_ACTOR_CPUS", "0.25".to_owned()),
     ];

@@ -226,3 +226,48 @@ async fn the_samples_per_insert_ratio_holds_inserts_back_until_the_learner_sampl
     drop(tx);
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tls_serves_https_checked_against_the_ca_and_refuses_plain_text() {
+    let dir = temp_dir("replay-tls");
+    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+    let made = std::process::Command::new("openssl")
+        .args(["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=localhost"])
+        .args(["-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"])
+        .args(["-addext", "basicConstraints=critical,CA:FALSE", "-keyout"])
+        .arg(&key)
+        .arg("-out")
+        .arg(&cert)
+        .output()
+        .expect("this test makes its certificate with the openssl command");
+    assert!(made.status.success(), "openssl: {}", String::from_utf8_lossy(&made.stderr));
+    let data = dir.join("data");
+    let p = server(&data, &["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--no-ipc"]);
+    let url = format!("https://{}", p.addr);
+    let channel = replay::net::endpoint(&url, Some(&cert)).unwrap().connect().await.expect("TLS handshake");
+    let mut c = ReplayClient::new(channel);
+    // An actor's stream: episodes go in, each acknowledgement comes back while the stream stays open.
+    let (tx, rx) = tokio::sync::mpsc::channel(4);
+    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    tx.send(episode(1, 0, 5)).await.unwrap();
+    let mut acks = c.insert(req).await.unwrap().into_inner();
+    let ack = tokio::time::timeout(std::time::Duration::from_secs(5), acks.message()).await;
+    assert_eq!(ack.expect("an acknowledgement over TLS").unwrap().unwrap().seq, 0);
+    assert_eq!(stored(&mut c).await, 1);
+    drop(tx);
+    // Plain text to the TLS port gets nowhere; an https URL without a CA is refused before connecting.
+    let plain = async { ReplayClient::connect(p.url()).await.ok()?.info(InfoRequest::default()).await.ok() };
+    let plain = tokio::time::timeout(std::time::Duration::from_secs(3), plain).await.ok().flatten();
+    assert!(plain.is_none(), "a plain-text client must not be served");
+    let err = replay::net::endpoint(&url, None).unwrap_err();
+    assert!(err.contains("CA certificate"), "{err}");
+    // The health probe speaks TLS too.
+    let probe = std::process::Command::new(binary("replay", "hippo-health"))
+        .args([&url, "--tls-ca", cert.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(probe.status.success(), "hippo-health over TLS: {}", String::from_utf8_lossy(&probe.stderr));
+    drop(p);
+    std::fs::remove_dir_all(&dir).ok();
+}

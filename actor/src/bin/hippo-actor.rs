@@ -69,6 +69,9 @@ enum Command {
         /// Stop after this many episodes (0: run until stopped; with --envs, rounded up to whole batches).
         #[arg(long)]
         max_episodes: Option<u64>,
+        /// CA certificate (PEM) for https:// replay and learner URLs (HIPPO_TLS_CA).
+        #[arg(long, env = "HIPPO_TLS_CA")]
+        tls_ca: Option<PathBuf>,
         /// Task instances stepped side by side with one batched policy forward pass (HIPPO_ENVS).
         #[arg(long, env = "HIPPO_ENVS")]
         envs: Option<usize>,
@@ -156,6 +159,7 @@ fn main() -> Result<()> {
             warmup_episodes,
             max_episodes,
             envs,
+            tls_ca,
         } => {
             let mut cfg: actor::process::ActorConfig = match &config {
                 Some(path) => {
@@ -197,6 +201,9 @@ fn main() -> Result<()> {
             }
             if let Some(v) = envs {
                 cfg.envs = v;
+            }
+            if tls_ca.is_some() {
+                cfg.tls_ca = tls_ca;
             }
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {

@@ -54,6 +54,15 @@ struct Cli {
     max_message_bytes: usize,
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
     device: DeviceChoice,
+    /// CA certificate (PEM) for an https:// replay URL (HIPPO_TLS_CA).
+    #[arg(long, env = "HIPPO_TLS_CA")]
+    tls_ca: Option<PathBuf>,
+    /// Serve gRPC over TLS with this certificate (PEM; with --tls-key) (HIPPO_TLS_CERT).
+    #[arg(long, env = "HIPPO_TLS_CERT")]
+    tls_cert: Option<PathBuf>,
+    /// The TLS certificate's private key (PEM) (HIPPO_TLS_KEY).
+    #[arg(long, env = "HIPPO_TLS_KEY")]
+    tls_key: Option<PathBuf>,
 }
 
 #[tokio::main]
@@ -92,6 +101,9 @@ async fn main() -> Result<()> {
         token: cli.token,
         max_message_bytes: cli.max_message_bytes,
         eval_every_updates: cli.eval_every_updates,
+        tls_ca: cli.tls_ca,
+        tls_cert: cli.tls_cert,
+        tls_key: cli.tls_key,
     };
     service::run(config, options, grpc, metrics, device, stop).await
 }

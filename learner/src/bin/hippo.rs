@@ -83,6 +83,9 @@ enum Command {
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// CA certificate (PEM) for https:// URLs (HIPPO_TLS_CA).
+        #[arg(long, env = "HIPPO_TLS_CA")]
+        tls_ca: Option<PathBuf>,
     },
     /// Plot several runs' evaluation curves on one chart.
     ///
@@ -153,9 +156,9 @@ fn main() -> Result<()> {
                 toml::from_str(&format!("algorithm = \"{algorithm}\"")).context("--algorithm")?;
             learner::bench::learner(config, batch, steps, updates, device)?.print();
         }
-        Command::Status { learner, replay, json } => {
+        Command::Status { learner, replay, json, tls_ca } => {
             let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-            runtime.block_on(status(&learner, &replay, json))?;
+            runtime.block_on(status(&learner, &replay, json, tls_ca.as_deref()))?;
         }
         Command::Plot { runs, out, title } => {
             if runs.is_empty() {
@@ -220,16 +223,15 @@ fn print_eval(e: &eval::EvalResult) {
     }
 }
 
-async fn status(learner: &str, replay: &str, json: bool) -> Result<()> {
+async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) -> Result<()> {
     use proto::v1::learner_client::LearnerClient;
     use proto::v1::replay_client::ReplayClient;
     use proto::v1::{EvalResultsRequest, InfoRequest, PolicyRequest, StatusRequest};
     let connect = |url: &str| {
         let url = url.to_owned();
         async move {
-            tonic::transport::Endpoint::from_shared(url.clone())
-                .with_context(|| format!("bad URL {url}"))?
-                .connect_timeout(std::time::Duration::from_secs(5))
+            replay::net::endpoint(&url, tls_ca)
+                .map_err(anyhow::Error::msg)?
                 .connect()
                 .await
                 .with_context(|| format!("cannot reach {url}"))

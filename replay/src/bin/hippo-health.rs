@@ -18,6 +18,9 @@ struct Cli {
     /// The service to ask about ("" is the whole server; e.g. hippo.v1.Replay or hippo.v1.Learner).
     #[arg(long, default_value = "")]
     service: String,
+    /// CA certificate (PEM) for an https:// address (HIPPO_TLS_CA).
+    #[arg(long, env = "HIPPO_TLS_CA")]
+    tls_ca: Option<std::path::PathBuf>,
     /// Give up after this many milliseconds.
     #[arg(long, default_value_t = 2000)]
     timeout_ms: u64,
@@ -29,8 +32,7 @@ async fn main() -> std::process::ExitCode {
     let url = if cli.addr.contains("://") { cli.addr.clone() } else { format!("http://{}", cli.addr) };
     let timeout = Duration::from_millis(cli.timeout_ms.max(1));
     let check = async {
-        let channel = tonic::transport::Endpoint::from_shared(url.clone())
-            .map_err(|e| format!("bad address {url}: {e}"))?
+        let channel = replay::net::endpoint(&url, cli.tls_ca.as_deref())?
             .connect_timeout(timeout)
             .connect()
             .await

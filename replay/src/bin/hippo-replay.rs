@@ -45,6 +45,12 @@ struct Cli {
     /// Accept writes without a token (local experiments only).
     #[arg(long)]
     allow_unauthenticated: bool,
+    /// Serve gRPC over TLS with this certificate (PEM; with --tls-key) (HIPPO_TLS_CERT).
+    #[arg(long, env = "HIPPO_TLS_CERT")]
+    tls_cert: Option<PathBuf>,
+    /// The TLS certificate's private key (PEM) (HIPPO_TLS_KEY).
+    #[arg(long, env = "HIPPO_TLS_KEY")]
+    tls_key: Option<PathBuf>,
     /// Do not ingest over iceoryx2 (gRPC only).
     #[arg(long)]
     no_ipc: bool,
@@ -91,6 +97,12 @@ async fn main() -> Result<()> {
     }
     if cli.token.is_some() {
         config.token = cli.token;
+    }
+    if cli.tls_cert.is_some() {
+        config.tls_cert = cli.tls_cert;
+    }
+    if cli.tls_key.is_some() {
+        config.tls_key = cli.tls_key;
     }
     config.allow_unauthenticated |= cli.allow_unauthenticated;
     config.ipc &= !cli.no_ipc;

@@ -1,0 +1,79 @@
+//! The gRPC plumbing every hippo server and client shares: health and reflection beside each service,
+//! TCP_NODELAY on accepted connections, and TLS — a server given a certificate and key (PEM) serves
+//! `https`, and a client reaching an `https://` URL checks the server against a CA certificate (PEM; the
+//! system bundle for a certificate from a public CA, the self-signed certificate itself for a private one).
+
+use std::path::Path;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio_stream::Stream;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity, Server, ServerTlsConfig};
+
+/// A server builder, with TLS when `tls` names a certificate and its key (PEM files).
+pub fn server(tls: Option<(&Path, &Path)>) -> Result<Server, String> {
+    let builder = Server::builder();
+    let Some((cert, key)) = tls else {
+        return Ok(builder);
+    };
+    let read =
+        |p: &Path, what: &str| std::fs::read(p).map_err(|e| format!("reading the TLS {what} {}: {e}", p.display()));
+    let identity = Identity::from_pem(read(cert, "certificate")?, read(key, "key")?);
+    builder.tls_config(ServerTlsConfig::new().identity(identity)).map_err(|e| format!("TLS config: {e}"))
+}
+
+/// Both halves of a server's TLS settings, or neither: one without the other is a config error.
+pub fn tls_pair<'a>(cert: Option<&'a Path>, key: Option<&'a Path>) -> Result<Option<(&'a Path, &'a Path)>, String> {
+    match (cert, key) {
+        (Some(c), Some(k)) => Ok(Some((c, k))),
+        (None, None) => Ok(None),
+        _ => Err("TLS needs both a certificate and its key (tls_cert and tls_key)".into()),
+    }
+}
+
+/// An endpoint for `url`: `http://` in plain text, `https://` checked against the CA certificate `ca`.
+pub fn endpoint(url: &str, ca: Option<&Path>) -> Result<Endpoint, String> {
+    let endpoint = Endpoint::from_shared(url.to_owned())
+        .map_err(|e| format!("bad URL {url:?}: {e}"))?
+        .connect_timeout(Duration::from_secs(5));
+    if !url.starts_with("https://") {
+        return Ok(endpoint);
+    }
+    let ca = ca.ok_or_else(|| format!("{url} uses TLS: give the CA certificate (--tls-ca or HIPPO_TLS_CA)"))?;
+    let pem = std::fs::read(ca).map_err(|e| format!("reading the TLS CA certificate {}: {e}", ca.display()))?;
+    endpoint
+        .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))
+        .map_err(|e| format!("TLS config for {url}: {e}"))
+}
+
+/// Adds what every hippo gRPC server serves beside its own service: gRPC health (reporting `S` and the
+/// whole server as serving) and reflection, both v1 and v1alpha (grpcurl 1.8 and older clients ask
+/// v1alpha), listing only `S` and health.
+pub async fn with_health_and_reflection<S: tonic::server::NamedService>(
+    builder: &mut Server,
+) -> Result<tonic::transport::server::Router, String> {
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<S>().await;
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(proto::v1::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .with_service_name(S::NAME)
+            .with_service_name("grpc.health.v1.Health")
+    };
+    let v1 = reflection().build_v1().map_err(|e| format!("reflection: {e}"))?;
+    let v1alpha = reflection().build_v1alpha().map_err(|e| format!("reflection: {e}"))?;
+    Ok(builder.add_service(health_service).add_service(v1).add_service(v1alpha))
+}
+
+/// Accepted connections with Nagle's algorithm off: small gRPC responses would otherwise wait for
+/// delayed ACKs (tens of milliseconds per call).
+pub fn nodelay(listener: TcpListener) -> impl Stream<Item = std::io::Result<tokio::net::TcpStream>> {
+    use tokio_stream::StreamExt;
+    TcpListenerStream::new(listener).map(|s| {
+        let s = s?;
+        s.set_nodelay(true)?;
+        Ok(s)
+    })
+}
