@@ -47,28 +47,74 @@ use crate::train::Metrics;
 /// Sampled batches kept ready ahead of the update thread.
 pub const PREFETCH: usize = 2;
 
-/// The learner process's settings beside its training config.
+/// The learner process's settings beside its training config: a TOML file (`hippo-learner --options`),
+/// then `HIPPO_*` variables and flags over it. Every field has the default written next to it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct LearnerOptions {
-    /// Replay server URL.
+    /// Replay server URL. Default `http://127.0.0.1:50051`.
     pub replay: String,
-    /// Run folder: checkpoints and the resolved config.
+    /// gRPC address (port 0 picks one). Default `127.0.0.1:50052` (loopback only).
+    pub listen: std::net::SocketAddr,
+    /// Prometheus metrics address (HTTP, `/metrics`). Default `127.0.0.1:9090`.
+    pub metrics_listen: std::net::SocketAddr,
+    /// Run folder: checkpoints, the resolved config, evaluations; an existing one is resumed. Default
+    /// `runs/learner`.
     pub run_dir: PathBuf,
-    /// Updates between checkpoints.
+    /// Updates between checkpoints. Default 1000.
     pub checkpoint_every_updates: u64,
-    /// Stop after this many updates (0: run until stopped).
+    /// Stop after this many updates (0: run until stopped). Default 0.
     pub max_updates: u64,
-    /// The shared token for admin RPCs (Checkpoint).
+    /// The shared token for admin RPCs (Checkpoint); better given as `HIPPO_TOKEN`. Default none.
     pub token: Option<String>,
-    /// Largest gRPC message, bytes.
+    /// Largest gRPC message, bytes. Default 64 MiB.
     pub max_message_bytes: usize,
     /// Updates between evaluations (`run.eval_episodes` episodes each); 0 turns evaluation off.
+    /// Default 2000.
     pub eval_every_updates: u64,
-    /// CA certificate (PEM) for an `https://` replay URL.
+    /// CA certificate (PEM) for an `https://` replay URL. Default none.
     pub tls_ca: Option<PathBuf>,
-    /// Serve gRPC over TLS with this certificate and key (PEM).
+    /// Serve gRPC over TLS with this certificate (PEM; with `tls_key`). Default none.
     pub tls_cert: Option<PathBuf>,
+    /// The TLS certificate's private key (PEM). Default none.
     pub tls_key: Option<PathBuf>,
+}
+
+impl Default for LearnerOptions {
+    fn default() -> Self {
+        LearnerOptions {
+            replay: "http://127.0.0.1:50051".into(),
+            listen: std::net::SocketAddr::from(([127, 0, 0, 1], 50052)),
+            metrics_listen: std::net::SocketAddr::from(([127, 0, 0, 1], 9090)),
+            run_dir: PathBuf::from("runs/learner"),
+            checkpoint_every_updates: 1000,
+            max_updates: 0,
+            token: None,
+            max_message_bytes: 64 << 20,
+            eval_every_updates: 2000,
+            tls_ca: None,
+            tls_cert: None,
+            tls_key: None,
+        }
+    }
+}
+
+impl LearnerOptions {
+    /// Reads a TOML file of options; unknown fields and bad values are refused with the file named.
+    pub fn load(path: &std::path::Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let options: LearnerOptions = toml::from_str(&text).with_context(|| format!("in {}", path.display()))?;
+        options.validate().with_context(|| format!("in {}", path.display()))?;
+        Ok(options)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.max_message_bytes < 1024 {
+            anyhow::bail!("max_message_bytes must be at least 1024, got {}", self.max_message_bytes);
+        }
+        replay::net::tls_pair(self.tls_cert.as_deref(), self.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
+        Ok(())
+    }
 }
 
 #[derive(Debug, Default, Clone)]

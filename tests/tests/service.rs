@@ -25,21 +25,24 @@ fn learner(dir: &std::path::Path, replay: &str) -> Proc {
     let cfg = dir.join("learner.toml");
     std::fs::write(&cfg, format!("{}{RUN}", tests::TINY_PENDULUM_AGENT)).unwrap();
     let run_dir = dir.join("run");
+    // The process's own settings partly from its options file, partly from flags (which win).
+    let options = dir.join("learner-options.toml");
+    let file = format!(
+        "listen = \"127.0.0.1:50052\"\nrun_dir = {:?}\ncheckpoint_every_updates = 20\neval_every_updates = 25\n",
+        run_dir.display().to_string()
+    );
+    std::fs::write(&options, file).unwrap();
     let args = [
         "--config",
         cfg.to_str().unwrap(),
+        "--options",
+        options.to_str().unwrap(),
         "--replay",
         replay,
         "--listen",
         "127.0.0.1:0",
         "--metrics-listen",
         "127.0.0.1:0",
-        "--run-dir",
-        run_dir.to_str().unwrap(),
-        "--checkpoint-every-updates",
-        "20",
-        "--eval-every-updates",
-        "25",
         "--device",
         "cpu",
     ];
@@ -207,4 +210,20 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     assert!(status.success(), "replay exit status {status}");
     std::fs::remove_dir_all(&dir).ok();
     let _ = &mut rc;
+}
+
+#[test]
+fn a_bad_learner_options_file_is_refused_with_the_field_named() {
+    let dir = temp_dir("learner-options");
+    let options = dir.join("bad.toml");
+    std::fs::write(&options, "checkpoint_every_updatez = 5\n").unwrap();
+    let out = std::process::Command::new(binary("learner", "hippo-learner"))
+        .args(["--options", options.to_str().unwrap(), "--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0"])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a misspelt option must not start a learner");
+    assert!(stderr.contains("checkpoint_every_updatez") && stderr.contains("bad.toml"), "{stderr}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -15,43 +15,54 @@ use learner::service::{self, LearnerOptions};
 use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser)]
-#[command(name = "hippo-learner", version, about = "hippo's learner process: replay in, policy snapshots out")]
+#[command(
+    name = "hippo-learner",
+    version,
+    about = "hippo's learner process: replay in, policy snapshots out",
+    long_about = "hippo's learner process: replay in, policy snapshots out.\n\nIts own settings come from \
+                  defaults, then an --options TOML file (fields as the flags below, e.g. listen = \
+                  \"0.0.0.0:50052\"), then HIPPO_* variables, then flags."
+)]
 struct Cli {
     /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses
     /// (HIPPO_CONFIG).
     #[arg(long, env = "HIPPO_CONFIG", default_value = "configs/pendulum-rdpg.toml")]
     config: PathBuf,
-    /// Override a config value, e.g. --set run.batch_episodes=8.
+    /// Override a training config value, e.g. --set run.batch_episodes=8.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
-    /// Replay server URL.
-    #[arg(long, env = "HIPPO_REPLAY_URL", default_value = "http://127.0.0.1:50051")]
-    replay: String,
-    /// gRPC address (loopback by default; port 0 picks one).
-    #[arg(long, env = "HIPPO_LEARNER_LISTEN", default_value = "127.0.0.1:50052")]
-    listen: SocketAddr,
-    /// Prometheus metrics address (HTTP, /metrics).
-    #[arg(long, env = "HIPPO_METRICS_LISTEN", default_value = "127.0.0.1:9090")]
-    metrics_listen: SocketAddr,
-    /// Run folder for checkpoints; an existing one is resumed.
-    #[arg(long, env = "HIPPO_RUN_DIR", default_value = "runs/learner")]
-    run_dir: PathBuf,
-    /// Updates between checkpoints (HIPPO_CHECKPOINT_EVERY_UPDATES).
-    #[arg(long, env = "HIPPO_CHECKPOINT_EVERY_UPDATES", default_value_t = 1000)]
-    checkpoint_every_updates: u64,
+    /// A TOML file with the learner process's own settings (HIPPO_LEARNER_OPTIONS).
+    #[arg(long, env = "HIPPO_LEARNER_OPTIONS")]
+    options: Option<PathBuf>,
+    /// Replay server URL (default http://127.0.0.1:50051) (HIPPO_REPLAY_URL).
+    #[arg(long, env = "HIPPO_REPLAY_URL")]
+    replay: Option<String>,
+    /// gRPC address (default 127.0.0.1:50052; port 0 picks one) (HIPPO_LEARNER_LISTEN).
+    #[arg(long, env = "HIPPO_LEARNER_LISTEN")]
+    listen: Option<SocketAddr>,
+    /// Prometheus metrics address, HTTP /metrics (default 127.0.0.1:9090) (HIPPO_METRICS_LISTEN).
+    #[arg(long, env = "HIPPO_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
+    /// Run folder for checkpoints; an existing one is resumed (default runs/learner) (HIPPO_RUN_DIR).
+    #[arg(long, env = "HIPPO_RUN_DIR")]
+    run_dir: Option<PathBuf>,
+    /// Updates between checkpoints (default 1000) (HIPPO_CHECKPOINT_EVERY_UPDATES).
+    #[arg(long, env = "HIPPO_CHECKPOINT_EVERY_UPDATES")]
+    checkpoint_every_updates: Option<u64>,
     /// Updates between evaluations of the newest policy (run.eval_episodes episodes on held-out seeds,
-    /// written to the run folder's eval.csv and learning_curve.png); 0: never (HIPPO_EVAL_EVERY_UPDATES).
-    #[arg(long, env = "HIPPO_EVAL_EVERY_UPDATES", default_value_t = 2000)]
-    eval_every_updates: u64,
-    /// Stop after this many updates (0: run until stopped).
-    #[arg(long, default_value_t = 0)]
-    max_updates: u64,
-    /// The shared token for admin RPCs.
+    /// written to the run folder's eval.csv and learning_curve.png); 0: never (default 2000)
+    /// (HIPPO_EVAL_EVERY_UPDATES).
+    #[arg(long, env = "HIPPO_EVAL_EVERY_UPDATES")]
+    eval_every_updates: Option<u64>,
+    /// Stop after this many updates (default 0: run until stopped).
+    #[arg(long)]
+    max_updates: Option<u64>,
+    /// The shared token for admin RPCs (HIPPO_TOKEN).
     #[arg(long, env = "HIPPO_TOKEN", hide_env_values = true)]
     token: Option<String>,
-    /// Largest gRPC message, bytes.
-    #[arg(long, default_value_t = 64 << 20)]
-    max_message_bytes: usize,
+    /// Largest gRPC message, bytes (default 64 MiB).
+    #[arg(long)]
+    max_message_bytes: Option<usize>,
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
     device: DeviceChoice,
     /// CA certificate (PEM) for an https:// replay URL (HIPPO_TLS_CA).
@@ -65,6 +76,27 @@ struct Cli {
     tls_key: Option<PathBuf>,
 }
 
+impl Cli {
+    /// Defaults, then the options file, then environment and flags.
+    fn options(&self) -> Result<LearnerOptions> {
+        let mut o = match &self.options {
+            Some(path) => LearnerOptions::load(path)?,
+            None => LearnerOptions::default(),
+        };
+        macro_rules! over {
+            ($($field:ident),*) => { $( if let Some(v) = self.$field.clone() { o.$field = v; } )* };
+        }
+        over!(replay, listen, metrics_listen, run_dir, checkpoint_every_updates, eval_every_updates, max_updates);
+        over!(max_message_bytes);
+        macro_rules! over_opt {
+            ($($field:ident),*) => { $( if self.$field.is_some() { o.$field = self.$field.clone(); } )* };
+        }
+        over_opt!(token, tls_ca, tls_cert, tls_key);
+        o.validate()?;
+        Ok(o)
+    }
+}
+
 #[tokio::main]
 async fn main() -> Result<()> {
     tracing_subscriber::fmt()
@@ -73,12 +105,14 @@ async fn main() -> Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
+    let options = cli.options()?;
     let config = TrainConfig::load(&cli.config)?.with_overrides(&cli.overrides)?;
     let device = device::select(cli.device).map_err(anyhow::Error::msg)?;
-    let grpc = tokio::net::TcpListener::bind(cli.listen).await.with_context(|| format!("binding {}", cli.listen))?;
-    let metrics = tokio::net::TcpListener::bind(cli.metrics_listen)
+    let grpc =
+        tokio::net::TcpListener::bind(options.listen).await.with_context(|| format!("binding {}", options.listen))?;
+    let metrics = tokio::net::TcpListener::bind(options.metrics_listen)
         .await
-        .with_context(|| format!("binding {}", cli.metrics_listen))?;
+        .with_context(|| format!("binding {}", options.metrics_listen))?;
     // The first two stdout lines are the bound addresses (scripts and tests read them).
     println!("listening on {}", grpc.local_addr()?);
     println!("metrics on {}", metrics.local_addr()?);
@@ -93,17 +127,5 @@ async fn main() -> Result<()> {
         tracing::info!("stopping: final checkpoint, then exit");
         flag.store(true, Ordering::Relaxed);
     });
-    let options = LearnerOptions {
-        replay: cli.replay,
-        run_dir: cli.run_dir,
-        checkpoint_every_updates: cli.checkpoint_every_updates,
-        max_updates: cli.max_updates,
-        token: cli.token,
-        max_message_bytes: cli.max_message_bytes,
-        eval_every_updates: cli.eval_every_updates,
-        tls_ca: cli.tls_ca,
-        tls_cert: cli.tls_cert,
-        tls_key: cli.tls_key,
-    };
     service::run(config, options, grpc, metrics, device, stop).await
 }
