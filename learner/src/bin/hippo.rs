@@ -279,8 +279,7 @@ async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) 
     println!("  losses: critic {:.4}, actor {:.4}; {} steps sampled", st.critic_loss, st.actor_loss, st.sampled_steps);
     match last {
         Some(e) => println!(
-            "  evaluation {} of {}: return {:.1} +- {:.1} over {} episodes at {} updates, {} env steps",
-            evals.len(),
+            "  newest of {} evaluations: return {:.1} +- {:.1} over {} episodes at {} updates, {} env steps",
             evals.len(),
             e.return_mean,
             e.return_std,
