@@ -18,7 +18,6 @@ const RUN: &str = r#"
 batch_episodes = 4
 publish_every_updates = 5
 torch_threads = 1
-eval_episodes = 10
 "#;
 
 fn learner(dir: &std::path::Path, replay: &str) -> Proc {
@@ -163,7 +162,7 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let before = rc.info(InfoRequest::default()).await.unwrap().into_inner().episodes;
     let batch = rc.sample(SampleRequest { batch: 256, timeout_ms: 1000 }).await.unwrap().into_inner();
     assert!(batch.episodes.iter().all(|e| e.rewards.len() == 200 && e.observations.len() == 201 * 2));
-    eventually("the other actor to keep going", Duration::from_secs(120), || {
+    eventually("the other actor to keep going", Duration::from_secs(60), || {
         let mut rc = rc.clone();
         async move { (rc.info(InfoRequest::default()).await.ok()?.into_inner().episodes > before).then_some(()) }
     })
