@@ -222,7 +222,7 @@ async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> any
     let mut backoff = Duration::from_millis(100);
     loop {
         let answer = async {
-            let mut client = connect(&config).await?;
+            let mut client = connect(config).await?;
             let info = client.info(v1::InfoRequest { actor_id: Some(actor_id) }).await?.into_inner();
             anyhow::Ok(info.next_seq)
         };

@@ -126,7 +126,6 @@ struct Stats {
     actor_loss: f64,
     updates_per_second: f64,
     last_checkpoint_updates: u64,
-    last_eval_return: f64,
 }
 
 type CheckpointReq = oneshot::Sender<Result<(String, u64), String>>;
@@ -234,7 +233,7 @@ pub async fn run(
     }
     let spec = actor::tasks::make(&config.task)?.spec().clone();
     let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, device).map_err(anyhow::Error::msg)?;
-    let mut stats = Stats { last_eval_return: f64::NAN, ..Stats::default() };
+    let mut stats = Stats::default();
     if let Some(latest) = checkpoint::latest(&ckpt_dir) {
         let saved = agent.load_checkpoint(&latest)?;
         stats.snapshot_version = saved.extra.get("snapshot_version").and_then(|v| v.as_u64()).unwrap_or(0);
@@ -332,7 +331,7 @@ pub async fn run(
         tokio::spawn(job.run(metrics, Arc::clone(&stop)));
     }
     let service = LearnerService {
-        evals,
+        evals: Arc::clone(&evals),
         stats: Arc::clone(&stats),
         policy: policy_rx,
         checkpoints: ckpt_tx,
@@ -340,7 +339,7 @@ pub async fn run(
         algorithm: format!("{:?}", config.agent.algorithm).to_lowercase(),
         task: config.task.name.clone(),
     };
-    tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), Arc::clone(&stop)));
+    tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), evals, Arc::clone(&stop)));
     let tls =
         replay::net::tls_pair(options.tls_cert.as_deref(), options.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
     let mut builder = replay::net::server(tls).map_err(anyhow::Error::msg)?;
@@ -422,9 +421,6 @@ impl Evaluator {
         plot::learning_curve(&self.run_dir.join("learning_curve.png"), &self.config.task.name, &algorithm, &history)?;
         metrics.eval(&result)?;
         self.evals.lock().map_err(|_| poisoned())?.push(result.clone());
-        if let Ok(mut s) = self.stats.lock() {
-            s.last_eval_return = result.return_mean;
-        }
         Ok(result)
     }
 }
@@ -488,18 +484,25 @@ async fn prefetch(
 }
 
 /// Prometheus text exposition at `GET /metrics` (anything else: 404).
-async fn serve_metrics(listener: TcpListener, stats: Arc<Mutex<Stats>>, stop: Arc<AtomicBool>) {
+async fn serve_metrics(
+    listener: TcpListener,
+    stats: Arc<Mutex<Stats>>,
+    evals: Arc<Mutex<Vec<EvalResult>>>,
+    stop: Arc<AtomicBool>,
+) {
     while !stop.load(Ordering::Relaxed) {
         let Ok(Ok((mut sock, _))) = tokio::time::timeout(Duration::from_millis(200), listener.accept()).await else {
             continue;
         };
-        let stats = Arc::clone(&stats);
+        let (stats, evals) = (Arc::clone(&stats), Arc::clone(&evals));
         tokio::spawn(async move {
             let mut buf = [0u8; 1024];
             let n = sock.read(&mut buf).await.unwrap_or(0);
             let req = String::from_utf8_lossy(&buf[..n]);
             let reply = if req.starts_with("GET /metrics") {
                 let s = stats.lock().map(|s| s.clone()).unwrap_or_default();
+                // NaN until the first evaluation (a restarted learner reports its run folder's last one).
+                let last_eval = evals.lock().ok().and_then(|e| e.last().map(|r| r.return_mean)).unwrap_or(f64::NAN);
                 let body = format!(
                     "# HELP hippo_learner_updates_total Learner updates done.\n# TYPE hippo_learner_updates_total counter\nhippo_learner_updates_total {}\n\
                      # HELP hippo_learner_snapshot_version Newest published policy snapshot.\n# TYPE hippo_learner_snapshot_version gauge\nhippo_learner_snapshot_version {}\n\
@@ -514,7 +517,7 @@ async fn serve_metrics(listener: TcpListener, stats: Arc<Mutex<Stats>>, stop: Ar
                     s.critic_loss,
                     s.actor_loss,
                     s.updates_per_second,
-                    s.last_eval_return
+                    last_eval
                 );
                 format!(
                     "HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",

@@ -167,6 +167,14 @@ struct State {
     rng: u64,
 }
 
+impl State {
+    /// Notes that `(actor_id, seq)` is stored: that actor's numbering continues after it.
+    fn stored_seq(&mut self, actor_id: u64, seq: u64) {
+        let next = self.next_seq.entry(actor_id).or_insert(0);
+        *next = (*next).max(seq + 1);
+    }
+}
+
 /// The gRPC service over the shared state.
 #[derive(Clone)]
 pub struct ReplayService {
@@ -200,12 +208,12 @@ impl ReplayService {
             steps = buffer.steps(),
             "episode log recovered"
         );
-        let mut next_seq = BTreeMap::new();
-        for e in buffer.iter() {
-            let next = next_seq.entry(e.actor_id).or_insert(0);
-            *next = (*next).max(e.seq + 1);
+        let keys: Vec<(u64, u64)> = buffer.iter().map(|e| (e.actor_id, e.seq)).collect();
+        let mut state =
+            State { buffer, log, sampled_episodes: 0, sampled_batches: 0, next_seq: BTreeMap::new(), rng: 0x9E37_79B9 };
+        for (actor_id, seq) in keys {
+            state.stored_seq(actor_id, seq);
         }
-        let state = State { buffer, log, sampled_episodes: 0, sampled_batches: 0, next_seq, rng: 0x9E37_79B9 };
         Ok(ReplayService {
             config: Arc::new(config),
             state: Arc::new(Mutex::new(state)),
@@ -268,8 +276,7 @@ impl ReplayService {
         }
         st.log.append(&episode, self.config.fsync)?;
         let outcome = st.buffer.insert(episode).map_err(invalid)?;
-        let next = st.next_seq.entry(actor_id).or_insert(0);
-        *next = (*next).max(seq + 1);
+        st.stored_seq(actor_id, seq);
         if let Inserted::Stored { evicted } = outcome
             && evicted > 0
         {

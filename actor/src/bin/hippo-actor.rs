@@ -172,39 +172,15 @@ fn main() -> Result<()> {
                 }
             };
             cfg.task.validate()?;
-            if actor_id.is_some() {
-                cfg.actor_id = actor_id;
+            // Flags and HIPPO_* variables over the file.
+            macro_rules! over {
+                ($($field:ident),*) => { $( if let Some(v) = $field { cfg.$field = v; } )* };
             }
-            if let Some(v) = replay {
-                cfg.replay = v;
+            macro_rules! over_opt {
+                ($($field:ident),*) => { $( if $field.is_some() { cfg.$field = $field; } )* };
             }
-            if let Some(v) = transport {
-                cfg.transport = v;
-            }
-            if let Some(v) = ipc_service {
-                cfg.ipc_service = v;
-            }
-            if learner.is_some() {
-                cfg.learner = learner;
-            }
-            if token.is_some() {
-                cfg.token = token;
-            }
-            if let Some(v) = seed {
-                cfg.seed = v;
-            }
-            if let Some(v) = warmup_episodes {
-                cfg.warmup_episodes = v;
-            }
-            if let Some(v) = max_episodes {
-                cfg.max_episodes = v;
-            }
-            if let Some(v) = envs {
-                cfg.envs = v;
-            }
-            if tls_ca.is_some() {
-                cfg.tls_ca = tls_ca;
-            }
+            over!(replay, transport, ipc_service, seed, warmup_episodes, max_episodes, envs);
+            over_opt!(actor_id, learner, token, tls_ca);
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {
                 let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
