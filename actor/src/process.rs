@@ -18,6 +18,7 @@ use proto::v1::replay_client::ReplayClient;
 use proto::v1::{self, PolicyRequest};
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
+use tokio_stream::StreamExt;
 use tonic::Request;
 use tonic::transport::Channel;
 
@@ -287,6 +288,13 @@ fn upload_ipc(
     Ok(())
 }
 
+/// A stream with episodes outstanding and no acknowledgement for this long is given up and reopened
+/// (longer than replay's default 30 s insert hold-back).
+const ACK_STALL: Duration = Duration::from_secs(45);
+
+/// At most this many finished episodes wait for replay while it is unreachable.
+const MAX_UNACKED: usize = 1024;
+
 /// Streams episodes to the replay server, resending the unacknowledged ones after every reconnect.
 async fn upload(
     config: ActorConfig,
@@ -307,21 +315,23 @@ async fn upload(
                 tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "replay unreachable");
                 tokio::time::sleep(backoff).await;
                 backoff = (backoff * 2).min(Duration::from_secs(10));
-                // Keep accepting finished episodes while disconnected (bounded by the stepping channel).
-                while let Ok(e) = episodes.try_recv() {
+                // Keep accepting finished episodes while disconnected, up to a bound; past it the stepping
+                // thread waits on its channel instead of the memory growing for as long as replay is away.
+                while unacked.len() < MAX_UNACKED
+                    && let Ok(e) = episodes.try_recv()
+                {
                     unacked.push_back(v1::Episode::from(&e));
                 }
                 continue;
             }
         };
         let mut client = client;
+        // The stream opens with every unacknowledged episode, then carries new ones as they finish. (The
+        // resends are part of the stream itself: queueing them into the channel before the call would
+        // wait forever once more than the channel holds were outstanding.)
         let (stream_tx, stream_rx) = mpsc::channel::<v1::Episode>(64);
-        for e in &unacked {
-            if stream_tx.send(e.clone()).await.is_err() {
-                break;
-            }
-        }
-        let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(stream_rx));
+        let resend = tokio_stream::iter(unacked.iter().cloned().collect::<Vec<_>>());
+        let mut req = Request::new(resend.chain(tokio_stream::wrappers::ReceiverStream::new(stream_rx)));
         if let Some(t) = &config.token {
             match format!("Bearer {t}").parse() {
                 Ok(v) => {
@@ -344,10 +354,14 @@ async fn upload(
         };
         backoff = Duration::from_millis(100);
         let sender = stream_tx;
+        let mut last_ack = Instant::now();
         loop {
             tokio::select! {
                 next = episodes.recv(), if !closed => match next.map(|e| v1::Episode::from(&e)) {
                     Some(e) => {
+                        if unacked.is_empty() {
+                            last_ack = Instant::now(); // the wait for an answer starts now
+                        }
                         unacked.push_back(e.clone());
                         if sender.send(e).await.is_err() {
                             break;
@@ -360,6 +374,7 @@ async fn upload(
                 },
                 ack = acks.message() => match ack {
                     Ok(Some(ack)) => {
+                        last_ack = Instant::now();
                         if let Some(pos) = unacked.iter().position(|e| e.actor_id == ack.actor_id && e.seq == ack.seq) {
                             unacked.remove(pos);
                         }
@@ -379,6 +394,12 @@ async fn upload(
                 },
                 _ = tokio::time::sleep(Duration::from_millis(200)) => {
                     if stop.load(Ordering::Relaxed) { return Ok(()); }
+                    // Replay answers within its insert timeout (or within seconds while it compacts); a
+                    // stream silent for longer than that with episodes outstanding is broken.
+                    if !unacked.is_empty() && last_ack.elapsed() > ACK_STALL {
+                        tracing::warn!(unacked = unacked.len(), seconds = ACK_STALL.as_secs(), "no acknowledgement; reconnecting and resending");
+                        break;
+                    }
                 }
             }
         }

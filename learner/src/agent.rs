@@ -15,8 +15,15 @@
 //! 4. Adam on both (the same batch, both gradients taken before either net moves), gradient clipping, and
 //!    soft target updates `w' <- tau w + (1 - tau) w'`.
 //!
+//! Because both gradients are taken under the same parameters and land on disjoint networks, the update
+//! splits into a critic half (steps 1-2) and an actor half (step 3) that run side by side on two threads
+//! when the process has two or more (`Agent::set_threads`): first both halves' forward passes, then both
+//! losses and their BPTT. On the 2-core machine this is what makes the update faster than the same update
+//! in PyTorch, which runs the recurrent passes one after the other (`hippo bench-learner`).
+//!
 //! DDPG is this update with feed-forward networks (`core = none`): `h_t` is just `o_t`.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use actor::policy::{CoreKind, OutputKind, PolicySnapshot};
@@ -141,7 +148,9 @@ pub struct UpdateStats {
     pub q_mean: f64,
     pub critic_grad_norm: f64,
     pub actor_grad_norm: f64,
+    /// Forward passes of both halves.
     pub forward_s: f64,
+    /// Losses and their BPTT.
     pub backward_s: f64,
     pub optimizer_s: f64,
 }
@@ -165,6 +174,9 @@ pub struct Agent {
     pub(crate) noise_rng: SplitMix64,
     /// Updates done.
     pub updates: u64,
+    /// Two threads for the update's halves (each with its share of libtorch threads); `None` runs the
+    /// halves in turn.
+    halves: Option<Arc<rayon::ThreadPool>>,
 }
 
 impl Agent {
@@ -205,6 +217,7 @@ impl Agent {
             critic_opt,
             noise_rng: SplitMix64::new(seed ^ 0x5eed_0f_a11_0153),
             updates: 0,
+            halves: None,
         })
     }
 
@@ -215,60 +228,107 @@ impl Agent {
         Tensor::from_slice(&v).reshape(shape).to_device(self.device)
     }
 
-    /// Actions of the target policy over whole sequences (step 1 of the update).
-    fn target_actions(&mut self, batch: &Batch) -> Tensor {
-        let shape = batch.prev_action.size();
+    /// The noise the target policy needs (RSVG(0)'s `nu'`, or TD3 smoothing noise already scaled and
+    /// clipped), drawn now so that the stream's order never depends on which thread uses it.
+    fn target_noise(&mut self, shape: &[i64]) -> Option<Tensor> {
         match self.config.output() {
-            OutputKind::Gaussian => {
-                let nu = self.normal(&shape);
-                self.target_actor.act(&batch.obs, &batch.prev_action, Some(&nu))
+            OutputKind::Gaussian => Some(self.normal(shape)),
+            OutputKind::Deterministic if self.config.target_noise > 0.0 => {
+                let c = self.config.target_noise_clip;
+                Some((self.normal(shape) * self.config.target_noise).clamp(-c, c))
             }
-            OutputKind::Deterministic => {
-                let a = self.target_actor.act(&batch.obs, &batch.prev_action, None);
-                if self.config.target_noise > 0.0 {
-                    let c = self.config.target_noise_clip;
-                    let eps = (self.normal(&shape) * self.config.target_noise).clamp(-c, c);
-                    (a + eps).clamp(-1.0, 1.0)
-                } else {
-                    a
-                }
-            }
+            OutputKind::Deterministic => None,
         }
+    }
+
+    /// With a budget of `total` libtorch threads (2 or more, on the CPU), the update runs its two halves —
+    /// the critic's and the actor's, which read the same parameters and write disjoint gradients — side
+    /// by side on two threads of `total / 2` each; otherwise one after the other. The processes set it
+    /// from their thread budget; the results are the same either way up to float rounding.
+    pub fn set_threads(&mut self, total: usize) -> Result<(), String> {
+        self.halves = None;
+        if self.device == Device::Cpu && total >= 2 {
+            let each = (total / 2) as i32;
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(2)
+                .thread_name(|i| format!("learner-half-{i}"))
+                .start_handler(move |_| tch::set_num_threads(each))
+                .build()
+                .map_err(|e| format!("starting the learner's update threads: {e}"))?;
+            self.halves = Some(Arc::new(pool));
+        }
+        Ok(())
     }
 
     /// One update on `batch` (see the module docs for the steps).
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         let t0 = Instant::now();
         let t = batch.action.size()[1];
-        let n_real = batch.mask.sum(Kind::Float);
-        let masked_mean = |x: &Tensor| (x * &batch.mask).sum(Kind::Float) / &n_real;
-
-        // 1. Targets y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}), from the target networks.
-        let y = self.targets(batch);
-
-        // 2. Critic: Q(h_t, a_t) for the actions taken, regressed on y_t.
         let obs = batch.obs.narrow(1, 0, t);
         let prev = batch.prev_action.narrow(1, 0, t);
-        let h = self.critic.features(&obs, &prev);
-        let q = self.critic.q(&h, &batch.action);
-        let critic_loss = masked_mean(&(&q - &y).square());
-
-        // 3. Actor: -Q(h_t, a^pi_t); the critic's history features are held fixed.
+        let target_nu = self.target_noise(&batch.prev_action.size());
         let nu = match self.config.output() {
             OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
             OutputKind::Deterministic => None,
         };
-        let a_pi = self.actor.act(&obs, &prev, nu.as_ref());
-        let q_pi = self.critic.q_frozen(&h.detach(), &a_pi);
-        let actor_loss = -masked_mean(&q_pi);
-        let t1 = Instant::now();
+        let pool = self.halves.clone();
+        let own = |x: &Tensor| x.shallow_clone(); // a handle of its own for the other thread
+        let (critic, target_critic) = (&mut self.critic, &mut self.target_critic);
+        let (actor, target_actor) = (&mut self.actor, &mut self.target_actor);
 
-        // 4. Gradients of both losses under the same parameters, then Adam.
+        // Forward. The critic's side: its history features h_t, and the target critic's over h_1..h_{T+1}.
+        // The actor's side: the target policy's actions a'_t, and the policy's a^pi_t.
+        let (c_obs, c_prev, full_obs, full_prev) = (own(&obs), own(&prev), own(&batch.obs), own(&batch.prev_action));
+        let (a_obs, a_prev, a_full_obs, a_full_prev) =
+            (own(&obs), own(&prev), own(&batch.obs), own(&batch.prev_action));
+        let ((h, h_target), (a_next, a_pi)) = both(
+            pool.as_deref(),
+            move || {
+                let h = critic.features(&c_obs, &c_prev);
+                let h_target = tch::no_grad(|| target_critic.features(&full_obs, &full_prev));
+                (h, h_target)
+            },
+            move || {
+                let a_next =
+                    tch::no_grad(|| target_policy(target_actor, &a_full_obs, &a_full_prev, target_nu.as_ref()));
+                let a_pi = actor.act(&a_obs, &a_prev, nu.as_ref());
+                (a_next, a_pi)
+            },
+        );
         self.actor_opt.zero_grad();
         self.critic_opt.zero_grad();
-        actor_loss.backward();
-        critic_loss.backward();
+        let frozen = self.critic.frozen_head();
+        let t1 = Instant::now();
+
+        // Losses and BPTT. 1-2: y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}) and the critic's
+        // squared error on it; 3: -Q(h_t, a^pi_t) with the critic's features and weights held fixed.
+        let (critic, target_critic) = (&mut self.critic, &mut self.target_critic);
+        let (mask, reward, not_done, action) =
+            (own(&batch.mask), own(&batch.reward), own(&batch.not_done), own(&batch.action));
+        let (a_mask, h_fixed) = (own(&batch.mask), h.detach());
+        let gamma = self.config.gamma;
+        let ((critic_loss, q_mean), actor_loss) = both(
+            pool.as_deref(),
+            move || {
+                let n_real = mask.sum(Kind::Float);
+                let y =
+                    tch::no_grad(|| &reward + gamma * &not_done * target_critic.q(&h_target, &a_next).narrow(1, 1, t));
+                let q = critic.q(&h, &action);
+                let loss = (&q - &y).square().multiply(&mask).sum(Kind::Float) / &n_real;
+                loss.backward();
+                let q_mean = tch::no_grad(|| (&q * &mask).sum(Kind::Float) / &n_real);
+                (loss, q_mean)
+            },
+            move || {
+                let n_real = a_mask.sum(Kind::Float);
+                let loss = -(frozen.q(&h_fixed, &a_pi) * &a_mask).sum(Kind::Float) / &n_real;
+                loss.backward();
+                loss
+            },
+        );
         let t2 = Instant::now();
+
+        // 4. Adam on both, from gradients taken under the same parameters; then the soft target updates.
         let actor_grad_norm = self.actor_opt.clip_grad_norm(self.config.grad_clip);
         let critic_grad_norm = self.critic_opt.clip_grad_norm(self.config.grad_clip);
         self.critic_opt.step();
@@ -281,7 +341,7 @@ impl Agent {
         UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
             actor_loss: actor_loss.double_value(&[]),
-            q_mean: tch::no_grad(|| masked_mean(&q).double_value(&[])),
+            q_mean: q_mean.double_value(&[]),
             critic_grad_norm,
             actor_grad_norm,
             forward_s: (t1 - t0).as_secs_f64(),
@@ -295,7 +355,8 @@ impl Agent {
     pub fn targets(&mut self, batch: &Batch) -> Tensor {
         let t = batch.action.size()[1];
         tch::no_grad(|| {
-            let a_next = self.target_actions(batch);
+            let noise = self.target_noise(&batch.prev_action.size());
+            let a_next = target_policy(&self.target_actor, &batch.obs, &batch.prev_action, noise.as_ref());
             let h_target = self.target_critic.features(&batch.obs, &batch.prev_action);
             let q_next = self.target_critic.q(&h_target, &a_next).narrow(1, 1, t);
             &batch.reward + self.config.gamma * &batch.not_done * q_next
@@ -341,5 +402,36 @@ impl Agent {
 
     pub fn critic_vs(&self) -> &nn::VarStore {
         &self.critic_vs
+    }
+}
+
+/// The target policy's actions over whole sequences: `pi'(h, nu')` for RSVG(0) (`noise` is `nu'`),
+/// `mu'(h)` otherwise, plus the clipped smoothing noise when there is some.
+fn target_policy(target_actor: &Actor, obs: &Tensor, prev_action: &Tensor, noise: Option<&Tensor>) -> Tensor {
+    match target_actor.arch().output {
+        OutputKind::Gaussian => target_actor.act(obs, prev_action, noise),
+        OutputKind::Deterministic => {
+            let a = target_actor.act(obs, prev_action, None);
+            match noise {
+                Some(eps) => (a + eps).clamp(-1.0, 1.0),
+                None => a,
+            }
+        }
+    }
+}
+
+/// Runs `a` and `b` side by side on the two threads of `pool`, or in order on this thread without one;
+/// returns both results. (A panic in either is a bug in the update and reaches the caller as one.)
+fn both<A: Send, B: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    match pool {
+        Some(pool) => pool.join(a, b),
+        None => {
+            let ra = a();
+            (ra, b())
+        }
     }
 }

@@ -20,6 +20,8 @@ pub struct LearnerBench {
     pub steps: usize,
     pub updates: usize,
     pub threads: i32,
+    /// The update's critic and actor halves ran side by side, each on half the threads.
+    pub split: bool,
     pub device: Device,
     pub total_s: f64,
     pub sample_s: f64,
@@ -31,8 +33,9 @@ pub struct LearnerBench {
 impl LearnerBench {
     pub fn print(&self) {
         println!("machine: {}", actor::bench::machine());
+        let how = if self.split { "critic and actor halves side by side" } else { "one half after the other" };
         println!(
-            "learner update, batch {} episodes x {} steps, device {:?}, {} libtorch threads",
+            "learner update, batch {} episodes x {} steps, device {:?}, {} libtorch threads, {how}",
             self.batch, self.steps, self.device, self.threads
         );
         let n = self.updates as f64;
@@ -53,6 +56,7 @@ pub fn learner(
     batch: usize,
     steps: usize,
     updates: usize,
+    split: bool,
     device: Device,
 ) -> Result<LearnerBench> {
     let spec = TaskSpec {
@@ -65,6 +69,8 @@ pub fn learner(
         frame: None,
     };
     let mut agent = Agent::new(config, &spec, 0, device).map_err(anyhow::Error::msg)?;
+    let threads = tch::get_num_threads();
+    agent.set_threads(if split { threads.max(1) as usize } else { 0 }).map_err(anyhow::Error::msg)?;
     let mut rng = SplitMix64::new(1);
     let mut buffer = EpisodeBuffer::new(64 * steps);
     for seq in 0..64 {
@@ -96,7 +102,8 @@ pub fn learner(
         batch,
         steps,
         updates,
-        threads: tch::get_num_threads(),
+        threads,
+        split: split && threads >= 2 && device == Device::Cpu,
         device,
         total_s: 0.0,
         sample_s: 0.0,

@@ -248,18 +248,39 @@ impl Critic {
     /// loss's view of the critic — no gradient ever reaches the critic from it, and autograd skips the
     /// weight-gradient products it would otherwise compute and throw away.
     pub fn q_frozen(&self, features: &Tensor, action: &Tensor) -> Tensor {
-        let frozen = |z: &Tensor, l: &nn::Linear| {
-            let y = z.matmul(&l.ws.detach().tr());
-            match &l.bs {
-                Some(b) => y + b.detach(),
+        self.frozen_head().q(features, action)
+    }
+
+    /// The head's weights, detached (sharing their storage): `Q` as a constant function of its inputs,
+    /// in a value of its own that another thread can use while this critic is being differentiated.
+    pub fn frozen_head(&self) -> FrozenQ {
+        let detach = |l: &nn::Linear| (l.ws.detach().tr(), l.bs.as_ref().map(Tensor::detach));
+        FrozenQ { layers: self.head.iter().map(detach).collect(), out: detach(&self.out) }
+    }
+}
+
+/// A critic head with constant weights (see [`Critic::frozen_head`]).
+#[derive(Debug)]
+pub struct FrozenQ {
+    /// Per hidden layer: the transposed weight and the bias.
+    layers: Vec<(Tensor, Option<Tensor>)>,
+    out: (Tensor, Option<Tensor>),
+}
+
+impl FrozenQ {
+    pub fn q(&self, features: &Tensor, action: &Tensor) -> Tensor {
+        let linear = |z: &Tensor, (wt, b): &(Tensor, Option<Tensor>)| {
+            let y = z.matmul(wt);
+            match b {
+                Some(b) => y + b,
                 None => y,
             }
         };
         let mut z = Tensor::cat(&[features, action], 2);
-        for layer in &self.head {
-            z = frozen(&z, layer).relu();
+        for layer in &self.layers {
+            z = linear(&z, layer).relu();
         }
-        frozen(&z, &self.out).squeeze_dim(2)
+        linear(&z, &self.out).squeeze_dim(2)
     }
 }
 

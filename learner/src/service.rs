@@ -233,6 +233,7 @@ pub async fn run(
     }
     let spec = actor::tasks::make(&config.task)?.spec().clone();
     let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, device).map_err(anyhow::Error::msg)?;
+    agent.set_threads(tch::get_num_threads().max(1) as usize).map_err(anyhow::Error::msg)?;
     let mut stats = Stats::default();
     if let Some(latest) = checkpoint::latest(&ckpt_dir) {
         let saved = agent.load_checkpoint(&latest)?;
@@ -496,10 +497,19 @@ async fn serve_metrics(
         };
         let (stats, evals) = (Arc::clone(&stats), Arc::clone(&evals));
         tokio::spawn(async move {
-            let mut buf = [0u8; 1024];
-            let n = sock.read(&mut buf).await.unwrap_or(0);
-            let req = String::from_utf8_lossy(&buf[..n]);
-            let reply = if req.starts_with("GET /metrics") {
+            let head = tokio::time::timeout(Duration::from_secs(5), read_request_head(&mut sock)).await;
+            let Ok(Ok(head)) = head else {
+                let _ =
+                    sock.write_all(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\nConnection: close\r\n\r\n").await;
+                return;
+            };
+            let mut words = head.split_ascii_whitespace();
+            let (method, target) = (words.next().unwrap_or(""), words.next().unwrap_or(""));
+            let path = target.split('?').next().unwrap_or("");
+            let reply = if method != "GET" {
+                "HTTP/1.1 405 Method Not Allowed\r\nAllow: GET\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+                    .to_owned()
+            } else if path == "/metrics" {
                 let s = stats.lock().map(|s| s.clone()).unwrap_or_default();
                 // NaN until the first evaluation (a restarted learner reports its run folder's last one).
                 let last_eval = evals.lock().ok().and_then(|e| e.last().map(|r| r.return_mean)).unwrap_or(f64::NAN);
@@ -529,4 +539,20 @@ async fn serve_metrics(
             let _ = sock.write_all(reply.as_bytes()).await;
         });
     }
+}
+
+/// Reads an HTTP request up to the blank line that ends its headers (a client may send it in several
+/// segments; a proxy in between certainly may) and returns it; refuses more than 16 KiB of headers.
+async fn read_request_head(sock: &mut tokio::net::TcpStream) -> std::io::Result<String> {
+    const LIMIT: usize = 16 * 1024;
+    let mut head = Vec::with_capacity(512);
+    let mut buf = [0u8; 1024];
+    while !head.windows(4).any(|w| w == b"\r\n\r\n") {
+        let n = sock.read(&mut buf).await?;
+        if n == 0 || head.len() + n > LIMIT {
+            return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "incomplete or oversized request"));
+        }
+        head.extend_from_slice(&buf[..n]);
+    }
+    Ok(String::from_utf8_lossy(&head).into_owned())
 }

@@ -87,6 +87,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
     let probe = tasks::make(&config.task)?;
     let spec = probe.spec().clone();
     let mut agent = Agent::new(config.agent.clone(), &spec, run.seed, device).map_err(anyhow::Error::msg)?;
+    agent.set_threads(tch::get_num_threads().max(1) as usize).map_err(anyhow::Error::msg)?;
     let mut state = TrainerState {
         sampler_rng: run.seed ^ 0x5a3e_11e5,
         actor_seqs: vec![0; run.actors],

@@ -36,7 +36,12 @@ pub fn tls_pair<'a>(cert: Option<&'a Path>, key: Option<&'a Path>) -> Result<Opt
 pub fn endpoint(url: &str, ca: Option<&Path>) -> Result<Endpoint, String> {
     let endpoint = Endpoint::from_shared(url.to_owned())
         .map_err(|e| format!("bad URL {url:?}: {e}"))?
-        .connect_timeout(Duration::from_secs(5));
+        .connect_timeout(Duration::from_secs(5))
+        // HTTP/2 pings notice a peer that vanished without closing the connection (a killed container, a
+        // dropped route); without them a stream waits for an answer forever.
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_timeout(Duration::from_secs(20))
+        .keep_alive_while_idle(true);
     if !url.starts_with("https://") {
         return Ok(endpoint);
     }

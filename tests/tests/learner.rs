@@ -316,3 +316,27 @@ fn the_actor_loss_sees_the_critic_frozen() {
         tiny.actor_vs.variables().values().map(|p| f64::try_from(p.grad().abs().sum(Kind::Double)).unwrap()).sum();
     assert!(reached > 0.0, "the actor gets the gradient");
 }
+
+#[test]
+fn the_halves_side_by_side_give_the_update_done_in_turn() {
+    // Two threads for the critic's and the actor's halves change how the work is scheduled, not what is
+    // computed: every algorithm's parameters after some updates agree with the one-thread update.
+    let mut rng = SplitMix64::new(11);
+    let eps: Vec<_> = (0..4).map(|i| episode(i, 12 + i as usize, i == 3, &mut rng)).collect();
+    for algorithm in [Algorithm::Rdpg, Algorithm::Rsvg0, Algorithm::Ddpg] {
+        let (mut serial, mut split) = (agent(algorithm), agent(algorithm));
+        split.set_threads(2).unwrap();
+        let batch = Batch::new(&eps, Device::Cpu);
+        for _ in 0..5 {
+            let (a, b) = (serial.update(&batch), split.update(&batch));
+            assert!((a.critic_loss - b.critic_loss).abs() <= 1e-6 * a.critic_loss.abs().max(1.0), "{algorithm:?}");
+            assert!((a.actor_loss - b.actor_loss).abs() <= 1e-6 * a.actor_loss.abs().max(1.0), "{algorithm:?}");
+        }
+        let (a, b) = (serial.snapshot(0), split.snapshot(0));
+        for (x, y) in a.tensors.iter().zip(&b.tensors) {
+            let worst = x.data.iter().zip(&y.data).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+            assert!(worst <= 1e-6, "{algorithm:?} {}: differs by {worst}", x.name);
+        }
+        assert_ne!(a.tensors, agent(algorithm).snapshot(0).tensors, "{algorithm:?}: the updates moved the actor");
+    }
+}

@@ -133,16 +133,29 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
         }
     })
     .await;
-    // Prometheus metrics over HTTP.
-    let body = {
-        use tokio::io::{AsyncReadExt, AsyncWriteExt};
-        let mut s = tokio::net::TcpStream::connect(&metrics_addr).await.unwrap();
-        s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
-        let mut out = String::new();
-        s.read_to_string(&mut out).await.unwrap();
-        out
+    // Prometheus metrics over HTTP, also when the request arrives in pieces (as through a proxy).
+    let http = |parts: &'static [&'static [u8]]| {
+        let addr = metrics_addr.clone();
+        async move {
+            use tokio::io::{AsyncReadExt, AsyncWriteExt};
+            let mut s = tokio::net::TcpStream::connect(&addr).await.unwrap();
+            s.set_nodelay(true).unwrap();
+            for part in parts {
+                s.write_all(part).await.unwrap();
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            let mut out = String::new();
+            s.read_to_string(&mut out).await.unwrap();
+            out
+        }
     };
+    let body = http(&[b"GET ", b"/metrics", b" HTTP/1.1\r\nHost: x\r\n", b"\r\n"]).await;
     assert!(body.starts_with("HTTP/1.1 200") && body.contains("hippo_learner_updates_total "), "{body}");
+    assert!(body.contains("hippo_learner_eval_return_mean "), "{body}");
+    let other = http(&[b"GET /other HTTP/1.1\r\n\r\n"]).await;
+    assert!(other.starts_with("HTTP/1.1 404"), "{other}");
+    let post = http(&[b"POST /metrics HTTP/1.1\r\nContent-Length: 0\r\n\r\n"]).await;
+    assert!(post.starts_with("HTTP/1.1 405"), "{post}");
     // The learner evaluates its newest policy, serves the history and writes the run folder's curve.
     let evals = eventually("an evaluation", Duration::from_secs(120), || async {
         let mut c = LearnerClient::connect(learner_url.clone()).await.ok()?;

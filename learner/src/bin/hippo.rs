@@ -62,7 +62,9 @@ enum Command {
         /// Timed updates (after 5 warm-up updates).
         #[arg(long, default_value_t = 50)]
         updates: usize,
-        /// libtorch threads (0: libtorch's default).
+        /// libtorch threads (0: libtorch's default). With 2 or more, the update is timed twice: every
+        /// operation on all threads in turn, then the critic's and the actor's halves side by side on
+        /// half the threads each (what `train` and `hippo-learner` do).
         #[arg(long, default_value_t = 0)]
         threads: i32,
         /// rdpg, rsvg0 or ddpg.
@@ -154,7 +156,17 @@ fn main() -> Result<()> {
             }
             let config: learner::agent::AgentConfig =
                 toml::from_str(&format!("algorithm = \"{algorithm}\"")).context("--algorithm")?;
-            learner::bench::learner(config, batch, steps, updates, device)?.print();
+            // The same update both ways, side by side: one pool of threads over each operation in turn,
+            // and (with two or more threads, on the CPU) the critic's and the actor's halves at once.
+            let serial = learner::bench::learner(config.clone(), batch, steps, updates, false, device)?;
+            serial.print();
+            if tch::get_num_threads() >= 2 && device == tch::Device::Cpu {
+                println!();
+                let split = learner::bench::learner(config, batch, steps, updates, true, device)?;
+                split.print();
+                let rate = |b: &learner::bench::LearnerBench| b.updates as f64 / b.total_s;
+                println!("\nhalves side by side / one after the other: {:.2}x", rate(&split) / rate(&serial));
+            }
         }
         Command::Status { learner, replay, json, tls_ca } => {
             let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
