@@ -148,11 +148,28 @@ pub struct UpdateStats {
     pub q_mean: f64,
     pub critic_grad_norm: f64,
     pub actor_grad_norm: f64,
-    /// Forward passes of both halves.
+    /// Time in forward passes and losses, in BPTT, and in clipping + Adam + soft updates, each summed over
+    /// both halves of the update (with the halves side by side, their sum exceeds the wall time).
     pub forward_s: f64,
-    /// Losses and their BPTT.
     pub backward_s: f64,
     pub optimizer_s: f64,
+}
+
+/// What each half of an update hands back.
+struct Half {
+    loss: Tensor,
+    q_mean: Option<Tensor>,
+    grad_norm: f64,
+    /// Seconds in forward + loss, backward, and optimizer.
+    times: [f64; 3],
+}
+
+/// Seconds since `*mark`, moving the mark to now.
+fn lap(mark: &mut Instant) -> f64 {
+    let now = Instant::now();
+    let s = (now - *mark).as_secs_f64();
+    *mark = now;
+    s
 }
 
 /// Actor, critic, their targets and optimisers.
@@ -262,91 +279,88 @@ impl Agent {
 
     /// One update on `batch` (see the module docs for the steps).
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
-        let t0 = Instant::now();
         let t = batch.action.size()[1];
-        let obs = batch.obs.narrow(1, 0, t);
-        let prev = batch.prev_action.narrow(1, 0, t);
         let target_nu = self.target_noise(&batch.prev_action.size());
         let nu = match self.config.output() {
             OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
             OutputKind::Deterministic => None,
         };
+        let (gamma, clip) = (self.config.gamma, self.config.grad_clip);
         let pool = self.halves.clone();
-        let own = |x: &Tensor| x.shallow_clone(); // a handle of its own for the other thread
-        let (critic, target_critic) = (&mut self.critic, &mut self.target_critic);
-        let (actor, target_actor) = (&mut self.actor, &mut self.target_actor);
-
-        // Forward. The critic's side: its history features h_t, and the target critic's over h_1..h_{T+1}.
-        // The actor's side: the target policy's actions a'_t, and the policy's a^pi_t.
-        let (c_obs, c_prev, full_obs, full_prev) = (own(&obs), own(&prev), own(&batch.obs), own(&batch.prev_action));
-        let (a_obs, a_prev, a_full_obs, a_full_prev) =
-            (own(&obs), own(&prev), own(&batch.obs), own(&batch.prev_action));
-        let ((h, h_target), (a_next, a_pi)) = both(
-            pool.as_deref(),
-            move || {
-                let h = critic.features(&c_obs, &c_prev);
-                let h_target = tch::no_grad(|| target_critic.features(&full_obs, &full_prev));
-                (h, h_target)
-            },
-            move || {
-                let a_next =
-                    tch::no_grad(|| target_policy(target_actor, &a_full_obs, &a_full_prev, target_nu.as_ref()));
-                let a_pi = actor.act(&a_obs, &a_prev, nu.as_ref());
-                (a_next, a_pi)
-            },
-        );
+        // Each half owns its handles on the batch (a tensor handle may not be shared between threads).
+        let own = |x: &Tensor| x.shallow_clone();
+        let (c_obs, c_prev) = (batch.obs.narrow(1, 0, t), batch.prev_action.narrow(1, 0, t));
+        let (a_obs, a_prev) = (own(&c_obs), own(&c_prev));
+        let (full_obs, full_prev, action) = (own(&batch.obs), own(&batch.prev_action), own(&batch.action));
+        let (reward, not_done, c_mask, a_mask) =
+            (own(&batch.reward), own(&batch.not_done), own(&batch.mask), own(&batch.mask));
+        // The actor's half reads the critic's history features, which the critic's half computes first.
+        let (features_tx, features_rx) = std::sync::mpsc::channel::<Tensor>();
+        // The actor's half reads a copy of the critic's head, so the critic may take its Adam step meanwhile.
+        let frozen = self.critic.frozen_head();
         self.actor_opt.zero_grad();
         self.critic_opt.zero_grad();
-        let frozen = self.critic.frozen_head();
-        let t1 = Instant::now();
+        let (critic, target_critic, critic_opt) = (&mut self.critic, &mut self.target_critic, &mut self.critic_opt);
+        let (actor, target_actor, actor_opt) = (&mut self.actor, &mut self.target_actor, &mut self.actor_opt);
+        let (critic_vs, target_critic_vs, tau) = (&self.critic_vs, &self.target_critic_vs, self.config.tau);
 
-        // Losses and BPTT. 1-2: y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}) and the critic's
-        // squared error on it; 3: -Q(h_t, a^pi_t) with the critic's features and weights held fixed.
-        let (critic, target_critic) = (&mut self.critic, &mut self.target_critic);
-        let (mask, reward, not_done, action) =
-            (own(&batch.mask), own(&batch.reward), own(&batch.not_done), own(&batch.action));
-        let (a_mask, h_fixed) = (own(&batch.mask), h.detach());
-        let gamma = self.config.gamma;
-        let ((critic_loss, q_mean), actor_loss) = both(
+        let (critic_half, actor_half) = both(
             pool.as_deref(),
+            // Steps 1-2: the critic's features h_t over the histories (sent on at once), the targets
+            // y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}) from the target networks, the squared
+            // error of Q(h_t, a_t) on them, BPTT, and the critic's step 4.
             move || {
-                let n_real = mask.sum(Kind::Float);
-                let y =
-                    tch::no_grad(|| &reward + gamma * &not_done * target_critic.q(&h_target, &a_next).narrow(1, 1, t));
+                let mut mark = Instant::now();
+                let h = critic.features(&c_obs, &c_prev);
+                let _ = features_tx.send(h.detach());
+                let y = tch::no_grad(|| {
+                    let a_next = target_policy(target_actor, &full_obs, &full_prev, target_nu.as_ref());
+                    let h_next = target_critic.features(&full_obs, &full_prev);
+                    &reward + gamma * &not_done * target_critic.q(&h_next, &a_next).narrow(1, 1, t)
+                });
                 let q = critic.q(&h, &action);
-                let loss = (&q - &y).square().multiply(&mask).sum(Kind::Float) / &n_real;
+                let n_real = c_mask.sum(Kind::Float);
+                let loss = (&q - &y).square().multiply(&c_mask).sum(Kind::Float) / &n_real;
+                let q_mean = tch::no_grad(|| (&q * &c_mask).sum(Kind::Float) / &n_real);
+                let forward = lap(&mut mark);
                 loss.backward();
-                let q_mean = tch::no_grad(|| (&q * &mask).sum(Kind::Float) / &n_real);
-                (loss, q_mean)
+                let backward = lap(&mut mark);
+                let grad_norm = critic_opt.clip_grad_norm(clip);
+                critic_opt.step();
+                soft_update(target_critic_vs, critic_vs, tau);
+                Half { loss, q_mean: Some(q_mean), grad_norm, times: [forward, backward, lap(&mut mark)] }
             },
+            // Step 3: -Q(h_t, a^pi_t) with the critic's features and weights held fixed, BPTT through the
+            // actor's unrolled network, and the actor's Adam step (its target moves after both halves:
+            // the critic's half reads it).
             move || {
+                let mut mark = Instant::now();
+                let a_pi = actor.act(&a_obs, &a_prev, nu.as_ref());
+                let h = features_rx.recv().expect("the critic's half sends its features before anything else");
                 let n_real = a_mask.sum(Kind::Float);
-                let loss = -(frozen.q(&h_fixed, &a_pi) * &a_mask).sum(Kind::Float) / &n_real;
+                let loss = -(frozen.q(&h, &a_pi) * &a_mask).sum(Kind::Float) / &n_real;
+                let forward = lap(&mut mark);
                 loss.backward();
-                loss
+                let backward = lap(&mut mark);
+                let grad_norm = actor_opt.clip_grad_norm(clip);
+                actor_opt.step();
+                Half { loss, q_mean: None, grad_norm, times: [forward, backward, lap(&mut mark)] }
             },
         );
-        let t2 = Instant::now();
-
-        // 4. Adam on both, from gradients taken under the same parameters; then the soft target updates.
-        let actor_grad_norm = self.actor_opt.clip_grad_norm(self.config.grad_clip);
-        let critic_grad_norm = self.critic_opt.clip_grad_norm(self.config.grad_clip);
-        self.critic_opt.step();
-        self.actor_opt.step();
-        soft_update(&self.target_critic_vs, &self.critic_vs, self.config.tau);
+        let mut mark = Instant::now();
         soft_update(&self.target_actor_vs, &self.actor_vs, self.config.tau);
         self.updates += 1;
-        let t3 = Instant::now();
-
+        let [cf, cb, co] = critic_half.times;
+        let [af, ab, ao] = actor_half.times;
         UpdateStats {
-            critic_loss: critic_loss.double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
-            q_mean: q_mean.double_value(&[]),
-            critic_grad_norm,
-            actor_grad_norm,
-            forward_s: (t1 - t0).as_secs_f64(),
-            backward_s: (t2 - t1).as_secs_f64(),
-            optimizer_s: (t3 - t2).as_secs_f64(),
+            critic_loss: critic_half.loss.double_value(&[]),
+            actor_loss: actor_half.loss.double_value(&[]),
+            q_mean: critic_half.q_mean.map_or(f64::NAN, |q| q.double_value(&[])),
+            critic_grad_norm: critic_half.grad_norm,
+            actor_grad_norm: actor_half.grad_norm,
+            forward_s: cf + af,
+            backward_s: cb + ab,
+            optimizer_s: co + ao + lap(&mut mark),
         }
     }
 

@@ -41,7 +41,8 @@ impl LearnerBench {
         let n = self.updates as f64;
         println!("updates/s: {:.1}", n / self.total_s);
         println!(
-            "per update (ms): sample+batch {:.2}, forward {:.2}, backward {:.2}, optimizer {:.2}, total {:.2}",
+            "per update (ms): sample+batch {:.2}, forward {:.2}, backward {:.2}, optimizer {:.2} (the three summed \
+             over both halves' threads), wall total {:.2}",
             1e3 * self.sample_s / n,
             1e3 * self.forward_s / n,
             1e3 * self.backward_s / n,

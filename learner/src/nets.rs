@@ -251,10 +251,10 @@ impl Critic {
         self.frozen_head().q(features, action)
     }
 
-    /// The head's weights, detached (sharing their storage): `Q` as a constant function of its inputs,
-    /// in a value of its own that another thread can use while this critic is being differentiated.
+    /// A copy of the head's weights: `Q` as a constant function of its inputs, in a value of its own that
+    /// another thread can use while this critic is differentiated and stepped.
     pub fn frozen_head(&self) -> FrozenQ {
-        let detach = |l: &nn::Linear| (l.ws.detach().tr(), l.bs.as_ref().map(Tensor::detach));
+        let detach = |l: &nn::Linear| (l.ws.detach().tr().copy(), l.bs.as_ref().map(|b| b.detach().copy()));
         FrozenQ { layers: self.head.iter().map(detach).collect(), out: detach(&self.out) }
     }
 }
