@@ -6,7 +6,7 @@ action), same update (targets from target networks over T+1 steps, masked critic
 the critic head with detached history features, Adam on both, soft target updates).
 
 Usage: python scripts/bench_learner_torch.py [--batch 16] [--steps 200] [--updates 50] [--threads 2]
-(scripts/bench_learner.sh installs PyTorch into a throwaway venv and runs this beside the Rust bench.)
+(scripts/bench_learner.sh installs PyTorch into target/bench-venv and runs this beside `hippo bench-learner`, in rounds.)
 """
 import argparse
 import copy
