@@ -22,6 +22,8 @@ use tokio_stream::StreamExt;
 use tonic::Request;
 use tonic::transport::Channel;
 
+use replay::net::Backoff;
+
 use crate::policy::PolicySnapshot;
 use crate::rollout::{Mode, NoiseConfig, Runner, training_seed};
 use crate::tasks::{self, TaskConfig};
@@ -220,7 +222,7 @@ fn random_actor_id() -> u64 {
 /// Where a fixed actor id's numbering continues: replay's `next_seq` for it. Retries with backoff until
 /// replay answers (nothing can be delivered before that anyway).
 async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> anyhow::Result<u64> {
-    let mut backoff = Duration::from_millis(100);
+    let mut backoff = Backoff::default();
     loop {
         let answer = async {
             let mut client = connect(config).await?;
@@ -230,30 +232,38 @@ async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> any
         match answer.await {
             Ok(seq) => return Ok(seq),
             Err(e) if !stop.load(Ordering::Relaxed) => {
-                tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "asking replay where actor {actor_id} stopped");
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(10));
+                let wait = backoff.next_delay();
+                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "asking replay where actor {actor_id} stopped");
+                tokio::time::sleep(wait).await;
             }
             Err(e) => return Err(e.context("stopped before replay answered")),
         }
     }
 }
 
-/// Sends episodes over iceoryx2 one at a time, each until the server answers; without an answer in 10 s
-/// (no server, or a restarting one; a busy server answers within milliseconds, or within seconds while it
-/// compacts its log) it reconnects with backoff and sends the same episode again.
+/// Sends episodes over iceoryx2, as many as have finished (up to the client's window) in flight at once,
+/// each until the server answers; those without an answer in 10 s (no server, or a restarting one; a
+/// busy server answers within milliseconds, or within seconds while it compacts its log) are sent again
+/// after a reconnect with backoff.
 fn upload_ipc(
     config: ActorConfig,
     mut episodes: mpsc::Receiver<replay::Episode>,
     stats: Arc<ActorStats>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
-    use replay::ipc::{Answer, IpcClient};
+    use replay::ipc::{Answer, IpcClient, WINDOW};
     let token = config.token.clone().unwrap_or_default();
     let mut client: Option<IpcClient> = None;
-    let mut backoff = Duration::from_millis(100);
-    while let Some(episode) = episodes.blocking_recv() {
-        loop {
+    let mut backoff = Backoff::default();
+    let mut unanswered: Vec<replay::Episode> = Vec::with_capacity(WINDOW);
+    while let Some(first) = episodes.blocking_recv() {
+        unanswered.push(first);
+        while unanswered.len() < WINDOW
+            && let Ok(e) = episodes.try_recv()
+        {
+            unanswered.push(e);
+        }
+        while !unanswered.is_empty() {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
@@ -262,26 +272,37 @@ fn upload_ipc(
                 None => match IpcClient::connect(&config.ipc_service, &token) {
                     Ok(c) => client.insert(c),
                     Err(e) => {
-                        tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "iceoryx2 service unavailable");
-                        std::thread::sleep(backoff);
-                        backoff = (backoff * 2).min(Duration::from_secs(10));
+                        let wait = backoff.next_delay();
+                        tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "iceoryx2 service unavailable");
+                        std::thread::sleep(wait);
                         continue;
                     }
                 },
             };
-            match c.insert(&episode, Duration::from_secs(10)) {
-                Ok(Some(Answer::Stored | Answer::Duplicate)) => {
-                    stats.acked.fetch_add(1, Ordering::Relaxed);
-                    backoff = Duration::from_millis(100);
-                    break;
+            let answers = match c.insert_all(&unanswered, Duration::from_secs(10)) {
+                Ok(a) => a,
+                Err(e) => {
+                    tracing::warn!(error = %e, "iceoryx2 insert failed; reconnecting and resending");
+                    vec![None; unanswered.len()]
                 }
-                Ok(Some(Answer::Refused(msg))) => anyhow::bail!("replay refused an episode: {msg}"),
-                Ok(None) | Err(_) => {
-                    tracing::warn!(seq = episode.seq, "no answer over iceoryx2; reconnecting and resending");
-                    client = None;
-                    std::thread::sleep(backoff);
-                    backoff = (backoff * 2).min(Duration::from_secs(10));
+            };
+            let mut kept = Vec::new();
+            for (episode, answer) in unanswered.drain(..).zip(answers) {
+                match answer {
+                    Some(Answer::Stored | Answer::Duplicate) => {
+                        stats.acked.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Some(Answer::Refused(msg)) => anyhow::bail!("replay refused episode {}: {msg}", episode.seq),
+                    None => kept.push(episode),
                 }
+            }
+            unanswered = kept;
+            if unanswered.is_empty() {
+                backoff.reset();
+            } else {
+                tracing::warn!(unanswered = unanswered.len(), "no answer over iceoryx2; reconnecting and resending");
+                client = None;
+                std::thread::sleep(backoff.next_delay());
             }
         }
     }
@@ -303,7 +324,7 @@ async fn upload(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
     let mut unacked: VecDeque<v1::Episode> = VecDeque::new();
-    let mut backoff = Duration::from_millis(100);
+    let mut backoff = Backoff::default();
     let mut closed = false;
     loop {
         if stop.load(Ordering::Relaxed) || (closed && unacked.is_empty()) {
@@ -312,9 +333,9 @@ async fn upload(
         let client = match connect(&config).await {
             Ok(c) => c,
             Err(e) => {
-                tracing::warn!(error = %e, retry_in_ms = backoff.as_millis() as u64, "replay unreachable");
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(10));
+                let wait = backoff.next_delay();
+                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "replay unreachable");
+                tokio::time::sleep(wait).await;
                 // Keep accepting finished episodes while disconnected, up to a bound; past it the stepping
                 // thread waits on its channel instead of the memory growing for as long as replay is away.
                 while unacked.len() < MAX_UNACKED
@@ -347,12 +368,11 @@ async fn upload(
             }
             Err(status) => {
                 tracing::warn!(%status, "insert stream failed; reconnecting");
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(10));
+                tokio::time::sleep(backoff.next_delay()).await;
                 continue;
             }
         };
-        backoff = Duration::from_millis(100);
+        backoff.reset();
         let sender = stream_tx;
         let mut last_ack = Instant::now();
         loop {
@@ -420,14 +440,14 @@ async fn watch_policies(
     stop: Arc<AtomicBool>,
     limit: usize,
 ) {
-    let mut backoff = Duration::from_millis(100);
+    let mut backoff = Backoff::default();
     while !stop.load(Ordering::Relaxed) {
         let result: anyhow::Result<()> = async {
             let channel = endpoint.connect().await?;
             let mut client = LearnerClient::new(channel).max_decoding_message_size(limit);
             let have = latest.lock().ok().and_then(|s| s.as_ref().map(|s| s.version)).unwrap_or(0);
             let mut stream = client.watch_policy(PolicyRequest { min_version: have }).await?.into_inner();
-            backoff = Duration::from_millis(100);
+            backoff.reset();
             while let Some(wire) = stream.message().await? {
                 let snapshot = PolicySnapshot::try_from(wire)?;
                 if let Ok(mut l) = latest.lock() {
@@ -443,7 +463,6 @@ async fn watch_policies(
         if let Err(e) = result {
             tracing::debug!(error = %e, "policy stream ended; reconnecting");
         }
-        tokio::time::sleep(backoff).await;
-        backoff = (backoff * 2).min(Duration::from_secs(10));
+        tokio::time::sleep(backoff.next_delay()).await;
     }
 }

@@ -41,7 +41,7 @@ use crate::batch::Batch;
 use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::eval::{self, EvalResult};
-use crate::plot;
+
 use crate::train::Metrics;
 
 /// Sampled batches kept ready ahead of the update thread.
@@ -418,9 +418,7 @@ impl Evaluator {
         let poisoned = || anyhow::anyhow!("evaluation history poisoned");
         let mut history = self.evals.lock().map_err(|_| poisoned())?.clone();
         history.push(result.clone());
-        let algorithm = format!("{:?}", self.config.agent.algorithm);
-        plot::learning_curve(&self.run_dir.join("learning_curve.png"), &self.config.task.name, &algorithm, &history)?;
-        metrics.eval(&result)?;
+        crate::train::record_eval(&self.run_dir, &self.config, metrics, &history)?;
         self.evals.lock().map_err(|_| poisoned())?.push(result.clone());
         Ok(result)
     }
@@ -433,7 +431,7 @@ async fn prefetch(
     out: std::sync::mpsc::SyncSender<Vec<Arc<Episode>>>,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
-    let mut backoff = Duration::from_millis(100);
+    let mut backoff = replay::net::Backoff::default();
     let mut client: Option<ReplayClient<Channel>> = None;
     while !stop.load(Ordering::Relaxed) {
         let c = match &mut client {
@@ -442,15 +440,14 @@ async fn prefetch(
                 Ok(ch) => client.insert(ReplayClient::new(ch).max_decoding_message_size(limit)),
                 Err(e) => {
                     tracing::warn!(error = %e, "replay unreachable");
-                    tokio::time::sleep(backoff).await;
-                    backoff = (backoff * 2).min(Duration::from_secs(10));
+                    tokio::time::sleep(backoff.next_delay()).await;
                     continue;
                 }
             },
         };
         match c.sample(SampleRequest { batch, timeout_ms: 1000 }).await {
             Ok(r) => {
-                backoff = Duration::from_millis(100);
+                backoff.reset();
                 let episodes: Vec<Arc<Episode>> =
                     r.into_inner().episodes.into_iter().map(|e| Arc::new(Episode::from(e))).collect();
                 // The replay validated every episode it stored; an invalid one here would be a server bug.
@@ -476,8 +473,7 @@ async fn prefetch(
             Err(s) => {
                 tracing::warn!(status = %s, "sampling failed; reconnecting");
                 client = None;
-                tokio::time::sleep(backoff).await;
-                backoff = (backoff * 2).min(Duration::from_secs(10));
+                tokio::time::sleep(backoff.next_delay()).await;
             }
         }
     }

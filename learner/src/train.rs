@@ -219,14 +219,8 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
                     success_rate = result.success_rate.map(|s| format!("{s:.2}")).unwrap_or_default(),
                     "evaluation"
                 );
-                metrics.eval(&result)?;
                 state.evals.push(result);
-                plot::learning_curve(
-                    &run_dir.join("learning_curve.png"),
-                    &config.task.name,
-                    &format!("{:?}", config.agent.algorithm),
-                    &state.evals,
-                )?;
+                record_eval(run_dir, config, &mut metrics, &state.evals)?;
                 while state.next_eval <= state.env_steps {
                     state.next_eval += run.eval_every_env_steps;
                 }
@@ -398,4 +392,18 @@ impl Metrics {
         self.tb.flush()?;
         Ok(())
     }
+}
+
+/// Writes the newest evaluation of `history` to the run folder: a row of eval.csv and TensorBoard, and the
+/// learning curve over all of them (the embedded trainer and the learner service both record this way).
+pub(crate) fn record_eval(
+    run_dir: &Path,
+    config: &TrainConfig,
+    metrics: &mut Metrics,
+    history: &[EvalResult],
+) -> Result<()> {
+    let Some(newest) = history.last() else { return Ok(()) };
+    metrics.eval(newest)?;
+    let algorithm = format!("{:?}", config.agent.algorithm);
+    plot::learning_curve(&run_dir.join("learning_curve.png"), &config.task.name, &algorithm, history)
 }

@@ -4,7 +4,7 @@
 //! `u16 token length | token bytes | Episode::encode bytes`; the server answers with
 //! `u8 status | u64 actor_id | u64 seq | UTF-8 message`, status 0 = stored, 1 = duplicate, 2 = refused.
 //! The server runs the same validation, log append + fsync and dedup as the gRPC path
-//! (`ReplayService::insert_durable`) before it answers, so an answer means durable, exactly as a gRPC ack.
+//! (`ReplayService::insert_durable_all`, one group commit for the requests that wait together) before it answers, so an answer means durable, exactly as a gRPC ack.
 //!
 //! iceoryx2's defaults would drop data silently (2 publishers, tiny buffers, safe overflow on), so the
 //! service is created with raised limits and overflow off on both sides: a slow server makes clients wait,
@@ -22,6 +22,8 @@ pub const SERVICE: &str = "hippo/replay/insert";
 const BURST: Duration = Duration::from_millis(20);
 /// Clients (actor processes) one replay server accepts over iceoryx2.
 pub const MAX_CLIENTS: usize = 64;
+/// Requests one client keeps in flight.
+pub const WINDOW: usize = 16;
 
 pub type InsertService =
     iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
@@ -37,7 +39,7 @@ pub fn open_service(node: &Node<ipc::Service>, name: &str) -> Result<InsertServi
         .max_clients(MAX_CLIENTS)
         .max_servers(2)
         .max_nodes(MAX_CLIENTS + 4)
-        .max_active_requests_per_client(4)
+        .max_active_requests_per_client(WINDOW)
         .max_response_buffer_size(4)
         .max_loaned_requests(4)
         .open_or_create()
@@ -93,7 +95,7 @@ pub fn decode_answer(bytes: &[u8]) -> Option<(Answer, u64, u64)> {
     Some((answer, actor_id, seq))
 }
 
-/// An actor's side: sends one episode at a time and waits for its answer.
+/// An actor's side: sends episodes, several in flight, and waits for their answers.
 pub struct IpcClient {
     node: Node<ipc::Service>,
     client: iceoryx2::port::client::Client<ipc::Service, [u8], (), [u8], ()>,
@@ -122,20 +124,54 @@ impl IpcClient {
     /// Sends `episode` and waits up to `timeout` for the server's answer (`None`: no answer in time, for
     /// example no server is running; the caller resends later).
     pub fn insert(&self, episode: &Episode, timeout: Duration) -> Result<Option<Answer>, String> {
-        let bytes = encode_request(&self.token, episode);
-        let request = self.client.loan_slice_uninit(bytes.len()).map_err(|e| format!("iceoryx2 loan: {e:?}"))?;
-        let pending = request.write_from_slice(&bytes).send().map_err(|e| format!("iceoryx2 send: {e:?}"))?;
-        let start = Instant::now();
+        Ok(self.insert_all(std::slice::from_ref(episode), timeout)?.pop().flatten())
+    }
+
+    /// Sends `episodes` with up to [`WINDOW`] requests in flight (the server stores those that wait
+    /// together as one group commit) and returns each one's answer, in order; `None` for one that got no
+    /// answer within `timeout` of being sent (the caller resends it later).
+    pub fn insert_all(&self, episodes: &[Episode], timeout: Duration) -> Result<Vec<Option<Answer>>, String> {
+        type Pending = iceoryx2::pending_response::PendingResponse<ipc::Service, [u8], (), [u8], ()>;
+        let mut answers: Vec<Option<Answer>> = vec![None; episodes.len()];
+        let mut in_flight: std::collections::VecDeque<(usize, Pending, Instant)> = Default::default();
+        let mut next = 0;
+        let mut last_answer = Instant::now();
         loop {
-            if let Some(response) = pending.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))? {
-                return Ok(decode_answer(response.payload()).map(|(a, _, _)| a));
+            while in_flight.len() < WINDOW && next < episodes.len() {
+                let bytes = encode_request(&self.token, &episodes[next]);
+                let request =
+                    self.client.loan_slice_uninit(bytes.len()).map_err(|e| format!("iceoryx2 loan: {e:?}"))?;
+                let pending = request.write_from_slice(&bytes).send().map_err(|e| format!("iceoryx2 send: {e:?}"))?;
+                in_flight.push_back((next, pending, Instant::now()));
+                next += 1;
             }
-            let waited = start.elapsed();
-            if waited >= timeout {
-                return Ok(None);
+            if in_flight.is_empty() {
+                return Ok(answers);
+            }
+            let mut answered = false;
+            let mut failure = None;
+            in_flight.retain(|(i, pending, sent)| match pending.receive() {
+                Ok(Some(response)) => {
+                    answers[*i] = decode_answer(response.payload()).map(|(a, _, _)| a);
+                    answered = true;
+                    false
+                }
+                Ok(None) => sent.elapsed() < timeout,
+                Err(e) => {
+                    failure = Some(format!("iceoryx2 receive: {e:?}"));
+                    false
+                }
+            });
+            if let Some(e) = failure {
+                return Err(e);
+            }
+            if answered {
+                last_answer = Instant::now();
+                continue;
             }
             // Answers usually come within tens of microseconds: poll finely at first, coarser later.
-            let pause = if waited < BURST { Duration::from_micros(10) } else { Duration::from_micros(500) };
+            let pause =
+                if last_answer.elapsed() < BURST { Duration::from_micros(10) } else { Duration::from_micros(500) };
             if self.node.wait(pause).is_err() {
                 return Err("interrupted".into());
             }
@@ -151,11 +187,15 @@ fn node_builder() -> NodeBuilder {
     NodeBuilder::new().signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
 }
 
-/// The server's side: answers requests with `handle(token, episode_bytes)` until `stop` is set.
+/// Requests answered together at most (one group commit in the replay server).
+const MAX_GROUP: usize = 64;
+
+/// The server's side: answers requests until `stop` is set. Every request waiting when the server looks
+/// (up to 64) goes to `handle` at once as `(token, episode_bytes)` pairs, which answers each, in order.
 pub fn serve(
     service: &str,
     stop: &std::sync::atomic::AtomicBool,
-    mut handle: impl FnMut(&[u8], &[u8]) -> (Answer, u64, u64),
+    mut handle: impl FnMut(&[(&[u8], &[u8])]) -> Vec<(Answer, u64, u64)>,
 ) -> Result<(), String> {
     let node = node_builder().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
     let factory = open_service(&node, service)?;
@@ -166,14 +206,31 @@ pub fn serve(
         .create()
         .map_err(|e| format!("iceoryx2 server: {e:?}"))?;
     let mut last_request = Instant::now();
+    let mut group = Vec::with_capacity(MAX_GROUP);
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let mut idle = true;
-        while let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))? {
-            idle = false;
-            let (answer, actor_id, seq) = match decode_request(active.payload()) {
-                Some((token, episode)) => handle(token, episode),
-                None => (Answer::Refused("malformed request".into()), 0, 0),
-            };
+        while group.len() < MAX_GROUP
+            && let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))?
+        {
+            group.push(active);
+        }
+        if group.is_empty() {
+            // Poll finely during a burst of requests, coarsely (1 ms) when idle.
+            let pause =
+                if last_request.elapsed() < BURST { Duration::from_micros(20) } else { Duration::from_millis(1) };
+            if node.wait(pause).is_err() {
+                break;
+            }
+            continue;
+        }
+        last_request = Instant::now();
+        const MALFORMED: (&[u8], &[u8]) = (&[], &[]);
+        let requests: Vec<(&[u8], &[u8])> =
+            group.iter().map(|active| decode_request(active.payload()).unwrap_or(MALFORMED)).collect();
+        let mut answers = handle(&requests).into_iter();
+        drop(requests);
+        for active in group.drain(..) {
+            let (answer, actor_id, seq) =
+                answers.next().unwrap_or((Answer::Refused("no answer from the server".into()), 0, 0));
             let bytes = encode_answer(&answer, actor_id, seq);
             match active.loan_slice_uninit(bytes.len()) {
                 Ok(r) => {
@@ -183,15 +240,6 @@ pub fn serve(
                 }
                 Err(e) => tracing::warn!(error = ?e, "iceoryx2 answer could not be loaned"),
             }
-        }
-        if !idle {
-            last_request = Instant::now();
-            continue;
-        }
-        // Poll finely during a burst of requests, coarsely (1 ms) when idle.
-        let pause = if last_request.elapsed() < BURST { Duration::from_micros(20) } else { Duration::from_millis(1) };
-        if node.wait(pause).is_err() {
-            break;
         }
     }
     Ok(())
@@ -209,10 +257,15 @@ mod tests {
         let stop = Arc::new(AtomicBool::new(false));
         let (n2, s2) = (name.clone(), Arc::clone(&stop));
         let server = std::thread::spawn(move || {
-            serve(&n2, &s2, |token, bytes| {
-                let (e, _) = Episode::decode(bytes).expect("decodes");
-                let answer = if token == b"tok" { Answer::Stored } else { Answer::Refused("token".into()) };
-                (answer, e.actor_id, e.seq)
+            serve(&n2, &s2, |requests| {
+                requests
+                    .iter()
+                    .map(|(token, bytes)| {
+                        let (e, _) = Episode::decode(bytes).expect("decodes");
+                        let answer = if *token == b"tok" { Answer::Stored } else { Answer::Refused("token".into()) };
+                        (answer, e.actor_id, e.seq)
+                    })
+                    .collect()
             })
         });
         let client = IpcClient::connect(&name, "tok").unwrap();

@@ -81,12 +81,21 @@ impl EpisodeLog {
 
     /// Appends `episode` and (with `sync`) fsyncs: when this returns `Ok`, the episode is durable.
     pub fn append(&mut self, episode: &Episode, sync: bool) -> std::io::Result<()> {
+        self.append_all(&[episode], sync)
+    }
+
+    /// Appends `episodes` in one write and (with `sync`) one fsync — a group commit: when this returns
+    /// `Ok`, all of them are durable; on an error none of them is in the log.
+    pub fn append_all(&mut self, episodes: &[&Episode], sync: bool) -> std::io::Result<()> {
+        let mut rec = Vec::with_capacity(episodes.iter().map(|e| 8 + encoded_len(e) as usize).sum());
         let mut payload = Vec::new();
-        episode.encode(&mut payload);
-        let mut rec = Vec::with_capacity(payload.len() + 8);
-        rec.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-        rec.extend_from_slice(&crc32c(&payload).to_le_bytes());
-        rec.extend_from_slice(&payload);
+        for episode in episodes {
+            payload.clear();
+            episode.encode(&mut payload);
+            rec.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+            rec.extend_from_slice(&crc32c(&payload).to_le_bytes());
+            rec.extend_from_slice(&payload);
+        }
         let written = self.file.write_all(&rec).and_then(|()| if sync { self.file.sync_data() } else { Ok(()) });
         if let Err(e) = written {
             // Leave no partial record behind for the next append to follow.

@@ -82,3 +82,47 @@ pub fn nodelay(listener: TcpListener) -> impl Stream<Item = std::io::Result<toki
         Ok(s)
     })
 }
+
+/// Exponential reconnect backoff shared by every client loop: 100 ms, doubling, at most 10 s; back to the
+/// start after a success.
+#[derive(Debug, Clone)]
+pub struct Backoff {
+    next: Duration,
+}
+
+impl Default for Backoff {
+    fn default() -> Self {
+        Backoff { next: Backoff::FIRST }
+    }
+}
+
+impl Backoff {
+    pub const FIRST: Duration = Duration::from_millis(100);
+    pub const MAX: Duration = Duration::from_secs(10);
+
+    /// The delay to wait now; the one after it is twice as long (up to [`Backoff::MAX`]).
+    pub fn next_delay(&mut self) -> Duration {
+        let now = self.next;
+        self.next = (self.next * 2).min(Backoff::MAX);
+        now
+    }
+
+    /// After a success: the next failure waits [`Backoff::FIRST`] again.
+    pub fn reset(&mut self) {
+        self.next = Backoff::FIRST;
+    }
+}
+
+#[cfg(test)]
+mod backoff_tests {
+    use super::*;
+
+    #[test]
+    fn doubles_up_to_the_cap_and_resets() {
+        let mut b = Backoff::default();
+        let waits: Vec<u128> = (0..9).map(|_| b.next_delay().as_millis()).collect();
+        assert_eq!(waits, [100, 200, 400, 800, 1600, 3200, 6400, 10_000, 10_000]);
+        b.reset();
+        assert_eq!(b.next_delay(), Backoff::FIRST);
+    }
+}

@@ -2,7 +2,9 @@
 //!
 //! - `Insert` (client stream → ack stream) requires the shared write token (`authorization: Bearer
 //!   <token>`). Each episode is validated, checked against the stored keys (a resend is acknowledged as a
-//!   duplicate and changes nothing), appended to the log and fsynced, inserted, then acknowledged.
+//!   duplicate and changes nothing), appended to the log and fsynced, inserted, then acknowledged. The
+//!   episodes that arrive together (those a gRPC stream has already delivered, the iceoryx2 requests
+//!   waiting at once) share one write and one fsync — a group commit — and each still gets its own answer.
 //! - `Sample` draws whole episodes uniformly once the rate limiter allows it: at least `min_episodes`
 //!   stored, and with `samples_per_insert` set, sampled episodes may run ahead of
 //!   `samples_per_insert * inserted` by at most `spi_tolerance`. A blocked call waits up to its timeout.
@@ -156,6 +158,9 @@ impl From<Refusal> for Status {
 
 /// Largest batch one `Sample` may ask for.
 pub const MAX_BATCH: u32 = 4096;
+/// At most this many episodes, and about this many bytes of observations, share one group commit.
+const MAX_GROUP: usize = 64;
+const MAX_GROUP_BYTES: usize = 32 << 20;
 
 struct State {
     buffer: EpisodeBuffer,
@@ -234,84 +239,157 @@ impl ReplayService {
         }
     }
 
-    /// Validates, logs (fsync), stores. Blocking: runs on the blocking pool.
-    fn insert_durable(&self, episode: Episode) -> Result<InsertAck, Refusal> {
-        let (actor_id, seq) = (episode.actor_id, episode.seq);
-        let invalid = |source| Refusal::Invalid { actor_id, seq, source };
-        episode.validate().map_err(invalid)?;
-        let mut st = self.state.lock().map_err(|_| Refusal::Poisoned)?;
-        if st.buffer.contains(actor_id, seq) {
-            return Ok(InsertAck { actor_id, seq, duplicate: true });
-        }
-        // Shape and size checks before the log sees it, so a refused episode is never written.
-        st.buffer.check(&episode).map_err(invalid)?;
+    /// Validates, logs and stores episodes, with one log write and one fsync for all that are stored (a
+    /// group commit): each gets its own answer, in order, exactly as if it had come alone, and none is
+    /// answered before every stored one is durable. Blocking: runs on the blocking pool or the iceoryx2
+    /// thread.
+    fn insert_durable_all(&self, episodes: Vec<Episode>) -> Vec<Result<InsertAck, Refusal>> {
+        let mut answers: Vec<Option<Result<InsertAck, Refusal>>> = Vec::with_capacity(episodes.len());
+        let mut st = match self.state.lock() {
+            Ok(st) => st,
+            Err(_) => return episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(),
+        };
+        // Which episodes go into the log (indices into `episodes`), checked one by one exactly as alone.
+        let mut take: Vec<usize> = Vec::new();
         let spi = self.config.samples_per_insert;
-        if spi > 0.0 {
-            let timeout = Duration::from_millis(self.config.insert_timeout_ms);
-            let start = std::time::Instant::now();
-            let behind = |st: &State| {
-                st.buffer.len() >= self.config.min_episodes
-                    && (st.buffer.inserted_episodes() + 1) as f64 * spi - st.sampled_episodes as f64
-                        > self.config.spi_tolerance
+        let behind = |st: &State, pending: usize| {
+            st.buffer.len() >= self.config.min_episodes
+                && (st.buffer.inserted_episodes() + pending as u64 + 1) as f64 * spi - st.sampled_episodes as f64
+                    > self.config.spi_tolerance
+        };
+        for (i, episode) in episodes.iter().enumerate() {
+            let (actor_id, seq) = (episode.actor_id, episode.seq);
+            let invalid = |source| Refusal::Invalid { actor_id, seq, source };
+            let stored = InsertAck { actor_id, seq, duplicate: true };
+            let seen = |st: &State, take: &[usize]| {
+                st.buffer.contains(actor_id, seq)
+                    || take.iter().any(|&j| episodes[j].actor_id == actor_id && episodes[j].seq == seq)
             };
-            while behind(&st) {
+            if let Err(e) = episode.validate() {
+                answers.push(Some(Err(invalid(e))));
+                continue;
+            }
+            if seen(&st, &take) {
+                answers.push(Some(Ok(stored)));
+                continue;
+            }
+            // Shape and size checks before the log sees it, so a refused episode is never written.
+            if let Err(e) = st.buffer.check(episode) {
+                answers.push(Some(Err(invalid(e))));
+                continue;
+            }
+            // The samples-per-insert limiter: while the sampler lags too far behind, wait (unlocked).
+            let mut verdict = None;
+            let start = std::time::Instant::now();
+            let timeout = Duration::from_millis(self.config.insert_timeout_ms);
+            while spi > 0.0 && behind(&st, take.len()) {
                 if *self.closing.borrow() {
-                    return Err(Refusal::RateLimited("replay is shutting down".into()));
+                    verdict = Some(Err(Refusal::RateLimited("replay is shutting down".into())));
+                    break;
                 }
                 if start.elapsed() >= timeout {
-                    return Err(Refusal::RateLimited(format!(
+                    verdict = Some(Err(Refusal::RateLimited(format!(
                         "insert held back {} ms: the sampler is more than {} episodes behind {} samples per insert ({} sampled for {} inserted)",
                         timeout.as_millis(),
                         self.config.spi_tolerance,
                         spi,
                         st.sampled_episodes,
                         st.buffer.inserted_episodes()
-                    )));
+                    ))));
+                    break;
                 }
-                st = self.sampled.wait_timeout(st, Duration::from_millis(200)).map_err(|_| Refusal::Poisoned)?.0;
-                if st.buffer.contains(actor_id, seq) {
-                    return Ok(InsertAck { actor_id, seq, duplicate: true });
+                st = match self.sampled.wait_timeout(st, Duration::from_millis(200)) {
+                    Ok((st, _)) => st,
+                    // Nothing of this group is stored yet: refuse all of it.
+                    Err(_) => return episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(),
+                };
+                if seen(&st, &take) {
+                    verdict = Some(Ok(stored));
+                    break;
                 }
             }
+            if verdict.is_none() {
+                take.push(i);
+            }
+            answers.push(verdict);
         }
-        st.log.append(&episode, self.config.fsync)?;
-        let outcome = st.buffer.insert(episode).map_err(invalid)?;
-        st.stored_seq(actor_id, seq);
-        if let Inserted::Stored { evicted } = outcome
-            && evicted > 0
-        {
+        if !take.is_empty() {
+            let batch: Vec<&Episode> = take.iter().map(|&i| &episodes[i]).collect();
+            if let Err(e) = st.log.append_all(&batch, self.config.fsync) {
+                let msg = e.to_string();
+                for &i in &take {
+                    answers[i] = Some(Err(Refusal::Storage(std::io::Error::new(e.kind(), msg.clone()))));
+                }
+                take.clear();
+            }
+        }
+        let mut evicted_any = false;
+        let mut episodes: Vec<Option<Episode>> = episodes.into_iter().map(Some).collect();
+        for &i in &take {
+            let Some(episode) = episodes[i].take() else { continue };
+            let (actor_id, seq) = (episode.actor_id, episode.seq);
+            answers[i] = Some(match st.buffer.insert(episode) {
+                Ok(outcome) => {
+                    st.stored_seq(actor_id, seq);
+                    evicted_any |= matches!(outcome, Inserted::Stored { evicted } if evicted > 0);
+                    Ok(InsertAck { actor_id, seq, duplicate: outcome == Inserted::Duplicate })
+                }
+                Err(e) => Err(Refusal::Invalid { actor_id, seq, source: e }),
+            });
+        }
+        if evicted_any {
             let State { log, buffer, .. } = &mut *st;
-            if log.maybe_compact(buffer)? {
-                tracing::info!(bytes = log.len_bytes(), "episode log compacted");
+            match log.maybe_compact(buffer) {
+                Ok(true) => tracing::info!(bytes = log.len_bytes(), "episode log compacted"),
+                Ok(false) => {}
+                // The episodes are durable in the old log; the next eviction tries again.
+                Err(e) => tracing::error!(error = %e, "episode log compaction failed"),
             }
         }
         drop(st);
-        self.inserted.notify_waiters();
-        Ok(InsertAck { actor_id, seq, duplicate: outcome == Inserted::Duplicate })
+        if !take.is_empty() {
+            self.inserted.notify_waiters();
+        }
+        answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect()
     }
 
-    /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]).
+    /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]). The
+    /// requests waiting together are stored as one group commit.
     pub fn serve_ipc(&self, stop: &std::sync::atomic::AtomicBool) -> Result<(), String> {
-        crate::ipc::serve(&self.config.ipc_service, stop, |token, bytes| {
-            use crate::ipc::Answer;
+        use crate::ipc::Answer;
+        crate::ipc::serve(&self.config.ipc_service, stop, |requests| {
             let expected = self.config.token.as_deref().filter(|t| !t.is_empty());
-            let allowed = match expected {
-                Some(t) => constant_time_eq(token, t.as_bytes()),
-                None => self.config.allow_unauthenticated,
-            };
-            let episode = match Episode::decode(bytes) {
-                Ok((e, _)) => e,
-                Err(e) => return (Answer::Refused(format!("undecodable episode: {e}")), 0, 0),
-            };
-            let (actor_id, seq) = (episode.actor_id, episode.seq);
-            if !allowed {
-                return (Answer::Refused(Refusal::Unauthenticated.to_string()), actor_id, seq);
+            let mut answers: Vec<Option<(Answer, u64, u64)>> = Vec::with_capacity(requests.len());
+            let mut group = Vec::new();
+            for (token, bytes) in requests {
+                let allowed = match expected {
+                    Some(t) => constant_time_eq(token, t.as_bytes()),
+                    None => self.config.allow_unauthenticated,
+                };
+                match Episode::decode(bytes) {
+                    Err(e) => answers.push(Some((Answer::Refused(format!("undecodable episode: {e}")), 0, 0))),
+                    Ok((e, _)) if !allowed => {
+                        answers.push(Some((Answer::Refused(Refusal::Unauthenticated.to_string()), e.actor_id, e.seq)))
+                    }
+                    Ok((e, _)) => {
+                        answers.push(None);
+                        group.push(e);
+                    }
+                }
             }
-            match self.insert_durable(episode) {
-                Ok(ack) if ack.duplicate => (Answer::Duplicate, actor_id, seq),
-                Ok(_) => (Answer::Stored, actor_id, seq),
-                Err(e) => (Answer::Refused(e.to_string()), actor_id, seq),
-            }
+            let ids: Vec<(u64, u64)> = group.iter().map(|e| (e.actor_id, e.seq)).collect();
+            let mut stored = self.insert_durable_all(group).into_iter().zip(ids);
+            answers
+                .into_iter()
+                .map(|a| {
+                    a.unwrap_or_else(|| match stored.next() {
+                        Some((Ok(ack), _)) if ack.duplicate => (Answer::Duplicate, ack.actor_id, ack.seq),
+                        Some((Ok(ack), _)) => (Answer::Stored, ack.actor_id, ack.seq),
+                        Some((Err(e), (actor_id, seq))) => (Answer::Refused(e.to_string()), actor_id, seq),
+                        None => (Answer::Refused("no answer from the store".into()), 0, 0),
+                    })
+                })
+                .collect()
         })
     }
 
@@ -369,7 +447,7 @@ impl Replay for ReplayService {
                         return;
                     }
                 };
-                let msg = match next {
+                let first = match next {
                     Ok(Some(msg)) => msg,
                     Ok(None) => return,
                     Err(status) => {
@@ -377,15 +455,53 @@ impl Replay for ReplayService {
                         return;
                     }
                 };
-                let episode = Episode::from(msg);
+                // Whatever else the client has already sent joins this one group commit (one fsync).
+                let mut group = vec![Episode::from(first)];
+                let mut bytes = group[0].observations.len() * 4;
+                let mut ended: Option<Result<(), Status>> = None;
+                while group.len() < MAX_GROUP && bytes < MAX_GROUP_BYTES {
+                    let more = tokio::select! {
+                        biased;
+                        m = incoming.message() => Some(m),
+                        () = std::future::ready(()) => None,
+                    };
+                    match more {
+                        None => break,
+                        Some(Ok(Some(msg))) => {
+                            bytes += msg.observations.len() * 4;
+                            group.push(Episode::from(msg));
+                        }
+                        Some(Ok(None)) => {
+                            ended = Some(Ok(()));
+                            break;
+                        }
+                        Some(Err(status)) => {
+                            ended = Some(Err(status));
+                            break;
+                        }
+                    }
+                }
                 let svc = service.clone();
-                let result = match tokio::task::spawn_blocking(move || svc.insert_durable(episode)).await {
-                    Ok(r) => r.map_err(Status::from),
-                    Err(e) => Err(Status::internal(format!("insert task failed: {e}"))),
+                let n = group.len();
+                let answers = match tokio::task::spawn_blocking(move || svc.insert_durable_all(group)).await {
+                    Ok(a) => a,
+                    Err(e) => (0..n)
+                        .map(|_| Err(Refusal::Storage(std::io::Error::other(format!("insert task failed: {e}")))))
+                        .collect(),
                 };
-                let failed = result.is_err();
-                if tx.send(result).await.is_err() || failed {
-                    return;
+                for answer in answers {
+                    let failed = answer.is_err();
+                    if tx.send(answer.map_err(Status::from)).await.is_err() || failed {
+                        return;
+                    }
+                }
+                match ended {
+                    None => {}
+                    Some(Ok(())) => return,
+                    Some(Err(status)) => {
+                        let _ = tx.send(Err(status)).await;
+                        return;
+                    }
                 }
             }
         });
@@ -519,5 +635,59 @@ impl From<&Episode> for v1::Episode {
             terminated: e.terminated,
             truncated: e.truncated,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_group_commit_answers_each_episode_as_if_it_came_alone_and_stores_the_good_ones_durably() {
+        let dir = std::env::temp_dir().join(format!("hippo-group-commit-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = || ReplayConfig {
+            data_dir: dir.clone(),
+            token: Some("t".into()),
+            capacity_steps: 10_000,
+            ..ReplayConfig::default()
+        };
+        let service = ReplayService::open(config()).unwrap();
+        let mut nan = crate::tests::episode(1, 1, 20);
+        nan.rewards[3] = f32::NAN;
+        let mut wrong_shape = crate::tests::episode(2, 0, 20);
+        wrong_shape.obs_dim = 3;
+        wrong_shape.observations = vec![0.0; 21 * 3];
+        let group = vec![
+            crate::tests::episode(1, 0, 20),
+            crate::tests::episode(1, 0, 20), // the same key again within the group
+            nan,
+            crate::tests::episode(1, 2, 20),
+            wrong_shape,
+            crate::tests::episode(3, 7, 10),
+        ];
+        let answers = service.insert_durable_all(group);
+        let summary: Vec<String> = answers
+            .iter()
+            .map(|a| match a {
+                Ok(ack) if ack.duplicate => "duplicate".to_owned(),
+                Ok(_) => "stored".to_owned(),
+                Err(Refusal::Invalid { .. }) => "invalid".to_owned(),
+                Err(e) => format!("other: {e}"),
+            })
+            .collect();
+        assert_eq!(summary, ["stored", "duplicate", "invalid", "stored", "invalid", "stored"]);
+        // A resend of the group later: every stored one is a duplicate now.
+        let again = service.insert_durable_all(vec![crate::tests::episode(1, 2, 20), crate::tests::episode(3, 7, 10)]);
+        assert!(again.iter().all(|a| matches!(a, Ok(ack) if ack.duplicate)), "{again:?}");
+        drop(service);
+        // What the group stored is in the log: a restart recovers exactly those three.
+        let reopened = ReplayService::open(config()).unwrap();
+        let st = reopened.state.lock().unwrap();
+        assert_eq!(st.buffer.len(), 3);
+        assert!(st.buffer.contains(1, 0) && st.buffer.contains(1, 2) && st.buffer.contains(3, 7));
+        assert_eq!(st.next_seq.get(&1), Some(&3));
+        drop(st);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

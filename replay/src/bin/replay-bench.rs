@@ -22,7 +22,7 @@ struct Cli {
     /// Sample calls timed.
     #[arg(long, default_value_t = 500)]
     samples: usize,
-    /// fsync every episode before its acknowledgement (the server's default). Off by default here, so the
+    /// fsync before acknowledging (the server's default; one fsync per group commit). Off by default here, so the
     /// figures measure the transports rather than the disk.
     #[arg(long)]
     fsync: bool,
@@ -53,7 +53,7 @@ async fn main() -> Result<()> {
         })
         .unwrap_or_default();
     println!("machine: {cpu}, {} logical cores", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0));
-    println!("fsync per episode: {}", cli.fsync);
+    println!("fsync before acknowledging: {}", cli.fsync);
     println!("{:<34} {:>12} {:>14} {:>12}", "ingest", "episodes/s", "steps/s", "MB/s");
     let sizes = [("pendulum (T=200, obs 2)", 200usize, 2usize), ("pixels (T=40, 32x32 frames)", 40, 1024)];
     for (label, steps, obs) in sizes {
@@ -104,12 +104,12 @@ async fn main() -> Result<()> {
                         // Wait for the server's port to exist (it starts with the gRPC server).
                         let probe = episode(9, 0, 1, obs);
                         while client.insert(&probe, Duration::from_millis(50)).map_err(anyhow::Error::msg)?.is_none() {}
+                        // As an actor sends: up to the client's window in flight.
                         let start = Instant::now();
-                        for e in &episodes {
-                            match client.insert(e, Duration::from_secs(5)).map_err(anyhow::Error::msg)? {
-                                Some(Answer::Stored) => {}
-                                other => anyhow::bail!("unexpected answer {other:?}"),
-                            }
+                        let answers =
+                            client.insert_all(&episodes, Duration::from_secs(5)).map_err(anyhow::Error::msg)?;
+                        if let Some(other) = answers.iter().find(|a| **a != Some(Answer::Stored)) {
+                            anyhow::bail!("unexpected answer {other:?}");
                         }
                         Ok(start.elapsed().as_secs_f64())
                     })
