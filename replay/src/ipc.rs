@@ -191,7 +191,8 @@ fn node_builder() -> NodeBuilder {
 const MAX_GROUP: usize = 64;
 
 /// The server's side: answers requests until `stop` is set. Every request waiting when the server looks
-/// (up to 64) goes to `handle` at once as `(token, episode_bytes)` pairs, which answers each, in order.
+/// (up to 64) goes to `handle` at once as `(token, episode_bytes)` pairs; it answers them in order, all
+/// or a first part (at least one), and the rest is offered to it again after those answers are sent.
 pub fn serve(
     service: &str,
     stop: &std::sync::atomic::AtomicBool,
@@ -226,11 +227,11 @@ pub fn serve(
         const MALFORMED: (&[u8], &[u8]) = (&[], &[]);
         let requests: Vec<(&[u8], &[u8])> =
             group.iter().map(|active| decode_request(active.payload()).unwrap_or(MALFORMED)).collect();
-        let mut answers = handle(&requests).into_iter();
+        let mut answers = handle(&requests);
         drop(requests);
-        for active in group.drain(..) {
-            let (answer, actor_id, seq) =
-                answers.next().unwrap_or((Answer::Refused("no answer from the server".into()), 0, 0));
+        let n = if answers.is_empty() { group.len() } else { answers.len().min(group.len()) };
+        answers.resize(n, (Answer::Refused("no answer from the server".into()), 0, 0));
+        for (active, (answer, actor_id, seq)) in group.drain(..n).zip(answers) {
             let bytes = encode_answer(&answer, actor_id, seq);
             match active.loan_slice_uninit(bytes.len()) {
                 Ok(r) => {

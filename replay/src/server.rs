@@ -241,22 +241,27 @@ impl ReplayService {
 
     /// Validates, logs and stores episodes, with one log write and one fsync for all that are stored (a
     /// group commit): each gets its own answer, in order, exactly as if it had come alone, and none is
-    /// answered before every stored one is durable. Blocking: runs on the blocking pool or the iceoryx2
-    /// thread.
-    fn insert_durable_all(&self, episodes: Vec<Episode>) -> Vec<Result<InsertAck, Refusal>> {
+    /// answered before every stored one is durable. When the samples-per-insert limiter would hold an
+    /// episode back, the ones before it are committed and answered first: the answers cover a prefix, and
+    /// the episodes after it come back to be offered again. Blocking: runs on the blocking pool or the
+    /// iceoryx2 thread.
+    fn insert_durable_all(&self, mut episodes: Vec<Episode>) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
         let mut answers: Vec<Option<Result<InsertAck, Refusal>>> = Vec::with_capacity(episodes.len());
         let mut st = match self.state.lock() {
             Ok(st) => st,
-            Err(_) => return episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(),
+            Err(_) => return (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new()),
         };
         // Which episodes go into the log (indices into `episodes`), checked one by one exactly as alone.
         let mut take: Vec<usize> = Vec::new();
         let spi = self.config.samples_per_insert;
+        // `pending`: episodes of this group taken but not inserted yet, counted as inserted.
         let behind = |st: &State, pending: usize| {
-            st.buffer.len() >= self.config.min_episodes
+            spi > 0.0
+                && st.buffer.len() + pending >= self.config.min_episodes
                 && (st.buffer.inserted_episodes() + pending as u64 + 1) as f64 * spi - st.sampled_episodes as f64
                     > self.config.spi_tolerance
         };
+        let mut rest_from = episodes.len();
         for (i, episode) in episodes.iter().enumerate() {
             let (actor_id, seq) = (episode.actor_id, episode.seq);
             let invalid = |source| Refusal::Invalid { actor_id, seq, source };
@@ -278,11 +283,16 @@ impl ReplayService {
                 answers.push(Some(Err(invalid(e))));
                 continue;
             }
-            // The samples-per-insert limiter: while the sampler lags too far behind, wait (unlocked).
+            // The samples-per-insert limiter: while the sampler lags too far behind, wait (unlocked) —
+            // but first let the episodes before this one be committed and answered.
+            if behind(&st, take.len()) && !answers.is_empty() {
+                rest_from = i;
+                break;
+            }
             let mut verdict = None;
             let start = std::time::Instant::now();
             let timeout = Duration::from_millis(self.config.insert_timeout_ms);
-            while spi > 0.0 && behind(&st, take.len()) {
+            while behind(&st, take.len()) {
                 if *self.closing.borrow() {
                     verdict = Some(Err(Refusal::RateLimited("replay is shutting down".into())));
                     break;
@@ -300,8 +310,8 @@ impl ReplayService {
                 }
                 st = match self.sampled.wait_timeout(st, Duration::from_millis(200)) {
                     Ok((st, _)) => st,
-                    // Nothing of this group is stored yet: refuse all of it.
-                    Err(_) => return episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(),
+                    // Nothing of this group is stored yet (this is its first episode): refuse all of it.
+                    Err(_) => return (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new()),
                 };
                 if seen(&st, &take) {
                     verdict = Some(Ok(stored));
@@ -313,6 +323,7 @@ impl ReplayService {
             }
             answers.push(verdict);
         }
+        let rest = episodes.split_off(rest_from);
         if !take.is_empty() {
             let batch: Vec<&Episode> = take.iter().map(|&i| &episodes[i]).collect();
             if let Err(e) = st.log.append_all(&batch, self.config.fsync) {
@@ -350,7 +361,7 @@ impl ReplayService {
         if !take.is_empty() {
             self.inserted.notify_waiters();
         }
-        answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect()
+        (answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect(), rest)
     }
 
     /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]). The
@@ -378,7 +389,20 @@ impl ReplayService {
                 }
             }
             let ids: Vec<(u64, u64)> = group.iter().map(|e| (e.actor_id, e.seq)).collect();
-            let mut stored = self.insert_durable_all(group).into_iter().zip(ids);
+            let (stored, rest) = self.insert_durable_all(group);
+            // Answer up to the first request the limiter sent back (the rest is offered again).
+            let mut open = ids.len() - rest.len();
+            let prefix = answers.iter().position(|a| {
+                if a.is_none() {
+                    if open == 0 {
+                        return true;
+                    }
+                    open -= 1;
+                }
+                false
+            });
+            answers.truncate(prefix.unwrap_or(answers.len()));
+            let mut stored = stored.into_iter().zip(ids);
             answers
                 .into_iter()
                 .map(|a| {
@@ -481,19 +505,23 @@ impl Replay for ReplayService {
                         }
                     }
                 }
-                let svc = service.clone();
-                let n = group.len();
-                let answers = match tokio::task::spawn_blocking(move || svc.insert_durable_all(group)).await {
-                    Ok(a) => a,
-                    Err(e) => (0..n)
-                        .map(|_| Err(Refusal::Storage(std::io::Error::other(format!("insert task failed: {e}")))))
-                        .collect(),
-                };
-                for answer in answers {
-                    let failed = answer.is_err();
-                    if tx.send(answer.map_err(Status::from)).await.is_err() || failed {
-                        return;
+                while !group.is_empty() {
+                    let svc = service.clone();
+                    let (answers, rest) = match tokio::task::spawn_blocking(move || svc.insert_durable_all(group)).await
+                    {
+                        Ok(r) => r,
+                        Err(e) => {
+                            let _ = tx.send(Err(Status::internal(format!("insert task failed: {e}")))).await;
+                            return;
+                        }
+                    };
+                    for answer in answers {
+                        let failed = answer.is_err();
+                        if tx.send(answer.map_err(Status::from)).await.is_err() || failed {
+                            return;
+                        }
                     }
+                    group = rest;
                 }
                 match ended {
                     None => {}
@@ -666,7 +694,8 @@ mod tests {
             wrong_shape,
             crate::tests::episode(3, 7, 10),
         ];
-        let answers = service.insert_durable_all(group);
+        let (answers, rest) = service.insert_durable_all(group);
+        assert!(rest.is_empty());
         let summary: Vec<String> = answers
             .iter()
             .map(|a| match a {
@@ -678,7 +707,8 @@ mod tests {
             .collect();
         assert_eq!(summary, ["stored", "duplicate", "invalid", "stored", "invalid", "stored"]);
         // A resend of the group later: every stored one is a duplicate now.
-        let again = service.insert_durable_all(vec![crate::tests::episode(1, 2, 20), crate::tests::episode(3, 7, 10)]);
+        let (again, _) =
+            service.insert_durable_all(vec![crate::tests::episode(1, 2, 20), crate::tests::episode(3, 7, 10)]);
         assert!(again.iter().all(|a| matches!(a, Ok(ack) if ack.duplicate)), "{again:?}");
         drop(service);
         // What the group stored is in the log: a restart recovers exactly those three.
