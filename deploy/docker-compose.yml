@@ -44,6 +44,9 @@ services:
     environment:
       RUST_LOG: ${RUST_LOG:-info}
     ipc: shareable                # same-host actors join this IPC namespace for iceoryx2
+    # Its /dev/shm holds iceoryx2's shared memory: about 21 MB per same-host actor. Docker's 64 MB
+    # default fits only two or three, and an actor past it dies of SIGBUS (exit 135).
+    shm_size: ${HIPPO_REPLAY_SHM:-2gb}
     volumes:
       - replay-data:/data         # the fsynced episode log: survives restarts and `down` (not `down -v`)
       - iceoryx2:/tmp/iceoryx2

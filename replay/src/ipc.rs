@@ -22,8 +22,9 @@ pub const SERVICE: &str = "hippo/replay/insert";
 const BURST: Duration = Duration::from_millis(20);
 /// Clients (actor processes) one replay server accepts over iceoryx2.
 pub const MAX_CLIENTS: usize = 64;
-/// Requests one client keeps in flight.
-pub const WINDOW: usize = 16;
+/// Requests one client keeps in flight. (Each in-flight slot costs shared memory: about 21 MB per client
+/// at 4, about 280 MB at 16.)
+pub const WINDOW: usize = 4;
 
 pub type InsertService =
     iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;

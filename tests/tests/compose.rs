@@ -106,6 +106,9 @@ impl Drop for Stack {
             && let Ok(out) = self.compose(&["logs", "--no-color", "--tail", "40"]).output()
         {
             eprintln!("--- compose logs ---\n{}", String::from_utf8_lossy(&out.stdout));
+            if let Ok(ps) = self.compose(&["ps", "-a"]).output() {
+                eprintln!("--- containers (exit codes) ---\n{}", String::from_utf8_lossy(&ps.stdout));
+            }
         }
         let _ = self.compose(&["down", "-v", "--remove-orphans", "-t", "5"]).output();
         // The images are rebuilt by every run; leave no layers behind.
