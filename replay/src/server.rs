@@ -247,6 +247,8 @@ impl ReplayService {
     /// iceoryx2 thread.
     fn insert_durable_all(&self, mut episodes: Vec<Episode>) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
         let mut answers: Vec<Option<Result<InsertAck, Refusal>>> = Vec::with_capacity(episodes.len());
+        // The per-value checks (NaN, lengths) need no state: done before the lock is taken.
+        let mut validity: Vec<Result<(), EpisodeError>> = episodes.iter().map(Episode::validate).collect();
         let mut st = match self.state.lock() {
             Ok(st) => st,
             Err(_) => return (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new()),
@@ -270,7 +272,7 @@ impl ReplayService {
                 st.buffer.contains(actor_id, seq)
                     || take.iter().any(|&j| episodes[j].actor_id == actor_id && episodes[j].seq == seq)
             };
-            if let Err(e) = episode.validate() {
+            if let Err(e) = std::mem::replace(&mut validity[i], Ok(())) {
                 answers.push(Some(Err(invalid(e))));
                 continue;
             }
