@@ -70,6 +70,11 @@ pub struct AgentConfig {
     pub target_noise: f64,
     /// Clip of the target policy noise. Default 0.5.
     pub target_noise_clip: f64,
+    /// Weight of a penalty on the squared pre-`tanh` actions in the actor's loss,
+    /// `-Q(h_t, a_t) + action_reg * |u_t|^2` with `a_t = tanh(u_t)`; 0 turns it off. It keeps a policy
+    /// from saturating its `tanh` where the critic's action gradient is still noise (a saturated `tanh`
+    /// passes no gradient back, and a sparse-reward task can leave the policy pinned there). Default 0.
+    pub action_reg: f64,
     /// Actor network.
     pub actor: NetConfig,
     /// Critic network.
@@ -88,6 +93,7 @@ impl Default for AgentConfig {
             grad_clip: 10.0,
             target_noise: 0.0,
             target_noise_clip: 0.5,
+            action_reg: 0.0,
             actor: NetConfig::default(),
             critic: NetConfig::default(),
         }
@@ -109,8 +115,13 @@ impl AgentConfig {
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return Err(format!("tau must be in (0, 1], got {}", self.tau));
         }
-        if !(self.grad_clip >= 0.0 && self.target_noise >= 0.0 && self.target_noise_clip >= 0.0) {
-            return Err("grad_clip, target_noise and target_noise_clip must be >= 0".into());
+        if !(self.grad_clip >= 0.0
+            && self.target_noise >= 0.0
+            && self.target_noise_clip >= 0.0
+            && self.action_reg >= 0.0
+            && self.action_reg.is_finite())
+        {
+            return Err("grad_clip, target_noise, target_noise_clip and action_reg must be >= 0".into());
         }
         for (name, net) in [("actor", &self.actor), ("critic", &self.critic)] {
             if net.obs_embed == 0 || net.head.contains(&0) {
@@ -285,7 +296,7 @@ impl Agent {
             OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
             OutputKind::Deterministic => None,
         };
-        let (gamma, clip) = (self.config.gamma, self.config.grad_clip);
+        let (gamma, clip, action_reg) = (self.config.gamma, self.config.grad_clip, self.config.action_reg);
         let pool = self.halves.clone();
         // Each half owns its handles on the batch (a tensor handle may not be shared between threads).
         let own = |x: &Tensor| x.shallow_clone();
@@ -335,10 +346,14 @@ impl Agent {
             // the critic's half reads it).
             move || {
                 let mut mark = Instant::now();
-                let a_pi = actor.act(&a_obs, &a_prev, nu.as_ref());
+                let (a_pi, pre) = actor.act_and_preactivation(&a_obs, &a_prev, nu.as_ref());
                 let h = features_rx.recv().expect("the critic's half sends its features before anything else");
                 let n_real = a_mask.sum(Kind::Float);
-                let loss = -(frozen.q(&h, &a_pi) * &a_mask).sum(Kind::Float) / &n_real;
+                let mut per_step = -frozen.q(&h, &a_pi);
+                if action_reg > 0.0 {
+                    per_step = per_step + action_reg * pre.square().sum_dim_intlist(-1, false, Kind::Float);
+                }
+                let loss = (per_step * &a_mask).sum(Kind::Float) / &n_real;
                 let forward = lap(&mut mark);
                 loss.backward();
                 let backward = lap(&mut mark);

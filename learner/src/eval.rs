@@ -20,10 +20,24 @@ pub struct EvalResult {
     pub return_std: f64,
     /// Fraction of episodes meeting the task's success criterion, where it has one.
     pub success_rate: Option<f64>,
-    /// Water maze: mean steps to the platform on attempts 1, 2, 3 (over the episodes that got that far).
+    /// Water maze: mean steps to the platform on attempts 1, 2, 3 (over the episodes that got that far;
+    /// NaN where none did).
+    #[serde(default, deserialize_with = "null_is_nan")]
     pub attempt_steps: Option<[f64; 3]>,
     /// Water maze: mean over episodes of attempt-2 and attempt-3 steps divided by attempt-1 steps.
+    #[serde(default, deserialize_with = "null_is_nan")]
     pub attempt_ratio: Option<[f64; 2]>,
+}
+
+/// JSON has no NaN: serde_json writes an attempt statistic that no episode reached as `null`, and this
+/// reads it back as NaN (checkpoints and the learner's evaluation history hold these results).
+fn null_is_nan<'de, D, const N: usize>(d: D) -> Result<Option<[f64; N]>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    [Option<f64>; N]: Deserialize<'de>,
+{
+    let values: Option<[Option<f64>; N]> = Option::deserialize(d)?;
+    Ok(values.map(|a| a.map(|v| v.unwrap_or(f64::NAN))))
 }
 
 /// Runs `episodes` greedy episodes of `snapshot` on `task`.
@@ -98,4 +112,34 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
         });
     }
     Ok(results)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_result_with_unreached_attempts_survives_json() {
+        // A water-maze evaluation where no episode got to attempt 2 or 3: NaN there, null in JSON.
+        let r = EvalResult {
+            env_steps: 10,
+            updates: 2,
+            policy_version: 1,
+            episodes: 4,
+            return_mean: 0.5,
+            return_std: 0.1,
+            success_rate: Some(0.25),
+            attempt_steps: Some([12.0, f64::NAN, f64::NAN]),
+            attempt_ratio: Some([f64::NAN, f64::NAN]),
+        };
+        let text = serde_json::to_string(&r).unwrap();
+        assert!(text.contains("null"), "{text}");
+        let back: EvalResult = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.attempt_steps.unwrap()[0], 12.0);
+        assert!(back.attempt_steps.unwrap()[1].is_nan() && back.attempt_ratio.unwrap().iter().all(|v| v.is_nan()));
+        // Tasks without attempts leave the fields out or null.
+        let plain = EvalResult { attempt_steps: None, attempt_ratio: None, ..r };
+        let back: EvalResult = serde_json::from_str(&serde_json::to_string(&plain).unwrap()).unwrap();
+        assert_eq!((back.attempt_steps, back.attempt_ratio), (None, None));
+    }
 }

@@ -197,19 +197,26 @@ impl Actor {
     /// Actions over a whole sequence. Deterministic policies: `tanh(out)`. Gaussian: `tanh(mean + std * nu)`
     /// with the given `nu` (`[N, T, act_dim]`), re-parameterised so gradients flow through mean and std.
     pub fn act(&self, obs: &Tensor, prev_action: &Tensor, nu: Option<&Tensor>) -> Tensor {
+        self.act_and_preactivation(obs, prev_action, nu).0
+    }
+
+    /// [`Actor::act`] and the value that went into its `tanh` (`[N, T, act_dim]`): the output of a
+    /// deterministic policy, the (noisy) pre-squash sample of a Gaussian one.
+    pub fn act_and_preactivation(&self, obs: &Tensor, prev_action: &Tensor, nu: Option<&Tensor>) -> (Tensor, Tensor) {
         let out = self.forward(obs, prev_action);
         let a = self.trunk.arch.act_dim as i64;
-        match (self.trunk.arch.output, nu) {
-            (OutputKind::Deterministic, _) => out.tanh(),
-            (OutputKind::Gaussian, None) => out.narrow(2, 0, a).tanh(),
+        let pre = match (self.trunk.arch.output, nu) {
+            (OutputKind::Deterministic, _) => out,
+            (OutputKind::Gaussian, None) => out.narrow(2, 0, a),
             (OutputKind::Gaussian, Some(nu)) => {
                 let mean = out.narrow(2, 0, a);
                 let log_std = out
                     .narrow(2, a, a)
                     .clamp(f64::from(actor::policy::LOG_STD_MIN), f64::from(actor::policy::LOG_STD_MAX));
-                (mean + log_std.exp() * nu).tanh()
+                mean + log_std.exp() * nu
             }
-        }
+        };
+        (pre.tanh(), pre)
     }
 }
 

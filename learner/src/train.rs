@@ -123,6 +123,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
     let (tx, rx) = sync_channel::<Result<(Episode, EpisodeInfo)>>(0);
     let mut sampler = SplitMix64::new(state.sampler_rng);
     let progress = Progress::new(run.env_steps, state.env_steps);
+    let resumed_at = state.env_steps;
     let mut last: Option<UpdateStats> = None;
     let mut last_log = Instant::now();
     let (mut recent_return, mut recent_n) = (0.0, 0u32);
@@ -191,20 +192,18 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
             buffer.insert(episode).context("inserting an actor's episode")?;
             progress.set(state.env_steps, recent_return / f64::from(recent_n.max(1)), agent.updates);
             if last_log.elapsed() > Duration::from_secs(10) {
+                // The rate of this process: a resumed run's earlier steps were not collected now.
+                let steps_per_s = (state.env_steps - resumed_at) as f64 / start.elapsed().as_secs_f64();
                 tracing::info!(
                     env_steps = state.env_steps,
                     updates = agent.updates,
                     episodes = state.episodes,
                     recent_return = format!("{:.1}", recent_return / f64::from(recent_n.max(1))),
                     critic_loss = last.as_ref().map(|s| format!("{:.4}", s.critic_loss)).unwrap_or_default(),
-                    steps_per_s = format!("{:.0}", state.env_steps as f64 / start.elapsed().as_secs_f64()),
+                    steps_per_s = format!("{steps_per_s:.0}"),
                     "progress"
                 );
-                metrics.scalar(
-                    "charts/steps_per_second",
-                    state.env_steps,
-                    state.env_steps as f64 / start.elapsed().as_secs_f64(),
-                )?;
+                metrics.scalar("charts/steps_per_second", state.env_steps, steps_per_s)?;
                 last_log = Instant::now();
                 (recent_return, recent_n) = (0.0, 0);
             }

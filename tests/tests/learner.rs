@@ -340,3 +340,56 @@ fn the_halves_side_by_side_give_the_update_done_in_turn() {
         assert_ne!(a.tensors, agent(algorithm).snapshot(0).tensors, "{algorithm:?}: the updates moved the actor");
     }
 }
+
+#[test]
+fn the_action_penalty_adds_its_term_to_the_actor_loss_and_pulls_the_policy_off_saturation() {
+    // `action_reg` adds `w * |u_t|^2` (u_t the pre-tanh action) to the actor's per-step loss, averaged over
+    // the real steps; otherwise the update is the same.
+    let mut rng = SplitMix64::new(21);
+    let eps: Vec<_> = (0..3).map(|i| episode(i, 10 + 3 * i as usize, false, &mut rng)).collect();
+    let batch = Batch::new(&eps, Device::Cpu);
+    let t = batch.action.size()[1];
+    let preactivation = |ag: &Agent| {
+        tch::no_grad(|| {
+            ag.actor().act_and_preactivation(&batch.obs.narrow(1, 0, t), &batch.prev_action.narrow(1, 0, t), None).1
+        })
+    };
+    // A policy saturated from the start: its output bias set where tanh is flat.
+    let saturated = |algorithm, w| {
+        let mut ag = agent(algorithm);
+        ag.config.action_reg = w;
+        ag.set_learning_rates(0.02, 1e-3);
+        tch::no_grad(|| {
+            for (name, mut p) in ag.actor_vs().variables() {
+                if name == "out.bias" {
+                    let _ = p.fill_(6.0);
+                }
+            }
+        });
+        ag
+    };
+    let w = 1e-2;
+    for algorithm in [Algorithm::Rdpg, Algorithm::Ddpg] {
+        let (mut plain, mut penalised) = (saturated(algorithm, 0.0), saturated(algorithm, w));
+        let u = preactivation(&penalised);
+        let term = (u.square().sum_dim_intlist(-1, false, Kind::Double) * &batch.mask).sum(Kind::Double)
+            / batch.mask.sum(Kind::Double);
+        let expected = w * f64::try_from(term).unwrap();
+        let (a, b) = (plain.update(&batch), penalised.update(&batch));
+        assert!(expected > 0.1, "{algorithm:?}: the test needs a visible penalty, got {expected}");
+        assert!(
+            (b.actor_loss - a.actor_loss - expected).abs() < 1e-4 * expected,
+            "{algorithm:?}: actor loss {} vs {} + {expected}",
+            b.actor_loss,
+            a.actor_loss
+        );
+        // Where tanh is flat the critic's gradient cannot move the policy; the penalty's gradient can.
+        for _ in 0..200 {
+            plain.update(&batch);
+            penalised.update(&batch);
+        }
+        let size = |ag: &Agent| f64::try_from(preactivation(ag).abs().mean(Kind::Double)).unwrap();
+        let (before, p, q) = (f64::try_from(u.abs().mean(Kind::Double)).unwrap(), size(&plain), size(&penalised));
+        assert!(q < 0.5 * before && q < 0.5 * p, "{algorithm:?}: |u| {before} -> plain {p}, penalised {q}");
+    }
+}
