@@ -133,6 +133,9 @@ impl AgentConfig {
             {
                 return Err(format!("{name}: a recurrent core needs hidden > 0 and act_embed > 0"));
             }
+            if !net.forget_bias.is_finite() {
+                return Err(format!("{name}: forget_bias must be finite, got {}", net.forget_bias));
+            }
         }
         Ok(())
     }
@@ -223,6 +226,11 @@ impl Agent {
         let target_actor = build_actor(&target_actor_vs);
         let mut target_critic_vs = nn::VarStore::new(device);
         let target_critic = build_critic(&target_critic_vs);
+        for (vs, net, arch) in [(&actor_vs, &config.actor, &actor_arch), (&critic_vs, &config.critic, &critic_arch)] {
+            if arch.core == CoreKind::Lstm {
+                nets::add_forget_bias(vs, net.forget_bias);
+            }
+        }
         target_actor_vs.copy(&actor_vs).map_err(|e| e.to_string())?;
         target_critic_vs.copy(&critic_vs).map_err(|e| e.to_string())?;
         target_actor_vs.freeze();

@@ -23,6 +23,11 @@ pub struct NetConfig {
     pub core: CoreKind,
     /// Units of the recurrent core. Default 64.
     pub hidden: usize,
+    /// Added at initialisation to an LSTM core's forget-gate biases (LSTM only). PyTorch's default init
+    /// leaves the forget gate near 0.5, so a cell's memory — and the gradient that would teach it to
+    /// keep something — halves every step; 1 (Jozefowicz et al., 2015) lets tasks that must hold a value
+    /// for tens of steps, like the water maze's platform, learn to. Default 0 (PyTorch's init).
+    pub forget_bias: f64,
     /// Width of the observation embedding. Default 32.
     pub obs_embed: usize,
     /// Width of the previous-action embedding (recurrent cores). Default 8.
@@ -39,6 +44,7 @@ impl Default for NetConfig {
         NetConfig {
             core: CoreKind::Lstm,
             hidden: 64,
+            forget_bias: 0.0,
             obs_embed: 32,
             act_embed: 8,
             head: vec![128, 128],
@@ -66,6 +72,22 @@ impl NetConfig {
             output,
         }
     }
+}
+
+/// Adds `value` to the forget-gate biases of the LSTM core in `vs`, if it has one (libtorch's gate
+/// order is input, forget, cell, output).
+pub fn add_forget_bias(vs: &nn::VarStore, value: f64) {
+    if value == 0.0 {
+        return;
+    }
+    tch::no_grad(|| {
+        for (name, p) in vs.variables() {
+            if name == "core.bias_ih_l0" {
+                let h = p.size()[0] / 4;
+                let _ = p.narrow(0, h, h).g_add_scalar_(value);
+            }
+        }
+    });
 }
 
 /// The history reader shared in shape (never in weights) by actor and critic.

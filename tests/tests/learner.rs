@@ -393,3 +393,36 @@ fn the_action_penalty_adds_its_term_to_the_actor_loss_and_pulls_the_policy_off_s
         assert!(q < 0.5 * before && q < 0.5 * p, "{algorithm:?}: |u| {before} -> plain {p}, penalised {q}");
     }
 }
+
+#[test]
+fn the_forget_bias_moves_only_the_lstm_forget_gates() {
+    // forget_bias = 1 shifts bias_ih's forget-gate quarter (libtorch order i, f, g, o) of actor and
+    // critic by exactly 1 from the same seed's default init, and nothing else.
+    let with = |forget_bias| {
+        let net = NetConfig { hidden: 8, head: vec![16], forget_bias, ..NetConfig::default() };
+        let config = AgentConfig { actor: net.clone(), critic: net, ..AgentConfig::default() };
+        Agent::new(config, &spec(2, 1, None), 5, Device::Cpu).unwrap()
+    };
+    let (plain, biased) = (with(0.0), with(1.0));
+    for (a, b) in [(plain.actor_vs(), biased.actor_vs()), (plain.critic_vs(), biased.critic_vs())] {
+        let (va, vb) = (a.variables(), b.variables());
+        assert!(va.contains_key("core.bias_ih_l0"), "no LSTM bias among {:?}", va.keys());
+        for (name, x) in &va {
+            let diff = &vb[name] - x;
+            let expected = if name == "core.bias_ih_l0" {
+                Tensor::cat(
+                    &[
+                        Tensor::zeros([8], (Kind::Float, Device::Cpu)),
+                        Tensor::ones([8], (Kind::Float, Device::Cpu)),
+                        Tensor::zeros([16], (Kind::Float, Device::Cpu)),
+                    ],
+                    0,
+                )
+            } else {
+                diff.zeros_like()
+            };
+            let err = f64::try_from((diff - expected).abs().max()).unwrap();
+            assert!(err < 1e-6, "{name}: off by {err}");
+        }
+    }
+}

@@ -109,3 +109,122 @@ pub fn episode_return(
         }
     }
 }
+
+/// A yardstick for the water maze's attempt statistics (BRIEF.md §3), not an agent: from the partial
+/// observation `[x, y, vx, vy, on_platform]` it sweeps an outward spiral (radius 0.1 to 0.85, 0.3 between
+/// turns) until it stands on the platform. With `remember` it then heads back to the place where it first
+/// stood on it after every relocation; without, it starts the spiral again. What an agent's attempt
+/// ratios mean is set by these two: memory makes attempts 2 and 3 a fraction of attempt 1, a memoryless
+/// search gives ratios of 1 or more (a mean of ratios exceeds 1 when attempt 1 is sometimes short).
+#[derive(Debug, Clone)]
+pub struct WatermazeSearcher {
+    remember: bool,
+    memory: Option<[f64; 2]>,
+    /// Spiral parameter; `None` while still heading to the spiral's start.
+    angle: Option<f64>,
+    last: Option<[f64; 2]>,
+}
+
+impl WatermazeSearcher {
+    const PITCH: f64 = 0.3;
+
+    pub fn new(remember: bool) -> Self {
+        WatermazeSearcher { remember, memory: None, angle: None, last: None }
+    }
+
+    /// Call at every episode start.
+    pub fn reset(&mut self) {
+        *self = WatermazeSearcher::new(self.remember);
+    }
+
+    fn spiral(s: f64) -> [f64; 2] {
+        let r = 0.1 + Self::PITCH * s / std::f64::consts::TAU;
+        [r * s.cos(), r * s.sin()]
+    }
+
+    pub fn act(&mut self, obs: &[f32], action: &mut [f32]) {
+        let p = [f64::from(obs[0]), f64::from(obs[1])];
+        let v = [f64::from(obs[2]), f64::from(obs[3])];
+        // A relocation puts the agent elsewhere at rest, away from the wall (where it also stops).
+        let jumped = self.last.is_some_and(|l| (p[0] - l[0]).hypot(p[1] - l[1]) > 0.1);
+        if jumped && v == [0.0, 0.0] && p[0].hypot(p[1]) < 0.999 {
+            self.angle = None;
+        }
+        self.last = Some(p);
+        if obs[4] > 0.5 && self.memory.is_none() {
+            self.memory = Some(p);
+        }
+        let goal = match (self.remember, self.memory) {
+            (true, Some(m)) => m,
+            _ => match self.angle {
+                None => {
+                    let start = Self::spiral(0.0);
+                    if (p[0] - start[0]).hypot(p[1] - start[1]) < 0.15 {
+                        self.angle = Some(0.0);
+                    }
+                    start
+                }
+                Some(s) => {
+                    let target = Self::spiral(s);
+                    let r = target[0].hypot(target[1]);
+                    let next = s + 0.12 / r.max(0.1);
+                    self.angle =
+                        Some(if Self::spiral(next)[0].hypot(Self::spiral(next)[1]) > 0.85 { 0.0 } else { next });
+                    target
+                }
+            },
+        };
+        for i in 0..2 {
+            action[i] = (3.0 * (goal[i] - p[i]) - 1.5 * v[i]).clamp(-1.0, 1.0) as f32;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tasks::{TaskEvent, watermaze::Watermaze};
+
+    /// Mean over episodes of attempt-2 / attempt-1 steps, counted as the evaluation counts them.
+    fn attempt2_ratio(remember: bool, episodes: u64) -> (f64, usize) {
+        let mut task = Watermaze::new(false);
+        let mut searcher = WatermazeSearcher::new(remember);
+        let (mut obs, mut action) = ([0.0f32; 5], [0.0f32; 2]);
+        let mut ratios = Vec::new();
+        for seed in 0..episodes {
+            task.reset(1000 + seed, &mut obs).unwrap();
+            searcher.reset();
+            let (mut t, mut start, mut attempts) = (0, 0, Vec::new());
+            loop {
+                searcher.act(&obs, &mut action);
+                let out = task.step(&action, &mut obs).unwrap();
+                t += 1;
+                match out.event {
+                    Some(TaskEvent::GoalReached) => attempts.push(t - start),
+                    Some(TaskEvent::Relocated) => start = t,
+                    None => {}
+                }
+                if out.truncated || out.terminated {
+                    break;
+                }
+            }
+            if attempts.len() >= 2 {
+                ratios.push(attempts[1] as f64 / attempts[0] as f64);
+            }
+        }
+        (ratios.iter().sum::<f64>() / ratios.len() as f64, ratios.len())
+    }
+
+    #[test]
+    fn the_water_maze_attempt_ratio_tells_memory_from_search() {
+        let (with, n_with) = attempt2_ratio(true, 300);
+        let (without, n_without) = attempt2_ratio(false, 300);
+        println!(
+            "spiral searcher, attempt 2 / attempt 1: {with:.2} remembering ({n_with} episodes), \
+             {without:.2} searching again ({n_without} episodes)"
+        );
+        assert!(n_with > 150 && n_without > 150, "the spiral finds the platform in most episodes");
+        assert!(with < 0.6, "remembering: {with}");
+        assert!(without > 1.0, "searching again: {without}");
+    }
+}

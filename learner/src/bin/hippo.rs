@@ -91,8 +91,9 @@ enum Command {
     },
     /// Plot several runs' evaluation curves on one chart.
     ///
-    /// Runs given the same LABEL are one curve: the mean over runs of their mean evaluation return, with
-    /// a band of +-1 std across runs (a single run's band is its std over evaluation episodes).
+    /// Runs given the same LABEL are one curve: the mean over runs of their metric (default: the mean
+    /// evaluation return), with a band of +-1 std across runs (a single run's return band is its std over
+    /// evaluation episodes).
     Plot {
         /// Run folders (each with eval.csv); a label can be given as LABEL=DIR.
         runs: Vec<String>,
@@ -102,7 +103,46 @@ enum Command {
         /// Chart title.
         #[arg(long, default_value = "evaluation return")]
         title: String,
+        /// What to plot from each eval.csv (evaluations where it is undefined, e.g. no episode reached a
+        /// second attempt, are left out).
+        #[arg(long, value_enum, default_value_t = Metric::Return)]
+        metric: Metric,
     },
+}
+
+/// A column of eval.csv to plot.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum Metric {
+    /// Mean evaluation return, with its std over evaluation episodes as the band.
+    Return,
+    /// Fraction of evaluation episodes meeting the task's success criterion.
+    Success,
+    /// Water maze: steps to the platform on attempt 2 divided by attempt 1, mean over episodes.
+    Attempt2Ratio,
+    /// Water maze: the same for attempt 3.
+    Attempt3Ratio,
+}
+
+impl Metric {
+    /// The metric's value and band of one evaluation, if it is defined there.
+    fn of(self, r: &eval::EvalResult) -> Option<(f64, f64)> {
+        let v = match self {
+            Metric::Return => return Some((r.return_mean, r.return_std)),
+            Metric::Success => r.success_rate?,
+            Metric::Attempt2Ratio => r.attempt_ratio?[0],
+            Metric::Attempt3Ratio => r.attempt_ratio?[1],
+        };
+        v.is_finite().then_some((v, 0.0))
+    }
+
+    fn axis(self) -> &'static str {
+        match self {
+            Metric::Return => "return",
+            Metric::Success => "success rate",
+            Metric::Attempt2Ratio => "attempt 2 / attempt 1 steps",
+            Metric::Attempt3Ratio => "attempt 3 / attempt 1 steps",
+        }
+    }
 }
 
 fn main() -> Result<()> {
@@ -172,7 +212,7 @@ fn main() -> Result<()> {
             let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
             runtime.block_on(status(&learner, &replay, json, tls_ca.as_deref()))?;
         }
-        Command::Plot { runs, out, title } => {
+        Command::Plot { runs, out, title, metric } => {
             if runs.is_empty() {
                 bail!("give at least one run folder");
             }
@@ -187,7 +227,7 @@ fn main() -> Result<()> {
                 };
                 let points: Vec<(f64, f64, f64)> = eval::read_csv(&dir.join("eval.csv"))?
                     .iter()
-                    .map(|r| (r.env_steps as f64, r.return_mean, r.return_std))
+                    .filter_map(|r| metric.of(r).map(|(v, band)| (r.env_steps as f64, v, band)))
                     .collect();
                 match groups.iter_mut().find(|(l, _)| *l == label) {
                     Some((_, runs)) => runs.push(points),
@@ -200,19 +240,22 @@ fn main() -> Result<()> {
                     if runs.len() == 1 {
                         return plot::Series { label, points: runs.into_iter().next().unwrap_or_default() };
                     }
-                    let n = runs.iter().map(Vec::len).min().unwrap_or(0);
-                    let points = (0..n)
-                        .map(|i| {
-                            let xs: Vec<f64> = runs.iter().map(|r| r[i].1).collect();
+                    // The evaluations every run of the group has (a metric can be undefined in some).
+                    let points = runs[0]
+                        .iter()
+                        .filter_map(|&(step, _, _)| {
+                            let xs: Option<Vec<f64>> =
+                                runs.iter().map(|r| r.iter().find(|p| p.0 == step).map(|p| p.1)).collect();
+                            let xs = xs?;
                             let m = xs.iter().sum::<f64>() / xs.len() as f64;
                             let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
-                            (runs[0][i].0, m, sd)
+                            Some((step, m, sd))
                         })
                         .collect();
                     plot::Series { label: format!("{label} ({} seeds)", runs.len()), points }
                 })
                 .collect();
-            plot::curves(&out, &title, "environment steps", "return", &series)?;
+            plot::curves(&out, &title, "environment steps", metric.axis(), &series)?;
             println!("wrote {}", out.display());
         }
     }
