@@ -136,6 +136,13 @@ impl AgentConfig {
             if !net.forget_bias.is_finite() {
                 return Err(format!("{name}: forget_bias must be finite, got {}", net.forget_bias));
             }
+            // Feed-forward DDPG ignores every core setting; a GRU or tanh RNN has no forget gate.
+            if self.algorithm != Algorithm::Ddpg
+                && !matches!(net.core, CoreKind::Lstm | CoreKind::None)
+                && net.forget_bias != 0.0
+            {
+                return Err(format!("{name}: forget_bias applies to an LSTM core, not {:?}", net.core));
+            }
         }
         Ok(())
     }
@@ -226,11 +233,8 @@ impl Agent {
         let target_actor = build_actor(&target_actor_vs);
         let mut target_critic_vs = nn::VarStore::new(device);
         let target_critic = build_critic(&target_critic_vs);
-        for (vs, net, arch) in [(&actor_vs, &config.actor, &actor_arch), (&critic_vs, &config.critic, &critic_arch)] {
-            if arch.core == CoreKind::Lstm {
-                nets::add_forget_bias(vs, net.forget_bias);
-            }
-        }
+        nets::add_forget_bias(&actor_vs, &actor_arch, config.actor.forget_bias);
+        nets::add_forget_bias(&critic_vs, &critic_arch, config.critic.forget_bias);
         target_actor_vs.copy(&actor_vs).map_err(|e| e.to_string())?;
         target_critic_vs.copy(&critic_vs).map_err(|e| e.to_string())?;
         target_actor_vs.freeze();

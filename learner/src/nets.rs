@@ -74,20 +74,18 @@ impl NetConfig {
     }
 }
 
-/// Adds `value` to the forget-gate biases of the LSTM core in `vs`, if it has one (libtorch's gate
-/// order is input, forget, cell, output).
-pub fn add_forget_bias(vs: &nn::VarStore, value: f64) {
-    if value == 0.0 {
+/// Adds `value` to the forget-gate biases of the network in `vs` with architecture `arch`, if its core is
+/// an LSTM (libtorch's gate order is input, forget, cell, output).
+pub fn add_forget_bias(vs: &nn::VarStore, arch: &Architecture, value: f64) {
+    if value == 0.0 || arch.core != CoreKind::Lstm {
         return;
     }
-    tch::no_grad(|| {
-        for (name, p) in vs.variables() {
-            if name == "core.bias_ih_l0" {
-                let h = p.size()[0] / 4;
-                let _ = p.narrow(0, h, h).g_add_scalar_(value);
-            }
-        }
-    });
+    if let Some(b) = vs.variables().get("core.bias_ih_l0") {
+        let h = arch.hidden as i64;
+        tch::no_grad(|| {
+            let _ = b.narrow(0, h, h).g_add_scalar_(value);
+        });
+    }
 }
 
 /// The history reader shared in shape (never in weights) by actor and critic.

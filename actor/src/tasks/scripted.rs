@@ -76,8 +76,13 @@ pub fn reacher_jacobian_transpose(obs: &[f32], action: &mut [f32]) {
 
 /// Steers straight at the platform and brakes on it. Full obs `[x, y, vx, vy, on, cx, cy]`.
 pub fn watermaze_go_to_platform(obs: &[f32], action: &mut [f32]) {
+    watermaze_go_to([f64::from(obs[5]), f64::from(obs[6])], obs, action);
+}
+
+/// A PD step towards `goal` from the water maze's `[x, y, vx, vy, ..]`.
+fn watermaze_go_to(goal: [f64; 2], obs: &[f32], action: &mut [f32]) {
     for i in 0..2 {
-        let to_goal = f64::from(obs[5 + i]) - f64::from(obs[i]);
+        let to_goal = goal[i] - f64::from(obs[i]);
         action[i] = (3.0 * to_goal - 1.5 * f64::from(obs[2 + i])).clamp(-1.0, 1.0) as f32;
     }
 }
@@ -137,8 +142,12 @@ impl WatermazeSearcher {
         *self = WatermazeSearcher::new(self.remember);
     }
 
+    fn radius(s: f64) -> f64 {
+        0.1 + Self::PITCH * s / std::f64::consts::TAU
+    }
+
     fn spiral(s: f64) -> [f64; 2] {
-        let r = 0.1 + Self::PITCH * s / std::f64::consts::TAU;
+        let r = Self::radius(s);
         [r * s.cos(), r * s.sin()]
     }
 
@@ -165,18 +174,13 @@ impl WatermazeSearcher {
                     start
                 }
                 Some(s) => {
-                    let target = Self::spiral(s);
-                    let r = target[0].hypot(target[1]);
-                    let next = s + 0.12 / r.max(0.1);
-                    self.angle =
-                        Some(if Self::spiral(next)[0].hypot(Self::spiral(next)[1]) > 0.85 { 0.0 } else { next });
-                    target
+                    let next = s + 0.12 / Self::radius(s).max(0.1);
+                    self.angle = Some(if Self::radius(next) > 0.85 { 0.0 } else { next });
+                    Self::spiral(s)
                 }
             },
         };
-        for i in 0..2 {
-            action[i] = (3.0 * (goal[i] - p[i]) - 1.5 * v[i]).clamp(-1.0, 1.0) as f32;
-        }
+        watermaze_go_to(goal, obs, action);
     }
 }
 
