@@ -139,9 +139,15 @@ impl AgentConfig {
             // Feed-forward DDPG ignores every core setting; a GRU or tanh RNN has no forget gate.
             if self.algorithm != Algorithm::Ddpg
                 && !matches!(net.core, CoreKind::Lstm | CoreKind::None)
-                && net.forget_bias != 0.0
+                && (net.forget_bias != 0.0 || net.chrono != 0)
             {
-                return Err(format!("{name}: forget_bias applies to an LSTM core, not {:?}", net.core));
+                return Err(format!("{name}: forget_bias and chrono apply to an LSTM core, not {:?}", net.core));
+            }
+            if net.chrono != 0 && net.chrono < 3 {
+                return Err(format!("{name}: chrono is a memory length in steps, 0 (off) or >= 3, got {}", net.chrono));
+            }
+            if net.chrono != 0 && net.forget_bias != 0.0 {
+                return Err(format!("{name}: chrono sets the forget-gate biases itself; leave forget_bias at 0"));
             }
         }
         Ok(())
@@ -217,9 +223,21 @@ pub struct Agent {
     halves: Option<Arc<rayon::ThreadPool>>,
 }
 
+/// libtorch's default generator is one per process, and every weight init and `uniform_` draws from it.
+/// [`Agent::new`] seeds it and initialises under this lock, so two agents built at once on different
+/// threads (the tests do) each get their seed's weights; other code that draws from it while agents may
+/// be built holds the lock too ([`torch_rng`]).
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Holds libtorch's default generator for the caller (see [`TORCH_RNG`]).
+pub fn torch_rng() -> std::sync::MutexGuard<'static, ()> {
+    TORCH_RNG.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 impl Agent {
     pub fn new(config: AgentConfig, task: &TaskSpec, seed: u64, device: Device) -> Result<Self, String> {
         config.validate()?;
+        let _rng = torch_rng();
         tch::manual_seed(seed as i64);
         let actor_arch = config.net(&config.actor).actor_arch(task, config.output());
         let critic_arch = config.net(&config.critic).actor_arch(task, OutputKind::Deterministic);
@@ -233,8 +251,8 @@ impl Agent {
         let target_actor = build_actor(&target_actor_vs);
         let mut target_critic_vs = nn::VarStore::new(device);
         let target_critic = build_critic(&target_critic_vs);
-        nets::add_forget_bias(&actor_vs, &actor_arch, config.actor.forget_bias);
-        nets::add_forget_bias(&critic_vs, &critic_arch, config.critic.forget_bias);
+        nets::init_lstm_gates(&actor_vs, &actor_arch, &config.net(&config.actor));
+        nets::init_lstm_gates(&critic_vs, &critic_arch, &config.net(&config.critic));
         target_actor_vs.copy(&actor_vs).map_err(|e| e.to_string())?;
         target_critic_vs.copy(&critic_vs).map_err(|e| e.to_string())?;
         target_actor_vs.freeze();

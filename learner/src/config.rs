@@ -199,4 +199,18 @@ mod tests {
         assert!(c.with_overrides(&["run.actors=0".into()]).is_err());
         assert!(c.with_overrides(&["run.nope=1".into()]).unwrap_err().to_string().contains("nope"));
     }
+
+    #[test]
+    fn every_checked_in_preset_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut names = Vec::new();
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                names.push(path.file_name().unwrap().to_string_lossy().into_owned());
+            }
+        }
+        assert!(names.iter().any(|n| n == "pendulum-rdpg.toml"), "presets found: {names:?}");
+    }
 }

@@ -28,6 +28,12 @@ pub struct NetConfig {
     /// keep something — halves every step; 1 (Jozefowicz et al., 2015) lets tasks that must hold a value
     /// for tens of steps, like the water maze's platform, learn to. Default 0 (PyTorch's init).
     pub forget_bias: f64,
+    /// Chrono initialisation (Tallec & Ollivier, 2018) of an LSTM core for memories up to this many
+    /// steps (LSTM only): each unit's forget-gate bias gets `+ln(U(1, T-1))` and its input-gate bias the
+    /// same amount subtracted, so the units start with time constants spread over `1..T` steps and a
+    /// cell that averages instead of summing. 0 turns it off. Default 0; it cannot be combined with
+    /// `forget_bias`.
+    pub chrono: usize,
     /// Width of the observation embedding. Default 32.
     pub obs_embed: usize,
     /// Width of the previous-action embedding (recurrent cores). Default 8.
@@ -45,6 +51,7 @@ impl Default for NetConfig {
             core: CoreKind::Lstm,
             hidden: 64,
             forget_bias: 0.0,
+            chrono: 0,
             obs_embed: 32,
             act_embed: 8,
             head: vec![128, 128],
@@ -74,16 +81,23 @@ impl NetConfig {
     }
 }
 
-/// Adds `value` to the forget-gate biases of the network in `vs` with architecture `arch`, if its core is
-/// an LSTM (libtorch's gate order is input, forget, cell, output).
-pub fn add_forget_bias(vs: &nn::VarStore, arch: &Architecture, value: f64) {
-    if value == 0.0 || arch.core != CoreKind::Lstm {
+/// Applies `net`'s `forget_bias` and `chrono` to the gate biases of the network in `vs` with architecture
+/// `arch`, if its core is an LSTM (libtorch's gate order is input, forget, cell, output). Chrono's draw
+/// comes from libtorch's seeded generator, after every weight is initialised.
+pub fn init_lstm_gates(vs: &nn::VarStore, arch: &Architecture, net: &NetConfig) {
+    if arch.core != CoreKind::Lstm || (net.forget_bias == 0.0 && net.chrono == 0) {
         return;
     }
     if let Some(b) = vs.variables().get("core.bias_ih_l0") {
         let h = arch.hidden as i64;
         tch::no_grad(|| {
-            let _ = b.narrow(0, h, h).g_add_scalar_(value);
+            let _ = b.narrow(0, h, h).g_add_scalar_(net.forget_bias);
+            if net.chrono > 0 {
+                let t = (net.chrono - 1) as f64;
+                let shift = Tensor::empty([h], (b.kind(), b.device())).uniform_(1.0, t).log_();
+                let _ = b.narrow(0, h, h).g_add_(&shift);
+                let _ = b.narrow(0, 0, h).g_sub_(&shift);
+            }
         });
     }
 }

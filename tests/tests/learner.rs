@@ -24,6 +24,7 @@ fn random(rng: &mut SplitMix64, n: usize, scale: f64) -> Vec<f32> {
 /// absolute difference of the raw outputs.
 fn parity(net: &NetConfig, task: &TaskSpec, output: OutputKind, steps: usize) -> f32 {
     let arch = net.actor_arch(task, output);
+    let _rng = learner::agent::torch_rng();
     let vs = nn::VarStore::new(Device::Cpu);
     let actor = Actor::new(&vs.root(), &arch);
     // Larger weights than the init so every unit and gate is exercised, not just the near-linear regime.
@@ -100,6 +101,7 @@ struct Tiny {
 
 impl Tiny {
     fn new(core: CoreKind, output: OutputKind) -> Self {
+        let _rng = learner::agent::torch_rng();
         tch::manual_seed(3);
         let net = NetConfig { core, hidden: 3, obs_embed: 4, act_embed: 2, head: vec![5], ..NetConfig::default() };
         let task = spec(2, 1, None);
@@ -196,7 +198,10 @@ fn reparameterisation_gradient_matches_finite_differences() {
     check_gradient(&tiny.actor_vs, "out.bias", &|| tiny.actor_loss());
     check_gradient(&tiny.actor_vs, "core.weight_ih_l0", &|| tiny.actor_loss());
     // And the noise matters: a different nu gives a different loss.
-    let other = Tensor::randn([2, 3, 1], (Kind::Double, Device::Cpu));
+    let other = {
+        let _rng = learner::agent::torch_rng();
+        Tensor::randn([2, 3, 1], (Kind::Double, Device::Cpu))
+    };
     let l1 = tch::no_grad(|| tiny.actor_loss().double_value(&[]));
     let h = tiny.critic.features(&tiny.obs, &tiny.prev).detach();
     let l2 = tch::no_grad(|| {
@@ -425,4 +430,45 @@ fn the_forget_bias_moves_only_the_lstm_forget_gates() {
             assert!(err < 1e-6, "{name}: off by {err}");
         }
     }
+}
+
+#[test]
+fn chrono_spreads_the_forget_gates_over_the_horizon_and_closes_the_input_gates_by_as_much() {
+    // chrono = T adds ln(U(1, T-1)) to each forget-gate bias and subtracts the same from that unit's
+    // input-gate bias; the cell and output gates and every other variable keep the seed's default init.
+    let with = |chrono| {
+        let net = NetConfig { hidden: 32, head: vec![16], chrono, ..NetConfig::default() };
+        let config = AgentConfig { actor: net.clone(), critic: net, ..AgentConfig::default() };
+        Agent::new(config, &spec(2, 1, None), 5, Device::Cpu).unwrap()
+    };
+    let (plain, chrono) = (with(0), with(100));
+    let max_shift = 99f64.ln();
+    for (a, b) in [(plain.actor_vs(), chrono.actor_vs()), (plain.critic_vs(), chrono.critic_vs())] {
+        let (va, vb) = (a.variables(), b.variables());
+        for (name, x) in &va {
+            let diff = &vb[name] - x;
+            if name != "core.bias_ih_l0" {
+                let err = f64::try_from(diff.abs().max()).unwrap();
+                assert!(err < 1e-6, "{name}: moved by {err}");
+                continue;
+            }
+            let (input, forget, rest) = (diff.narrow(0, 0, 32), diff.narrow(0, 32, 32), diff.narrow(0, 64, 64));
+            let at = |t: &Tensor, f: fn(&Tensor) -> Tensor| f64::try_from(f(t)).unwrap();
+            assert!(at(&rest, |t| t.abs().max()) < 1e-6, "cell/output gates moved");
+            assert!(at(&(&input + &forget), |t| t.abs().max()) < 1e-5, "input shift is not minus the forget shift");
+            let (lo, hi) = (at(&forget, |t| t.min()), at(&forget, |t| t.max()));
+            assert!(lo >= 0.0 && hi <= max_shift + 1e-5, "forget shifts in [{lo}, {hi}], not in [0, ln 99]");
+            // 32 draws of ln(U(1, 99)) spread over most of the range, not one value for all units.
+            assert!(hi - lo > 1.0 && hi > 3.0, "forget shifts in [{lo}, {hi}] are not spread");
+        }
+    }
+    let refused = |net: NetConfig| {
+        let config = AgentConfig { actor: net, ..AgentConfig::default() };
+        Agent::new(config, &spec(2, 1, None), 5, Device::Cpu).map(|_| ()).unwrap_err()
+    };
+    let err = refused(NetConfig { chrono: 100, forget_bias: 1.0, ..NetConfig::default() });
+    assert!(err.contains("chrono") && err.contains("forget_bias"), "{err}");
+    assert!(refused(NetConfig { chrono: 2, ..NetConfig::default() }).contains(">= 3"));
+    let err = refused(NetConfig { chrono: 100, core: CoreKind::Gru, ..NetConfig::default() });
+    assert!(err.contains("LSTM"), "{err}");
 }
