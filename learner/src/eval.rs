@@ -27,6 +27,11 @@ pub struct EvalResult {
     /// Water maze: mean over episodes of attempt-2 and attempt-3 steps divided by attempt-1 steps.
     #[serde(default, deserialize_with = "null_is_nan")]
     pub attempt_ratio: Option<[f64; 2]>,
+    /// Water maze: how many episodes reached the platform on attempts 1, 2, 3, the counts behind the
+    /// means above. Attempt 2 only counts if it ends within the horizon, so a ratio over few episodes
+    /// favours the ones whose attempts were short. Absent in results written before it existed.
+    #[serde(default)]
+    pub attempt_reached: Option<[usize; 3]>,
 }
 
 /// JSON has no NaN: serde_json writes an attempt statistic that no episode reached as `null`, and this
@@ -80,8 +85,15 @@ pub fn evaluate(
             .then(|| successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64),
         attempt_steps: is_maze.then(|| [avg(&attempts[0]), avg(&attempts[1]), avg(&attempts[2])]),
         attempt_ratio: is_maze.then(|| [avg(&ratios[0]), avg(&ratios[1])]),
+        attempt_reached: is_maze.then(|| attempts.each_ref().map(Vec::len)),
     })
 }
+
+/// `eval.csv`'s header. Runs written before the `reached` columns existed have the first 12 only, and a
+/// resumed run keeps writing its file's layout.
+pub const CSV_HEADER: &str = "env_steps,updates,policy_version,episodes,return_mean,return_std,success_rate,\
+attempt1,attempt2,attempt3,ratio2,ratio3,reached1,reached2,reached3";
+pub const CSV_COLUMNS_BEFORE_REACHED: usize = 12;
 
 /// Reads a run folder's `eval.csv` (as the run folder's metric writer wrote it) back into results.
 pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
@@ -90,8 +102,8 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
     let mut results = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1).filter(|(_, l)| !l.trim().is_empty()) {
         let cols: Vec<&str> = line.split(',').collect();
-        if cols.len() != 12 {
-            anyhow::bail!("{}:{}: expected 12 columns, found {}", path.display(), i + 1, cols.len());
+        if cols.len() != 15 && cols.len() != CSV_COLUMNS_BEFORE_REACHED {
+            anyhow::bail!("{}:{}: expected 15 (or 12) columns, found {}", path.display(), i + 1, cols.len());
         }
         let num = |k: usize| -> anyhow::Result<f64> {
             cols[k].parse().with_context(|| format!("{}:{}: column {} is not a number", path.display(), i + 1, k + 1))
@@ -99,6 +111,7 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
         let opt =
             |k: usize| -> anyhow::Result<Option<f64>> { if cols[k].is_empty() { Ok(None) } else { num(k).map(Some) } };
         let (a, q) = ([opt(7)?, opt(8)?, opt(9)?], [opt(10)?, opt(11)?]);
+        let reached = if cols.len() == 15 { [opt(12)?, opt(13)?, opt(14)?] } else { [None; 3] };
         results.push(EvalResult {
             env_steps: num(0)? as u64,
             updates: num(1)? as u64,
@@ -109,6 +122,7 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
             success_rate: opt(6)?,
             attempt_steps: a[0].map(|_| a.map(|v| v.unwrap_or(f64::NAN))),
             attempt_ratio: q[0].map(|_| q.map(|v| v.unwrap_or(f64::NAN))),
+            attempt_reached: reached[0].map(|_| reached.map(|v| v.unwrap_or(0.0) as usize)),
         });
     }
     Ok(results)
@@ -131,15 +145,21 @@ mod tests {
             success_rate: Some(0.25),
             attempt_steps: Some([12.0, f64::NAN, f64::NAN]),
             attempt_ratio: Some([f64::NAN, f64::NAN]),
+            attempt_reached: Some([3, 0, 0]),
         };
         let text = serde_json::to_string(&r).unwrap();
         assert!(text.contains("null"), "{text}");
         let back: EvalResult = serde_json::from_str(&text).unwrap();
         assert_eq!(back.attempt_steps.unwrap()[0], 12.0);
+        assert_eq!(back.attempt_reached, Some([3, 0, 0]));
         assert!(back.attempt_steps.unwrap()[1].is_nan() && back.attempt_ratio.unwrap().iter().all(|v| v.is_nan()));
         // Tasks without attempts leave the fields out or null.
-        let plain = EvalResult { attempt_steps: None, attempt_ratio: None, ..r };
+        let plain = EvalResult { attempt_steps: None, attempt_ratio: None, attempt_reached: None, ..r };
         let back: EvalResult = serde_json::from_str(&serde_json::to_string(&plain).unwrap()).unwrap();
-        assert_eq!((back.attempt_steps, back.attempt_ratio), (None, None));
+        assert_eq!((back.attempt_steps, back.attempt_ratio, back.attempt_reached), (None, None, None));
+        // A result saved before attempt_reached existed still loads.
+        let old = r#"{"env_steps":1,"updates":1,"policy_version":1,"episodes":1,"return_mean":0.0,
+            "return_std":0.0,"success_rate":null,"attempt_steps":[3.0,null,null],"attempt_ratio":[null,null]}"#;
+        assert_eq!(serde_json::from_str::<EvalResult>(old).unwrap().attempt_reached, None);
     }
 }

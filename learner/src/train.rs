@@ -297,6 +297,8 @@ impl Progress {
 pub(crate) struct Metrics {
     jsonl: BufWriter<fs::File>,
     eval_csv: BufWriter<fs::File>,
+    /// Whether `eval.csv` has the `reached` columns (see [`eval::CSV_HEADER`]).
+    eval_csv_reached: bool,
     tb: EventWriter,
 }
 
@@ -309,14 +311,23 @@ impl Metrics {
         };
         let csv_path = dir.join("eval.csv");
         let new_csv = !append || !csv_path.exists();
+        // A resumed run keeps its file's layout (runs from before the `reached` columns have 12).
+        let eval_csv_reached = new_csv
+            || fs::read_to_string(&csv_path)
+                .with_context(|| format!("reading {}", csv_path.display()))?
+                .lines()
+                .next()
+                .is_none_or(|header| header.split(',').count() > eval::CSV_COLUMNS_BEFORE_REACHED);
         let mut eval_csv = BufWriter::new(open("eval.csv")?);
         if new_csv {
-            writeln!(
-                eval_csv,
-                "env_steps,updates,policy_version,episodes,return_mean,return_std,success_rate,attempt1,attempt2,attempt3,ratio2,ratio3"
-            )?;
+            writeln!(eval_csv, "{}", eval::CSV_HEADER)?;
         }
-        Ok(Metrics { jsonl: BufWriter::new(open("metrics.jsonl")?), eval_csv, tb: EventWriter::create(dir)? })
+        Ok(Metrics {
+            jsonl: BufWriter::new(open("metrics.jsonl")?),
+            eval_csv,
+            eval_csv_reached,
+            tb: EventWriter::create(dir)?,
+        })
     }
 
     fn scalar(&mut self, tag: &str, step: u64, value: f64) -> Result<()> {
@@ -365,7 +376,7 @@ impl Metrics {
         let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
         let a = r.attempt_steps.map(|a| a.map(Some)).unwrap_or([None; 3]);
         let q = r.attempt_ratio.map(|a| a.map(Some)).unwrap_or([None; 2]);
-        writeln!(
+        write!(
             self.eval_csv,
             "{},{},{},{},{},{},{},{},{},{},{},{}",
             r.env_steps,
@@ -381,6 +392,11 @@ impl Metrics {
             opt(q[0]),
             opt(q[1])
         )?;
+        if self.eval_csv_reached {
+            let n = r.attempt_reached.map(|a| a.map(|n| n.to_string())).unwrap_or_default();
+            write!(self.eval_csv, ",{},{},{}", n[0], n[1], n[2])?;
+        }
+        writeln!(self.eval_csv)?;
         writeln!(self.jsonl, "{}", serde_json::json!({"kind": "eval", "result": r}))?;
         self.flush()
     }
@@ -405,4 +421,45 @@ pub(crate) fn record_eval(
     metrics.eval(newest)?;
     let algorithm = format!("{:?}", config.agent.algorithm);
     plot::learning_curve(&run_dir.join("learning_curve.png"), &config.task.name, &algorithm, history)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eval_csv_holds_the_reached_counts_and_a_resumed_older_run_keeps_its_layout() {
+        let dir = std::env::temp_dir().join(format!("hippo-metrics-test-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let r = EvalResult {
+            env_steps: 10_000,
+            updates: 2_500,
+            policy_version: 50,
+            episodes: 100,
+            return_mean: 9.5,
+            return_std: 3.0,
+            success_rate: Some(0.9),
+            attempt_steps: Some([50.0, 20.0, f64::NAN]),
+            attempt_ratio: Some([0.5, f64::NAN]),
+            attempt_reached: Some([90, 40, 0]),
+        };
+        let csv = dir.join("eval.csv");
+        Metrics::open(&dir, false).unwrap().eval(&r).unwrap();
+        let back = eval::read_csv(&csv).unwrap();
+        assert_eq!(
+            (back.len(), back[0].attempt_reached, back[0].attempt_ratio.unwrap()[0]),
+            (1, Some([90, 40, 0]), 0.5)
+        );
+
+        // A run folder from before the reached columns: appending keeps its 12 columns, and it reads back.
+        let old_header = eval::CSV_HEADER.split(',').take(eval::CSV_COLUMNS_BEFORE_REACHED).collect::<Vec<_>>();
+        fs::write(&csv, format!("{}\n1,1,1,1,0,0,,3,NaN,NaN,NaN,NaN\n", old_header.join(","))).unwrap();
+        Metrics::open(&dir, true).unwrap().eval(&r).unwrap();
+        let text = fs::read_to_string(&csv).unwrap();
+        assert!(text.lines().all(|l| l.split(',').count() == 12), "{text}");
+        let back = eval::read_csv(&csv).unwrap();
+        assert_eq!((back.len(), back[1].attempt_reached, back[1].return_mean), (2, None, 9.5));
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }

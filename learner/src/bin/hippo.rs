@@ -276,6 +276,9 @@ fn print_eval(e: &eval::EvalResult) {
             a[0], a[1], a[2], r[0], r[1]
         );
     }
+    if let Some(n) = e.attempt_reached {
+        println!("  episodes that reached attempt 1: {}, 2: {}, 3: {}", n[0], n[1], n[2]);
+    }
 }
 
 async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) -> Result<()> {
