@@ -126,3 +126,20 @@ mod backoff_tests {
         assert_eq!(b.next_delay(), Backoff::FIRST);
     }
 }
+
+/// Resolves when the process is asked to stop: Ctrl-C or SIGTERM (what `docker stop` sends). Every hippo
+/// process waits on this before its orderly shutdown.
+pub async fn stop_signal() {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = async {
+            match term.as_mut() {
+                Some(t) => {
+                    t.recv().await;
+                }
+                None => std::future::pending().await,
+            }
+        } => {}
+    }
+}

@@ -186,11 +186,7 @@ fn main() -> Result<()> {
                 let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
                 let flag = std::sync::Arc::clone(&stop);
                 tokio::spawn(async move {
-                    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
-                    tokio::select! {
-                        _ = tokio::signal::ctrl_c() => {}
-                        _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
-                    }
+                    replay::net::stop_signal().await;
                     flag.store(true, std::sync::atomic::Ordering::Relaxed);
                 });
                 actor::process::run(cfg, stop).await.map(|_| ())

@@ -117,11 +117,7 @@ async fn main() -> Result<()> {
     println!("listening on {addr}");
     tracing::info!(%addr, data_dir = %config.data_dir.display(), "replay server up");
     let shutdown = async {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => {}
-            _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
-        }
+        replay::net::stop_signal().await;
         tracing::info!("shutting down: no new requests, draining");
     };
     server::run(listener, service, shutdown).await.map_err(anyhow::Error::msg)
