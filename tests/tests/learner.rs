@@ -399,15 +399,18 @@ fn the_action_penalty_adds_its_term_to_the_actor_loss_and_pulls_the_policy_off_s
     }
 }
 
+/// An RDPG agent (seed 5) whose actor and critic both use `net`.
+fn agent_with_net(net: NetConfig) -> Agent {
+    let config = AgentConfig { actor: net.clone(), critic: net, ..AgentConfig::default() };
+    Agent::new(config, &spec(2, 1, None), 5, Device::Cpu).unwrap()
+}
+
 #[test]
 fn the_forget_bias_moves_only_the_lstm_forget_gates() {
     // forget_bias = 1 shifts bias_ih's forget-gate quarter (libtorch order i, f, g, o) of actor and
     // critic by exactly 1 from the same seed's default init, and nothing else.
-    let with = |forget_bias| {
-        let net = NetConfig { hidden: 8, head: vec![16], forget_bias, ..NetConfig::default() };
-        let config = AgentConfig { actor: net.clone(), critic: net, ..AgentConfig::default() };
-        Agent::new(config, &spec(2, 1, None), 5, Device::Cpu).unwrap()
-    };
+    let with =
+        |forget_bias| agent_with_net(NetConfig { hidden: 8, head: vec![16], forget_bias, ..NetConfig::default() });
     let (plain, biased) = (with(0.0), with(1.0));
     for (a, b) in [(plain.actor_vs(), biased.actor_vs()), (plain.critic_vs(), biased.critic_vs())] {
         let (va, vb) = (a.variables(), b.variables());
@@ -436,11 +439,7 @@ fn the_forget_bias_moves_only_the_lstm_forget_gates() {
 fn chrono_spreads_the_forget_gates_over_the_horizon_and_closes_the_input_gates_by_as_much() {
     // chrono = T adds ln(U(1, T-1)) to each forget-gate bias and subtracts the same from that unit's
     // input-gate bias; the cell and output gates and every other variable keep the seed's default init.
-    let with = |chrono| {
-        let net = NetConfig { hidden: 32, head: vec![16], chrono, ..NetConfig::default() };
-        let config = AgentConfig { actor: net.clone(), critic: net, ..AgentConfig::default() };
-        Agent::new(config, &spec(2, 1, None), 5, Device::Cpu).unwrap()
-    };
+    let with = |chrono| agent_with_net(NetConfig { hidden: 32, head: vec![16], chrono, ..NetConfig::default() });
     let (plain, chrono) = (with(0), with(100));
     let max_shift = 99f64.ln();
     for (a, b) in [(plain.actor_vs(), chrono.actor_vs()), (plain.critic_vs(), chrono.critic_vs())] {
