@@ -152,6 +152,7 @@ pub fn lstm64_actor(obs_dim: usize, act_dim: usize) -> Architecture {
         hidden: 64,
         head: vec![128, 128],
         output: crate::policy::OutputKind::Deterministic,
+        skip: false,
     }
 }
 

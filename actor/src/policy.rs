@@ -11,7 +11,9 @@
 //! 2. `e = relu(obs_embed(x'))`;
 //! 3. recurrent cores read `[e, relu(act_embed(p))]`; feed-forward (`core = none`) passes `e` on and
 //!    ignores `p`;
-//! 4. `z = relu(head_i(...))` for each head layer, then `out(z)`;
+//! 4. the head reads the core's hidden state `h` (feed-forward: `e`), or with `skip` the concatenation
+//!    `[h, e]`, so the current observation reaches it without passing through the core; then
+//!    `z = relu(head_i(...))` for each head layer, and `out(z)`;
 //! 5. deterministic policies act `tanh(out)`; Gaussian ones output `[mean, log_std]` and act
 //!    `tanh(mean + exp(clamp(log_std)) * nu)`, `nu ~ N(0, I)` (deterministically `tanh(mean)`).
 //!
@@ -88,6 +90,11 @@ pub struct Architecture {
     pub hidden: usize,
     pub head: Vec<usize>,
     pub output: OutputKind,
+    /// Recurrent cores only: the head also reads the observation embedding `e` beside the hidden state,
+    /// `[h, e]`. The core then need not carry the current observation through its state and can spend it
+    /// on what must be remembered. Absent in snapshots from before it: `false`.
+    #[serde(default)]
+    pub skip: bool,
 }
 
 impl Architecture {
@@ -122,6 +129,16 @@ impl Architecture {
         self.obs_embed + self.act_embed
     }
 
+    /// Width of what the head reads: the hidden state (with `skip` and the embedding beside it), or the
+    /// embedding of a feed-forward net.
+    pub fn features(&self) -> usize {
+        match (self.core, self.skip) {
+            (CoreKind::None, _) => self.obs_embed,
+            (_, false) => self.hidden,
+            (_, true) => self.hidden + self.obs_embed,
+        }
+    }
+
     /// Outputs of the last layer.
     pub fn out_dim(&self) -> usize {
         match self.output {
@@ -141,7 +158,7 @@ impl Architecture {
         }
         v.push(("obs_embed.weight".into(), vec![self.obs_embed, self.obs_embed_input()]));
         v.push(("obs_embed.bias".into(), vec![self.obs_embed]));
-        let mut features = self.obs_embed;
+        let mut features = self.features();
         if self.core != CoreKind::None {
             v.push(("act_embed.weight".into(), vec![self.act_embed, self.act_dim]));
             v.push(("act_embed.bias".into(), vec![self.act_embed]));
@@ -150,7 +167,6 @@ impl Architecture {
             v.push(("core.weight_hh_l0".into(), vec![g, self.hidden]));
             v.push(("core.bias_ih_l0".into(), vec![g]));
             v.push(("core.bias_hh_l0".into(), vec![g]));
-            features = self.hidden;
         }
         for (i, &width) in self.head.iter().enumerate() {
             v.push((format!("head.{i}.weight"), vec![width, features]));
@@ -169,6 +185,9 @@ impl Architecture {
         }
         if self.core != CoreKind::None && (self.hidden == 0 || self.act_embed == 0) {
             return bad("a recurrent core needs hidden > 0 and act_embed > 0".into());
+        }
+        if self.skip && self.core == CoreKind::None {
+            return bad("skip needs a recurrent core (a feed-forward head reads the embedding anyway)".into());
         }
         match self.frame {
             Some(f) if f.height * f.width > self.obs_dim => {
@@ -684,6 +703,8 @@ struct Scratch {
     gates_h: Vec<f32>,
     /// One hidden-state-sized temporary per row (tanh of the LSTM cell, the GRU candidate).
     tmp: Vec<f32>,
+    /// `[h, e]` per row, the head's input with `skip` (empty without).
+    skip_in: Vec<f32>,
     layers: Vec<Vec<f32>>,
 }
 
@@ -719,7 +740,7 @@ impl Policy {
             let w_hh = Dense::new(src.take("core.weight_hh_l0")?, src.take("core.bias_hh_l0")?, arch.hidden);
             (Some(act), Some(w_ih), Some(w_hh))
         };
-        let mut features = if arch.core == CoreKind::None { arch.obs_embed } else { arch.hidden };
+        let mut features = arch.features();
         let mut head = Vec::new();
         for (i, &width) in arch.head.iter().enumerate() {
             head.push(src.dense(&format!("head.{i}"), features)?);
@@ -775,6 +796,7 @@ impl Policy {
         s.gates_i = vec![0.0; rows * g];
         s.gates_h = vec![0.0; rows * g];
         s.tmp = vec![0.0; rows * a.hidden];
+        s.skip_in = if a.skip { vec![0.0; rows * a.features()] } else { Vec::new() };
         s.layers = self.head.iter().map(|d| vec![0.0; rows * d.outputs()]).collect();
         s.rows = rows;
     }
@@ -877,7 +899,17 @@ impl Policy {
                         &mut s.tmp[r * h..][..h],
                     );
                 }
-                (&state.h, h)
+                if a.skip {
+                    let f = a.features();
+                    for r in 0..n {
+                        let row = &mut s.skip_in[r * f..][..f];
+                        row[..h].copy_from_slice(&state.h[r * h..][..h]);
+                        row[h..].copy_from_slice(&s.core_in[r * ci..][..e]);
+                    }
+                    (&s.skip_in, f)
+                } else {
+                    (&state.h, h)
+                }
             }
             _ => {
                 relu(&mut s.core_in[..n * ci]);
@@ -932,6 +964,7 @@ mod tests {
             hidden: 5,
             head: vec![6],
             output: OutputKind::Deterministic,
+            skip: false,
         }
     }
 
@@ -984,7 +1017,8 @@ mod tests {
 
     #[test]
     fn a_batch_step_matches_single_steps_row_by_row() {
-        for core in [CoreKind::Lstm, CoreKind::Gru, CoreKind::Rnn, CoreKind::None] {
+        let cases = [(CoreKind::Lstm, false), (CoreKind::Lstm, true), (CoreKind::Gru, true), (CoreKind::Gru, false)];
+        for (core, skip) in cases.into_iter().chain([(CoreKind::Rnn, false), (CoreKind::None, false)]) {
             // Wide enough for the blocked kernel (gates 4 x 20 = 80: five 16-lane groups; head 40: a
             // partial group) and 6 rows: one block of 4 and two single rows.
             let arch = Architecture {
@@ -992,6 +1026,7 @@ mod tests {
                 act_embed: if core == CoreKind::None { 0 } else { 8 },
                 hidden: 20,
                 head: vec![40],
+                skip,
                 ..arch(core)
             };
             let snap = snapshot(arch);

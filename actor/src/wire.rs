@@ -40,6 +40,7 @@ impl From<&PolicySnapshot> for v1::PolicySnapshot {
                     OutputKind::Deterministic => v1::Output::Deterministic,
                     OutputKind::Gaussian => v1::Output::Gaussian,
                 } as i32,
+                skip: a.skip,
             }),
             tensors: s
                 .tensors
@@ -96,6 +97,7 @@ impl TryFrom<v1::PolicySnapshot> for PolicySnapshot {
                 hidden: a.hidden as usize,
                 head: a.head.iter().map(|&h| h as usize).collect(),
                 output,
+                skip: a.skip,
             },
             tensors: s
                 .tensors
@@ -128,6 +130,7 @@ mod tests {
             hidden: 6,
             head: vec![5, 3],
             output: OutputKind::Gaussian,
+            skip: true,
         };
         let snap = random_snapshot(arch, 1);
         let back = PolicySnapshot::try_from(v1::PolicySnapshot::from(&snap)).unwrap();

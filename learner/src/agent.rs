@@ -133,6 +133,11 @@ impl AgentConfig {
             {
                 return Err(format!("{name}: a recurrent core needs hidden > 0 and act_embed > 0"));
             }
+            if self.algorithm != Algorithm::Ddpg && net.core == CoreKind::None && net.skip {
+                return Err(format!(
+                    "{name}: skip applies to a recurrent core; a feed-forward head reads the embedding anyway"
+                ));
+            }
             if !net.forget_bias.is_finite() {
                 return Err(format!("{name}: forget_bias must be finite, got {}", net.forget_bias));
             }

@@ -1,8 +1,8 @@
 //! The networks, in tch. Actor and critic are separate networks that share nothing (as in the paper).
 //!
 //! Both start with a *trunk* that reads the history step by step — `o_t` (through a conv encoder for
-//! pixel tasks) and `a_{t-1}` — and produces features `h_t`: the hidden state of an LSTM, GRU or tanh RNN,
-//! or for feed-forward nets (DDPG) just the embedding of `o_t`. The actor maps `h_t` to an action, the
+//! pixel tasks) and `a_{t-1}` — and produces features `h_t`: the hidden state of an LSTM, GRU or tanh RNN
+//! (with `skip`, the embedding of `o_t` beside it), or for feed-forward nets (DDPG) just that embedding. The actor maps `h_t` to an action, the
 //! critic maps `[h_t, a_t]` to `Q(h_t, a_t)`. Whole sequences run through libtorch's fused recurrent ops
 //! from a zero initial state.
 //!
@@ -34,6 +34,10 @@ pub struct NetConfig {
     /// cell that averages instead of summing. 0 turns it off. Default 0; it cannot be combined with
     /// `forget_bias`.
     pub chrono: usize,
+    /// Recurrent cores: the head reads the observation embedding beside the hidden state (`[h_t, e_t]`),
+    /// so the core's state can hold what must be remembered instead of also carrying the present
+    /// observation through (the "current feature" branch of LSTM-TD3, Meng et al., 2021). Default false.
+    pub skip: bool,
     /// Width of the observation embedding. Default 32.
     pub obs_embed: usize,
     /// Width of the previous-action embedding (recurrent cores). Default 8.
@@ -52,6 +56,7 @@ impl Default for NetConfig {
             hidden: 64,
             forget_bias: 0.0,
             chrono: 0,
+            skip: false,
             obs_embed: 32,
             act_embed: 8,
             head: vec![128, 128],
@@ -77,6 +82,7 @@ impl NetConfig {
             hidden: self.hidden,
             head: self.head.clone(),
             output,
+            skip: self.skip && self.core != CoreKind::None,
         }
     }
 }
@@ -146,7 +152,7 @@ impl Trunk {
 
     /// Width of the features this trunk outputs.
     fn features(&self) -> usize {
-        if self.arch.core == CoreKind::None { self.arch.obs_embed } else { self.arch.hidden }
+        self.arch.features()
     }
 
     /// `obs` `[N, T, obs_dim]`, `prev_action` `[N, T, act_dim]` → features `[N, T, F]`.
@@ -167,10 +173,10 @@ impl Trunk {
         };
         let e = x.apply(&self.obs_embed).relu();
         let Some(act_embed) = &self.act_embed else { return e };
-        let input = Tensor::cat(&[e, prev_action.apply(act_embed).relu()], 2);
+        let input = Tensor::cat(&[&e, &prev_action.apply(act_embed).relu()], 2);
         let h0 = Tensor::zeros([1, n, self.arch.hidden as i64], (input.kind(), input.device()));
         let w: Vec<&Tensor> = self.core.iter().collect();
-        match self.arch.core {
+        let h = match self.arch.core {
             CoreKind::Lstm => {
                 let c0 = h0.zeros_like();
                 input.lstm(&[&h0, &c0], &w, true, 1, 0.0, true, false, true).0
@@ -178,7 +184,8 @@ impl Trunk {
             CoreKind::Gru => input.gru(&h0, &w, true, 1, 0.0, true, false, true).0,
             CoreKind::Rnn => input.rnn_tanh(&h0, &w, true, 1, 0.0, true, false, true).0,
             CoreKind::None => unreachable!("feed-forward trunks returned above"),
-        }
+        };
+        if self.arch.skip { Tensor::cat(&[h, e], 2) } else { h }
     }
 }
 

@@ -68,12 +68,16 @@ fn parity(net: &NetConfig, task: &TaskSpec, output: OutputKind, steps: usize) ->
 }
 
 #[test]
-fn plain_rust_policy_matches_the_tch_actor_for_every_cell_and_the_conv_encoder() {
+fn plain_rust_policy_matches_the_tch_actor_for_every_cell_with_and_without_skip_and_the_conv_encoder() {
     for core in [CoreKind::Lstm, CoreKind::Gru, CoreKind::Rnn, CoreKind::None] {
-        for output in [OutputKind::Deterministic, OutputKind::Gaussian] {
-            let net = NetConfig { core, ..NetConfig::default() };
-            let worst = parity(&net, &spec(5, 2, None), output, 200);
-            assert!(worst <= 1e-5, "{core:?} {output:?}: max abs difference {worst}");
+        // `skip` (the head also reads the observation embedding) exists for recurrent cores only.
+        for skip in if core == CoreKind::None { vec![false] } else { vec![false, true] } {
+            for output in [OutputKind::Deterministic, OutputKind::Gaussian] {
+                let net = NetConfig { core, skip, ..NetConfig::default() };
+                assert_eq!(net.actor_arch(&spec(5, 2, None), output).skip, skip);
+                let worst = parity(&net, &spec(5, 2, None), output, 200);
+                assert!(worst <= 1e-5, "{core:?} skip {skip} {output:?}: max abs difference {worst}");
+            }
         }
     }
     // Pixel encoder: 16x16 frame plus 3 extra features, over a shorter episode (the conv is the slow part).

@@ -256,6 +256,7 @@ fn main() -> Result<()> {
                 hidden: 64,
                 head: vec![128, 128],
                 output: OutputKind::Deterministic,
+                skip: false,
             };
             let budget = Duration::from_secs_f64(seconds);
             for (label, core) in [
