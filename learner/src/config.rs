@@ -198,6 +198,10 @@ mod tests {
         assert_eq!(o.noise, NoiseConfig::Gaussian { sigma: 0.3 });
         assert!(c.with_overrides(&["run.actors=0".into()]).is_err());
         assert!(c.with_overrides(&["run.nope=1".into()]).unwrap_err().to_string().contains("nope"));
+        let skip = c.with_overrides(&["agent.actor.skip=true".into()]).unwrap();
+        assert!(skip.agent.actor.skip && !skip.agent.critic.skip);
+        let ff = c.with_overrides(&["agent.critic.core=none".into(), "agent.critic.skip=true".into()]).unwrap_err();
+        assert!(ff.to_string().contains("critic: skip applies to a recurrent core"), "{ff}");
     }
 
     #[test]
