@@ -120,6 +120,9 @@ pub struct EpisodeInfo {
     pub success: Option<bool>,
     /// Per attempt (water maze): steps from the attempt's start to reaching the goal.
     pub attempt_steps: Vec<usize>,
+    /// Per relocation (water maze): the step after which the task moved the agent, counted from 1 as
+    /// `Episode::observations` index the observation that shows the new place.
+    pub relocations: Vec<usize>,
 }
 
 impl Runner {
@@ -283,7 +286,10 @@ impl Runner {
                 let t = e.rewards.len();
                 match out.event {
                     Some(crate::tasks::TaskEvent::GoalReached) => infos[k].attempt_steps.push(t - attempt_start[k]),
-                    Some(crate::tasks::TaskEvent::Relocated) => attempt_start[k] = t,
+                    Some(crate::tasks::TaskEvent::Relocated) => {
+                        attempt_start[k] = t;
+                        infos[k].relocations.push(t);
+                    }
                     None => {}
                 }
                 if out.terminated || out.truncated {

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
-use crate::agent::Agent;
+use crate::agent::{Agent, AgentConfig};
 
 /// Bumped whenever the layout changes; older checkpoints are refused with a message.
 pub const FORMAT_VERSION: u32 = 1;
@@ -123,12 +123,15 @@ impl Agent {
                 state.format_version
             )));
         }
-        let ours = serde_json::to_value(&self.config).unwrap_or_default();
-        if state.agent != ours {
-            return Err(invalid(format!(
-                "it was written with a different agent config; saved: {}, this run: {}",
-                state.agent, ours
-            )));
+        // Compared as configs, not as JSON: a checkpoint written before a field existed holds its default.
+        let saved: AgentConfig = serde_json::from_value(state.agent.clone())
+            .map_err(|e| invalid(format!("{STATE} holds an agent config this build cannot read: {e}")))?;
+        if saved != self.config {
+            let ours = serde_json::to_value(&self.config).unwrap_or_default();
+            let saved = serde_json::to_value(&saved).unwrap_or_default();
+            let mut diffs = Vec::new();
+            json_diff("", &saved, &ours, &mut diffs);
+            return Err(invalid(format!("it was written with a different agent config: {}", diffs.join(", "))));
         }
         let weights = ckpt.join(WEIGHTS);
         let tensors =
@@ -200,4 +203,22 @@ pub fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
         }
     }
     Ok(())
+}
+
+/// The paths where two JSON values differ, each as `path: saved X, this run Y`.
+fn json_diff(path: &str, saved: &serde_json::Value, ours: &serde_json::Value, out: &mut Vec<String>) {
+    use serde_json::Value;
+    match (saved, ours) {
+        (Value::Object(a), Value::Object(b)) => {
+            let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let sub = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                json_diff(&sub, a.get(k).unwrap_or(&Value::Null), b.get(k).unwrap_or(&Value::Null), out);
+            }
+        }
+        (a, b) if a != b => out.push(format!("{path}: saved {a}, this run {b}")),
+        _ => {}
+    }
 }

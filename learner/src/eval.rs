@@ -89,6 +89,53 @@ pub fn evaluate(
     })
 }
 
+/// One greedy water-maze episode as the paper's figure 3 draws it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MazeTrajectory {
+    pub seed: u64,
+    /// The hidden platform's centre.
+    pub platform: [f64; 2],
+    /// Positions, one list per attempt (a relocation starts the next one).
+    pub attempts: Vec<Vec<[f64; 2]>>,
+}
+
+/// The first `episodes` evaluation episodes of `snapshot` on the water maze (the same seeds as
+/// [`evaluate`]), cut into attempts at each relocation.
+pub fn watermaze_trajectories(
+    task: &TaskConfig,
+    snapshot: &Arc<PolicySnapshot>,
+    episodes: usize,
+) -> Result<Vec<MazeTrajectory>, RolloutError> {
+    let maze = tasks::make(task)?;
+    if maze.spec().name != tasks::TaskName::Watermaze {
+        let msg = format!("trajectories are drawn for the water maze only, not {}", task.name);
+        return Err(tasks::TaskError::Config(msg).into());
+    }
+    let mut runner = Runner::new(maze, NoiseConfig::None, u64::MAX, 0);
+    runner.update_policy(snapshot)?;
+    let mut out = Vec::with_capacity(episodes);
+    for i in 0..episodes {
+        let seed = EVAL_SEED_BASE + i as u64;
+        let (episode, info) = runner.run_episode(seed, Mode::Greedy)?;
+        let od = episode.obs_dim;
+        let at = |t: usize| [f64::from(episode.observations[t * od]), f64::from(episode.observations[t * od + 1])];
+        let steps = episode.rewards.len();
+        let mut cuts = info.relocations.clone();
+        cuts.push(steps + 1);
+        let mut start = 0;
+        let attempts = cuts
+            .into_iter()
+            .map(|end| {
+                let path = (start..end.min(steps + 1)).map(at).collect();
+                start = end;
+                path
+            })
+            .collect();
+        out.push(MazeTrajectory { seed, platform: tasks::watermaze::platform_for_seed(seed), attempts });
+    }
+    Ok(out)
+}
+
 /// `eval.csv`'s header. Runs written before the `reached` columns existed have the first 12 only, and a
 /// resumed run keeps writing its file's layout.
 pub const CSV_HEADER: &str = "env_steps,updates,policy_version,episodes,return_mean,return_std,success_rate,\

@@ -1,5 +1,5 @@
 //! Learning curves as PNG: mean evaluation return against environment steps, with a ±1 std band, one
-//! colour per series. Drawn with a tiny built-in rasteriser and 5×7 bitmap font, so plotting needs no
+//! colour per series; and water-maze trajectories. Drawn with a tiny built-in rasteriser and 5×7 bitmap font, so plotting needs no
 //! system fonts or GUI libraries (it runs the same in a container).
 
 use std::path::Path;
@@ -90,6 +90,62 @@ pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Se
     c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 16.0, title, 2, [0; 3]);
     c.text((W / 2) as f64 - text_width(xlabel, 2) as f64 / 2.0, (H - 35) as f64, xlabel, 2, [0; 3]);
     c.text_vertical(14.0, (H / 2) as f64 + text_width(ylabel, 2) as f64 / 2.0, ylabel, 2, [0; 3]);
+    c.save(path)
+}
+
+/// Colours of attempts 1, 2, 3 in a trajectory plot (the paper's purple, blue, yellow); later ones grey.
+const ATTEMPT_COLOURS: [[u8; 3]; 3] = [[128, 60, 170], [31, 119, 180], [225, 170, 0]];
+
+/// Water-maze episodes as the paper's figure 3 draws them: per episode the tank, the hidden platform and
+/// the path of each attempt, a dot where each starts. Up to six episodes, three to a row.
+pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::eval::MazeTrajectory]) -> Result<()> {
+    use actor::tasks::watermaze::{PLATFORM_RADIUS, TANK_RADIUS};
+    let mut c = Canvas::new();
+    let (cols, top) = (3usize, 60.0);
+    let (pw, ph) = (W as f64 / cols as f64, (H as f64 - top) / 2.0);
+    let radius = 0.42 * pw.min(ph) - 4.0;
+    for (k, e) in episodes.iter().take(2 * cols).enumerate() {
+        let (cx, cy) = (pw * ((k % cols) as f64 + 0.5), top + ph * ((k / cols) as f64 + 0.5));
+        let to_px = |p: [f64; 2]| (cx + p[0] / TANK_RADIUS * radius, cy - p[1] / TANK_RADIUS * radius);
+        let (px, py) = to_px(e.platform);
+        c.disc(px, py, PLATFORM_RADIUS / TANK_RADIUS * radius, [200, 232, 200]);
+        let n = 96;
+        for i in 0..n {
+            let (a, b) =
+                (i as f64 / n as f64 * std::f64::consts::TAU, (i + 1) as f64 / n as f64 * std::f64::consts::TAU);
+            c.line(
+                cx + radius * a.cos(),
+                cy + radius * a.sin(),
+                cx + radius * b.cos(),
+                cy + radius * b.sin(),
+                [0; 3],
+                1.5,
+            );
+        }
+        for (j, attempt) in e.attempts.iter().enumerate() {
+            let col = ATTEMPT_COLOURS.get(j).copied().unwrap_or([170; 3]);
+            for w in attempt.windows(2) {
+                let ((x0, y0), (x1, y1)) = (to_px(w[0]), to_px(w[1]));
+                c.line(x0, y0, x1, y1, col, if j < 3 { 2.0 } else { 1.0 });
+            }
+            if let Some(&first) = attempt.first() {
+                let (x, y) = to_px(first);
+                c.disc(x, y, 3.5, col);
+            }
+        }
+        let label = format!("episode {}: {} attempts", k + 1, e.attempts.len());
+        c.text(cx - text_width(&label, 2) as f64 / 2.0, cy + radius + 5.0, &label, 2, [60; 3]);
+    }
+    c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 12.0, title, 2, [0; 3]);
+    let mut x = W as f64 / 2.0 - 230.0;
+    for (label, col) in [("attempt 1", ATTEMPT_COLOURS[0]), ("2", ATTEMPT_COLOURS[1]), ("3", ATTEMPT_COLOURS[2])]
+        .into_iter()
+        .chain([("later", [170; 3]), ("platform", [150, 200, 150])])
+    {
+        c.line(x, 41.0, x + 24.0, 41.0, col, 4.0);
+        c.text(x + 30.0, 35.0, label, 2, [0; 3]);
+        x += 42.0 + text_width(label, 2) as f64;
+    }
     c.save(path)
 }
 

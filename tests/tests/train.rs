@@ -101,6 +101,19 @@ fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
     let mut other = agent(1, 6);
     let err = other.load_checkpoint(&ckpt).unwrap_err().to_string();
     assert!(err.contains("different agent config"), "{err}");
+    assert!(err.contains("actor.hidden: saved 8, this run 6") && err.contains("critic.hidden"), "{err}");
+    // A checkpoint written before a config field existed (here `skip`) resumes with its default.
+    let older = dir.join("ckpt-0000000041");
+    std::fs::create_dir_all(&older).unwrap();
+    std::fs::copy(ckpt.join("weights.safetensors"), older.join("weights.safetensors")).unwrap();
+    let mut state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+    for net in ["actor", "critic"] {
+        assert!(state["agent"][net].as_object_mut().unwrap().remove("skip").is_some());
+    }
+    std::fs::write(older.join("state.json"), state.to_string()).unwrap();
+    agent(1, 8).load_checkpoint(&older).unwrap();
+    std::fs::remove_dir_all(&older).unwrap();
     // A corrupted state file.
     let broken = dir.join("ckpt-0000000042");
     std::fs::create_dir_all(&broken).unwrap();

@@ -31,6 +31,12 @@ pub const STEPS_ON_PLATFORM: usize = 5;
 /// Starts and relocations keep at least this distance from the platform's centre.
 pub const MIN_START_DISTANCE: f64 = 0.4;
 
+/// Where the platform of the episode started with `seed` lies (the first draw of the episode's
+/// generator), for plots of trajectories on the partially observed task, which never shows it.
+pub fn platform_for_seed(seed: u64) -> [f64; 2] {
+    SplitMix64::new(seed).in_disc(TANK_RADIUS - PLATFORM_RADIUS)
+}
+
 #[derive(Debug)]
 pub struct Watermaze {
     clock: Clock,
@@ -115,6 +121,7 @@ impl Task for Watermaze {
         self.clock.reset(obs)?;
         self.rng = SplitMix64::new(seed);
         self.platform = self.rng.in_disc(TANK_RADIUS - PLATFORM_RADIUS);
+        debug_assert_eq!(self.platform, platform_for_seed(seed));
         self.steps_on_platform = 0;
         self.reached = false;
         self.relocate();
@@ -178,5 +185,17 @@ mod tests {
         w.step(&[1.0, 0.0], &mut obs).unwrap();
         assert_eq!(w.vel, [0.0, 0.0]);
         assert!((w.pos[0].hypot(w.pos[1]) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_platform_of_a_seed_is_the_one_the_full_variant_shows() {
+        let mut w = Watermaze::new(true);
+        let mut obs = [0.0f32; 7];
+        for seed in [0, 7, 123_456] {
+            w.reset(seed, &mut obs).unwrap();
+            let c = platform_for_seed(seed);
+            assert_eq!([obs[5], obs[6]], [c[0] as f32, c[1] as f32]);
+        }
+        assert_ne!(platform_for_seed(1), platform_for_seed(2));
     }
 }

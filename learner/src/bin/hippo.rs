@@ -49,6 +49,10 @@ enum Command {
         /// Evaluation episodes.
         #[arg(long, default_value_t = 100)]
         episodes: usize,
+        /// Water maze: also draw the first six evaluation episodes' paths, attempt by attempt, with the
+        /// hidden platform, into this PNG (the paper's figure 3c-e).
+        #[arg(long)]
+        trajectories: Option<PathBuf>,
     },
     /// Learner updates per second on synthetic pendulum-shaped episodes, with the time split into sampling,
     /// forward, backward and optimizer (CPU unless --device says otherwise).
@@ -176,11 +180,14 @@ fn main() -> Result<()> {
             }
             println!("learning curve: {}", summary.run_dir.join("learning_curve.png").display());
         }
-        Command::Eval { run_dir, episodes } => {
+        Command::Eval { run_dir, episodes, trajectories } => {
             let config = TrainConfig::load(&run_dir.join("config.toml"))?;
             let ckpt = checkpoint::latest(&run_dir.join("checkpoints"))
                 .with_context(|| format!("no checkpoint in {}", run_dir.join("checkpoints").display()))?;
             let spec = actor::tasks::make(&config.task)?.spec().clone();
+            if trajectories.is_some() && spec.name != actor::tasks::TaskName::Watermaze {
+                bail!("--trajectories draws water-maze episodes; this run's task is {}", spec.name);
+            }
             let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, tch::Device::Cpu)
                 .map_err(anyhow::Error::msg)?;
             let state = agent.load_checkpoint(&ckpt)?;
@@ -188,6 +195,12 @@ fn main() -> Result<()> {
             let snap = Arc::new(agent.snapshot(0));
             println!("checkpoint {}", ckpt.display());
             print_eval(&eval::evaluate(&config.task, &snap, episodes, env_steps)?);
+            if let Some(png) = trajectories {
+                let paths = eval::watermaze_trajectories(&config.task, &snap, 6)?;
+                let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
+                plot::maze_trajectories(&png, &title, &paths)?;
+                println!("trajectories {}", png.display());
+            }
         }
         Command::BenchLearner { batch, steps, updates, threads, algorithm, device } => {
             let device = device::select(device).map_err(anyhow::Error::msg)?;
