@@ -117,23 +117,25 @@ pub fn watermaze_trajectories(
     for i in 0..episodes {
         let seed = EVAL_SEED_BASE + i as u64;
         let (episode, info) = runner.run_episode(seed, Mode::Greedy)?;
-        let od = episode.obs_dim;
-        let at = |t: usize| [f64::from(episode.observations[t * od]), f64::from(episode.observations[t * od + 1])];
-        let steps = episode.rewards.len();
-        let mut cuts = info.relocations.clone();
-        cuts.push(steps + 1);
-        let mut start = 0;
-        let attempts = cuts
-            .into_iter()
-            .map(|end| {
-                let path = (start..end.min(steps + 1)).map(at).collect();
-                start = end;
-                path
-            })
-            .collect();
+        let attempts = split_attempts(&episode.observations, episode.obs_dim, &info.relocations);
         out.push(MazeTrajectory { seed, platform: tasks::watermaze::platform_for_seed(seed), attempts });
     }
     Ok(out)
+}
+
+/// The positions (the first two entries of each observation) of an episode, cut before each observation
+/// index in `relocations` (that observation already shows the new place).
+fn split_attempts(observations: &[f32], obs_dim: usize, relocations: &[usize]) -> Vec<Vec<[f64; 2]>> {
+    let points: Vec<[f64; 2]> =
+        observations.chunks_exact(obs_dim).map(|o| [f64::from(o[0]), f64::from(o[1])]).collect();
+    let mut attempts = Vec::with_capacity(relocations.len() + 1);
+    let mut start = 0;
+    for &cut in relocations.iter().chain(std::iter::once(&points.len())) {
+        let cut = cut.clamp(start, points.len());
+        attempts.push(points[start..cut].to_vec());
+        start = cut;
+    }
+    attempts
 }
 
 /// `eval.csv`'s header. Runs written before the `reached` columns existed have the first 12 only, and a
@@ -178,6 +180,33 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn water_maze_paths_are_cut_at_each_relocation() {
+        // Five observations of [x, y, flag]; relocated after steps 2 and 4.
+        let obs: Vec<f32> = (0..5).flat_map(|t| [t as f32, -(t as f32), 0.0]).collect();
+        let attempts = split_attempts(&obs, 3, &[2, 4]);
+        assert_eq!(attempts, vec![vec![[0.0, 0.0], [1.0, -1.0]], vec![[2.0, -2.0], [3.0, -3.0]], vec![[4.0, -4.0]]]);
+        assert_eq!(split_attempts(&obs, 3, &[]).len(), 1);
+        // A real greedy episode: every observation lands in exactly one attempt, and the drawing is written.
+        let task = TaskConfig::new(tasks::TaskName::Watermaze);
+        let arch = crate::nets::NetConfig::default()
+            .actor_arch(tasks::make(&task).unwrap().spec(), actor::policy::OutputKind::Deterministic);
+        let snap = Arc::new(actor::bench::random_snapshot(arch, 3));
+        let paths = watermaze_trajectories(&task, &snap, 2).unwrap();
+        assert_eq!(paths.len(), 2);
+        for p in &paths {
+            assert_eq!(p.attempts.iter().map(Vec::len).sum::<usize>(), actor::tasks::watermaze::HORIZON + 1);
+            assert!(p.platform[0].hypot(p.platform[1]) <= 0.8);
+        }
+        let png = std::env::temp_dir().join(format!("hippo-maze-{}.png", std::process::id()));
+        crate::plot::maze_trajectories(&png, "test", &paths).unwrap();
+        assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+        std::fs::remove_file(&png).unwrap();
+        let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
+        let err = watermaze_trajectories(&pendulum, &snap, 1).unwrap_err().to_string();
+        assert!(err.contains("water maze only"), "{err}");
+    }
 
     #[test]
     fn a_result_with_unreached_attempts_survives_json() {
