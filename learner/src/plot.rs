@@ -1,6 +1,6 @@
 //! Learning curves as PNG: mean evaluation return against environment steps, with a ±1 std band, one
-//! colour per series; and water-maze trajectories. Drawn with a tiny built-in rasteriser and 5×7 bitmap font, so plotting needs no
-//! system fonts or GUI libraries (it runs the same in a container).
+//! colour per series; and water-maze trajectories. Drawn with a tiny built-in rasteriser and 5×7 bitmap
+//! font, so plotting needs no system fonts or GUI libraries (it runs the same in a container).
 
 use std::path::Path;
 
@@ -95,6 +95,7 @@ pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Se
 
 /// Colours of attempts 1, 2, 3 in a trajectory plot (the paper's purple, blue, yellow); later ones grey.
 const ATTEMPT_COLOURS: [[u8; 3]; 3] = [[128, 60, 170], [31, 119, 180], [225, 170, 0]];
+const PLATFORM_COLOUR: [u8; 3] = [190, 228, 190];
 
 /// Water-maze episodes as the paper's figure 3 draws them: per episode the tank, the hidden platform and
 /// the path of each attempt, a dot where each starts. Up to six episodes, three to a row.
@@ -108,7 +109,7 @@ pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::eval::Maze
         let (cx, cy) = (pw * ((k % cols) as f64 + 0.5), top + ph * ((k / cols) as f64 + 0.5));
         let to_px = |p: [f64; 2]| (cx + p[0] / TANK_RADIUS * radius, cy - p[1] / TANK_RADIUS * radius);
         let (px, py) = to_px(e.platform);
-        c.disc(px, py, PLATFORM_RADIUS / TANK_RADIUS * radius, [200, 232, 200]);
+        c.disc(px, py, PLATFORM_RADIUS / TANK_RADIUS * radius, PLATFORM_COLOUR);
         let n = 96;
         for i in 0..n {
             let (a, b) =
@@ -133,14 +134,14 @@ pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::eval::Maze
                 c.disc(x, y, 3.5, col);
             }
         }
-        let label = format!("episode {}: {} attempts", k + 1, e.attempts.len());
+        let label = format!("episode {}: moved {} times", k + 1, e.attempts.len().saturating_sub(1));
         c.text(cx - text_width(&label, 2) as f64 / 2.0, cy + radius + 5.0, &label, 2, [60; 3]);
     }
     c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 12.0, title, 2, [0; 3]);
     let mut x = W as f64 / 2.0 - 230.0;
     for (label, col) in [("attempt 1", ATTEMPT_COLOURS[0]), ("2", ATTEMPT_COLOURS[1]), ("3", ATTEMPT_COLOURS[2])]
         .into_iter()
-        .chain([("later", [170; 3]), ("platform", [150, 200, 150])])
+        .chain([("later", [170; 3]), ("platform", PLATFORM_COLOUR)])
     {
         c.line(x, 41.0, x + 24.0, 41.0, col, 4.0);
         c.text(x + 30.0, 35.0, label, 2, [0; 3]);

@@ -52,6 +52,10 @@ fn batches(n: usize) -> Vec<Batch> {
 }
 
 fn agent(seed: u64, hidden: usize) -> Agent {
+    agent_with_skip(seed, hidden, true)
+}
+
+fn agent_with_skip(seed: u64, hidden: usize, skip: bool) -> Agent {
     let spec = TaskSpec {
         name: TaskName::Pendulum,
         full: false,
@@ -61,7 +65,9 @@ fn agent(seed: u64, hidden: usize) -> Agent {
         control_dt: 0.05,
         frame: None,
     };
-    let nets = NetConfig { hidden, ..small_nets() };
+    // The resume and checkpoint tests use `skip` (the heads also read the observation embedding); the
+    // embedded run below trains without.
+    let nets = NetConfig { hidden, skip, ..small_nets() };
     let config =
         AgentConfig { algorithm: Algorithm::Rsvg0, actor: nets.clone(), critic: nets, ..AgentConfig::default() };
     Agent::new(config, &spec, seed, Device::Cpu).unwrap()
@@ -103,17 +109,21 @@ fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
     assert!(err.contains("different agent config"), "{err}");
     assert!(err.contains("actor.hidden: saved 8, this run 6") && err.contains("critic.hidden"), "{err}");
     // A checkpoint written before a config field existed (here `skip`) resumes with its default.
+    let plain = agent_with_skip(1, 8, false).save_checkpoint(&dir.join("plain"), serde_json::Value::Null).unwrap();
     let older = dir.join("ckpt-0000000041");
     std::fs::create_dir_all(&older).unwrap();
-    std::fs::copy(ckpt.join("weights.safetensors"), older.join("weights.safetensors")).unwrap();
+    std::fs::copy(plain.join("weights.safetensors"), older.join("weights.safetensors")).unwrap();
     let mut state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(plain.join("state.json")).unwrap()).unwrap();
     for net in ["actor", "critic"] {
         assert!(state["agent"][net].as_object_mut().unwrap().remove("skip").is_some());
     }
     std::fs::write(older.join("state.json"), state.to_string()).unwrap();
-    agent(1, 8).load_checkpoint(&older).unwrap();
+    agent_with_skip(1, 8, false).load_checkpoint(&older).unwrap();
+    let err = agent(1, 8).load_checkpoint(&older).unwrap_err().to_string();
+    assert!(err.contains("actor.skip: saved false, this run true"), "{err}");
     std::fs::remove_dir_all(&older).unwrap();
+    std::fs::remove_dir_all(dir.join("plain")).unwrap();
     // A corrupted state file.
     let broken = dir.join("ckpt-0000000042");
     std::fs::create_dir_all(&broken).unwrap();
