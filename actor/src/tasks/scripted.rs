@@ -190,11 +190,14 @@ mod tests {
     use crate::tasks::{TaskEvent, watermaze::Watermaze};
 
     /// Mean over episodes of attempt-2 / attempt-1 steps, counted as the evaluation counts them.
-    fn attempt2_ratio(remember: bool, episodes: u64) -> (f64, usize) {
+    /// The mean over episodes of attempt 2 / attempt 1, the episodes it is taken over, and the ratio of
+    /// the mean attempt steps as `hippo eval` prints them (attempt 2 over the episodes that completed it,
+    /// attempt 1 over those that completed attempt 1).
+    fn attempt2_ratio(remember: bool, episodes: u64) -> (f64, usize, f64) {
         let mut task = Watermaze::new(false);
         let mut searcher = WatermazeSearcher::new(remember);
         let (mut obs, mut action) = ([0.0f32; 5], [0.0f32; 2]);
-        let mut ratios = Vec::new();
+        let (mut ratios, mut first, mut second) = (Vec::new(), Vec::new(), Vec::new());
         for seed in 0..episodes {
             task.reset(1000 + seed, &mut obs).unwrap();
             searcher.reset();
@@ -212,21 +215,26 @@ mod tests {
                     break;
                 }
             }
+            first.extend(attempts.first().map(|&a| a as f64));
             if attempts.len() >= 2 {
                 ratios.push(attempts[1] as f64 / attempts[0] as f64);
+                second.push(attempts[1] as f64);
             }
         }
-        (ratios.iter().sum::<f64>() / ratios.len() as f64, ratios.len())
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        (mean(&ratios), ratios.len(), mean(&second) / mean(&first))
     }
 
     #[test]
     fn the_water_maze_attempt_ratio_tells_memory_from_search() {
-        let (with, n_with) = attempt2_ratio(true, 300);
-        let (without, n_without) = attempt2_ratio(false, 300);
+        let (with, n_with, of_means_with) = attempt2_ratio(true, 300);
+        let (without, n_without, of_means_without) = attempt2_ratio(false, 300);
         println!(
             "spiral searcher, attempt 2 / attempt 1: {with:.2} remembering ({n_with} episodes), \
-             {without:.2} searching again ({n_without} episodes)"
+             {without:.2} searching again ({n_without} episodes); ratio of the mean steps: \
+             {of_means_with:.2} remembering, {of_means_without:.2} searching again"
         );
+        assert!(of_means_with < of_means_without, "{of_means_with} vs {of_means_without}");
         assert!(n_with > 150 && n_without > 150, "the spiral finds the platform in most episodes");
         assert!(with < 0.6, "remembering: {with}");
         assert!(without > 1.0, "searching again: {without}");
