@@ -134,7 +134,7 @@ pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::eval::Maze
                 c.disc(x, y, 3.5, col);
             }
         }
-        let label = format!("episode {}: moved {} times", k + 1, e.attempts.len().saturating_sub(1));
+        let label = format!("episode {}, {} moves", k + 1, e.attempts.len().saturating_sub(1));
         c.text(cx - text_width(&label, 2) as f64 / 2.0, cy + radius + 5.0, &label, 2, [60; 3]);
     }
     c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 12.0, title, 2, [0; 3]);

@@ -125,6 +125,12 @@ enum Metric {
     Attempt2Ratio,
     /// Water maze: the same for attempt 3.
     Attempt3Ratio,
+    /// Water maze: mean steps of attempt 2 (over the episodes that completed it) divided by the mean
+    /// steps of attempt 1. Unlike the mean of per-episode ratios it is not dominated by the episodes
+    /// whose first attempt was short.
+    Attempt2OfMeans,
+    /// Water maze: the same for attempt 3.
+    Attempt3OfMeans,
 }
 
 impl Metric {
@@ -135,6 +141,8 @@ impl Metric {
             Metric::Success => r.success_rate?,
             Metric::Attempt2Ratio => r.attempt_ratio?[0],
             Metric::Attempt3Ratio => r.attempt_ratio?[1],
+            Metric::Attempt2OfMeans => r.attempt_steps?[1] / r.attempt_steps?[0],
+            Metric::Attempt3OfMeans => r.attempt_steps?[2] / r.attempt_steps?[0],
         };
         v.is_finite().then_some((v, 0.0))
     }
@@ -145,6 +153,8 @@ impl Metric {
             Metric::Success => "success rate",
             Metric::Attempt2Ratio => "attempt 2 / attempt 1 steps",
             Metric::Attempt3Ratio => "attempt 3 / attempt 1 steps",
+            Metric::Attempt2OfMeans => "mean attempt 2 / mean attempt 1 steps",
+            Metric::Attempt3OfMeans => "mean attempt 3 / mean attempt 1 steps",
         }
     }
 }
@@ -284,10 +294,9 @@ fn print_eval(e: &eval::EvalResult) {
         println!("  success rate {:.2}", s);
     }
     if let (Some(a), Some(r)) = (e.attempt_steps, e.attempt_ratio) {
-        println!(
-            "  steps to the platform: attempt 1 {:.1}, 2 {:.1}, 3 {:.1}; attempt 2 / 1 = {:.2}, 3 / 1 = {:.2}",
-            a[0], a[1], a[2], r[0], r[1]
-        );
+        println!("  steps to the platform: attempt 1 {:.1}, 2 {:.1}, 3 {:.1}", a[0], a[1], a[2]);
+        println!("  attempt 2 / 1, 3 / 1: mean of per-episode ratios {:.2}, {:.2}", r[0], r[1]);
+        println!("                        ratio of the mean steps     {:.2}, {:.2}", a[1] / a[0], a[2] / a[0]);
     }
     if let Some(n) = e.attempt_reached {
         println!("  episodes that reached attempt 1: {}, 2: {}, 3: {}", n[0], n[1], n[2]);
