@@ -92,7 +92,6 @@ pub fn evaluate(
 /// One greedy water-maze episode as the paper's figure 3 draws it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MazeTrajectory {
-    pub seed: u64,
     /// The hidden platform's centre.
     pub platform: [f64; 2],
     /// Positions, one list per attempt (a relocation starts the next one).
@@ -118,7 +117,7 @@ pub fn watermaze_trajectories(
         let seed = EVAL_SEED_BASE + i as u64;
         let (episode, info) = runner.run_episode(seed, Mode::Greedy)?;
         let attempts = split_attempts(&episode.observations, episode.obs_dim, &info.relocations);
-        out.push(MazeTrajectory { seed, platform: tasks::watermaze::platform_for_seed(seed), attempts });
+        out.push(MazeTrajectory { platform: tasks::watermaze::platform_for_seed(seed), attempts });
     }
     Ok(out)
 }

@@ -3,8 +3,8 @@
 //! Both start with a *trunk* that reads the history step by step — `o_t` (through a conv encoder for
 //! pixel tasks) and `a_{t-1}` — and produces features `h_t`: the hidden state of an LSTM, GRU or tanh RNN
 //! (with `skip`, the embedding of `o_t` beside it), or for feed-forward nets (DDPG) just that embedding.
-//! The actor maps `h_t` to an action, the critic maps `[h_t, a_t]` to `Q(h_t, a_t)`. Whole sequences run through libtorch's fused recurrent ops
-//! from a zero initial state.
+//! The actor maps `h_t` to an action, the critic maps `[h_t, a_t]` to `Q(h_t, a_t)`. Whole sequences run
+//! through libtorch's fused recurrent ops from a zero initial state.
 //!
 //! The actor computes exactly the function of `actor::policy::Policy` (the plain-Rust forward pass the
 //! actors run), with the same tensor names; the parity test in `tests/` holds them together.

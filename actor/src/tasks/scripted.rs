@@ -189,10 +189,9 @@ mod tests {
     use super::*;
     use crate::tasks::{TaskEvent, watermaze::Watermaze};
 
-    /// Mean over episodes of attempt-2 / attempt-1 steps, counted as the evaluation counts them.
-    /// The mean over episodes of attempt 2 / attempt 1, the episodes it is taken over, and the ratio of
-    /// the mean attempt steps as `hippo eval` prints them (attempt 2 over the episodes that completed it,
-    /// attempt 1 over those that completed attempt 1).
+    /// Counted as the evaluation counts them: the mean over episodes of attempt 2 / attempt 1, the
+    /// episodes it is taken over, and the ratio of the mean attempt steps as `hippo eval` prints them
+    /// (attempt 2 over the episodes that completed it, attempt 1 over those that completed attempt 1).
     fn attempt2_ratio(remember: bool, episodes: u64) -> (f64, usize, f64) {
         let mut task = Watermaze::new(false);
         let mut searcher = WatermazeSearcher::new(remember);

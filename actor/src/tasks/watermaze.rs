@@ -121,7 +121,6 @@ impl Task for Watermaze {
         self.clock.reset(obs)?;
         self.rng = SplitMix64::new(seed);
         self.platform = self.rng.in_disc(TANK_RADIUS - PLATFORM_RADIUS);
-        debug_assert_eq!(self.platform, platform_for_seed(seed));
         self.steps_on_platform = 0;
         self.reached = false;
         self.relocate();
