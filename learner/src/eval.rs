@@ -32,6 +32,12 @@ pub struct EvalResult {
     /// favours the ones whose attempts were short. Absent in results written before it existed.
     #[serde(default)]
     pub attempt_reached: Option<[usize; 3]>,
+    /// Water maze: mean attempt-k steps divided by mean attempt-1 steps, both over the episodes that
+    /// completed attempt k (k = 2, 3). Above and below the line are the same episodes, so neither a
+    /// selection of short attempts nor a slow first search in other episodes moves it: a searcher with
+    /// no memory scores about 1 (`actor::tasks::scripted`'s yardstick). Absent in older results.
+    #[serde(default, deserialize_with = "null_is_nan")]
+    pub attempt_paired_ratio: Option<[f64; 2]>,
 }
 
 /// JSON has no NaN: serde_json writes an attempt statistic that no episode reached as `null`, and this
@@ -56,24 +62,17 @@ pub fn evaluate(
     runner.update_policy(snapshot)?;
     let mut returns = Vec::with_capacity(episodes);
     let mut successes = Vec::new();
-    let mut attempts: [Vec<f64>; 3] = Default::default();
-    let mut ratios: [Vec<f64>; 2] = Default::default();
+    let mut attempts = Vec::with_capacity(episodes);
     for i in 0..episodes {
         let (episode, info) = runner.run_episode(EVAL_SEED_BASE + i as u64, Mode::Greedy)?;
         returns.push(episode.total_reward());
         successes.extend(info.success);
-        for (k, &s) in info.attempt_steps.iter().take(3).enumerate() {
-            attempts[k].push(s as f64);
-            if k > 0 {
-                ratios[k - 1].push(s as f64 / info.attempt_steps[0] as f64);
-            }
-        }
+        attempts.push(info.attempt_steps);
     }
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let avg = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
-    let is_maze = runner.task().spec().name == tasks::TaskName::Watermaze;
+    let maze = (runner.task().spec().name == tasks::TaskName::Watermaze).then(|| AttemptStats::of(&attempts));
     Ok(EvalResult {
         env_steps,
         updates: snapshot.learner_step,
@@ -83,10 +82,46 @@ pub fn evaluate(
         return_std: std,
         success_rate: (!successes.is_empty())
             .then(|| successes.iter().filter(|&&s| s).count() as f64 / successes.len() as f64),
-        attempt_steps: is_maze.then(|| [avg(&attempts[0]), avg(&attempts[1]), avg(&attempts[2])]),
-        attempt_ratio: is_maze.then(|| [avg(&ratios[0]), avg(&ratios[1])]),
-        attempt_reached: is_maze.then(|| attempts.each_ref().map(Vec::len)),
+        attempt_steps: maze.map(|m| m.steps),
+        attempt_ratio: maze.map(|m| m.ratio),
+        attempt_reached: maze.map(|m| m.reached),
+        attempt_paired_ratio: maze.map(|m| m.paired_ratio),
     })
+}
+
+/// The water-maze statistics of [`EvalResult`] (NaN where no episode got that far).
+#[derive(Debug, Clone, Copy)]
+struct AttemptStats {
+    steps: [f64; 3],
+    ratio: [f64; 2],
+    reached: [usize; 3],
+    paired_ratio: [f64; 2],
+}
+
+impl AttemptStats {
+    /// From each episode's steps per completed attempt.
+    fn of(episodes: &[Vec<usize>]) -> Self {
+        let avg = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+        let mut steps: [Vec<f64>; 3] = Default::default();
+        let mut ratios: [Vec<f64>; 2] = Default::default();
+        // Attempt 1's steps in the episodes that completed attempt 2 (3).
+        let mut paired_first: [Vec<f64>; 2] = Default::default();
+        for a in episodes {
+            for (k, &s) in a.iter().take(3).enumerate() {
+                steps[k].push(s as f64);
+                if k > 0 {
+                    ratios[k - 1].push(s as f64 / a[0] as f64);
+                    paired_first[k - 1].push(a[0] as f64);
+                }
+            }
+        }
+        AttemptStats {
+            steps: steps.each_ref().map(|v| avg(v)),
+            ratio: ratios.each_ref().map(|v| avg(v)),
+            reached: steps.each_ref().map(Vec::len),
+            paired_ratio: [avg(&steps[1]) / avg(&paired_first[0]), avg(&steps[2]) / avg(&paired_first[1])],
+        }
+    }
 }
 
 /// One greedy water-maze episode as the paper's figure 3 draws it.
@@ -137,11 +172,44 @@ fn split_attempts(observations: &[f32], obs_dim: usize, relocations: &[usize]) -
     attempts
 }
 
-/// `eval.csv`'s header. Runs written before the `reached` columns existed have the first 12 only, and a
-/// resumed run keeps writing its file's layout.
+/// `eval.csv`'s header. Runs written before the `reached` columns existed have the first 12 only, runs
+/// from before the `paired` columns the first 15, and a resumed run keeps writing its file's layout.
 pub const CSV_HEADER: &str = "env_steps,updates,policy_version,episodes,return_mean,return_std,success_rate,\
-attempt1,attempt2,attempt3,ratio2,ratio3,reached1,reached2,reached3";
-pub const CSV_COLUMNS_BEFORE_REACHED: usize = 12;
+attempt1,attempt2,attempt3,ratio2,ratio3,reached1,reached2,reached3,paired2,paired3";
+/// The column counts `eval.csv` has had: before `reached`, before `paired`, now.
+pub const CSV_LAYOUTS: [usize; 3] = [12, 15, 17];
+
+/// One row of `eval.csv` (no newline) with the first `columns` of [`CSV_HEADER`]'s columns, one of
+/// [`CSV_LAYOUTS`].
+pub fn csv_row(r: &EvalResult, columns: usize) -> String {
+    let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+    let a = r.attempt_steps.map(|a| a.map(Some)).unwrap_or([None; 3]);
+    let q = r.attempt_ratio.map(|a| a.map(Some)).unwrap_or([None; 2]);
+    let mut row = format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{}",
+        r.env_steps,
+        r.updates,
+        r.policy_version,
+        r.episodes,
+        r.return_mean,
+        r.return_std,
+        opt(r.success_rate),
+        opt(a[0]),
+        opt(a[1]),
+        opt(a[2]),
+        opt(q[0]),
+        opt(q[1])
+    );
+    if columns >= CSV_LAYOUTS[1] {
+        let n = r.attempt_reached.map(|a| a.map(|n| n.to_string())).unwrap_or_default();
+        row += &format!(",{},{},{}", n[0], n[1], n[2]);
+    }
+    if columns >= CSV_LAYOUTS[2] {
+        let p = r.attempt_paired_ratio.map(|a| a.map(Some)).unwrap_or([None; 2]);
+        row += &format!(",{},{}", opt(p[0]), opt(p[1]));
+    }
+    row
+}
 
 /// Reads a run folder's `eval.csv` (as the run folder's metric writer wrote it) back into results.
 pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
@@ -150,8 +218,8 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
     let mut results = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1).filter(|(_, l)| !l.trim().is_empty()) {
         let cols: Vec<&str> = line.split(',').collect();
-        if cols.len() != 15 && cols.len() != CSV_COLUMNS_BEFORE_REACHED {
-            anyhow::bail!("{}:{}: expected 15 (or 12) columns, found {}", path.display(), i + 1, cols.len());
+        if !CSV_LAYOUTS.contains(&cols.len()) {
+            anyhow::bail!("{}:{}: expected 17 (or 15, 12) columns, found {}", path.display(), i + 1, cols.len());
         }
         let num = |k: usize| -> anyhow::Result<f64> {
             cols[k].parse().with_context(|| format!("{}:{}: column {} is not a number", path.display(), i + 1, k + 1))
@@ -159,7 +227,8 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
         let opt =
             |k: usize| -> anyhow::Result<Option<f64>> { if cols[k].is_empty() { Ok(None) } else { num(k).map(Some) } };
         let (a, q) = ([opt(7)?, opt(8)?, opt(9)?], [opt(10)?, opt(11)?]);
-        let reached = if cols.len() == 15 { [opt(12)?, opt(13)?, opt(14)?] } else { [None; 3] };
+        let reached = if cols.len() >= CSV_LAYOUTS[1] { [opt(12)?, opt(13)?, opt(14)?] } else { [None; 3] };
+        let paired = if cols.len() >= CSV_LAYOUTS[2] { [opt(15)?, opt(16)?] } else { [None; 2] };
         results.push(EvalResult {
             env_steps: num(0)? as u64,
             updates: num(1)? as u64,
@@ -171,6 +240,7 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
             attempt_steps: a[0].map(|_| a.map(|v| v.unwrap_or(f64::NAN))),
             attempt_ratio: q[0].map(|_| q.map(|v| v.unwrap_or(f64::NAN))),
             attempt_reached: reached[0].map(|_| reached.map(|v| v.unwrap_or(0.0) as usize)),
+            attempt_paired_ratio: paired[0].map(|_| paired.map(|v| v.unwrap_or(f64::NAN))),
         });
     }
     Ok(results)
@@ -208,6 +278,25 @@ mod tests {
     }
 
     #[test]
+    fn the_attempt_statistics_count_each_reading_over_its_episodes() {
+        // Three episodes: four attempts, two, and one.
+        let s = AttemptStats::of(&[vec![10, 5, 2, 9], vec![40, 20], vec![30]]);
+        assert_eq!(s.reached, [3, 2, 1]);
+        assert_eq!(s.steps[..2], [80.0 / 3.0, 12.5]);
+        assert_eq!(s.steps[2], 2.0);
+        assert_eq!(s.ratio, [0.5, 0.2]);
+        // Attempt 2 over the two episodes that completed it: 12.5 / 25; attempt 3 over the one: 2 / 10.
+        assert_eq!(s.paired_ratio, [0.5, 0.2]);
+        let s = AttemptStats::of(&[vec![10, 20], vec![50, 10]]);
+        // The mean of ratios is pulled up by the short first attempt; over the same episodes it is 15 / 30.
+        assert!((s.ratio[0] - 1.1).abs() < 1e-12 && s.paired_ratio[0] == 0.5, "{s:?}");
+        // Nobody reached the platform.
+        let s = AttemptStats::of(&[vec![], vec![]]);
+        assert_eq!(s.reached, [0, 0, 0]);
+        assert!(s.steps.iter().chain(&s.ratio).chain(&s.paired_ratio).all(|v| v.is_nan()));
+    }
+
+    #[test]
     fn a_result_with_unreached_attempts_survives_json() {
         // A water-maze evaluation where no episode got to attempt 2 or 3: NaN there, null in JSON.
         let r = EvalResult {
@@ -221,6 +310,7 @@ mod tests {
             attempt_steps: Some([12.0, f64::NAN, f64::NAN]),
             attempt_ratio: Some([f64::NAN, f64::NAN]),
             attempt_reached: Some([3, 0, 0]),
+            attempt_paired_ratio: Some([f64::NAN, f64::NAN]),
         };
         let text = serde_json::to_string(&r).unwrap();
         assert!(text.contains("null"), "{text}");
@@ -229,12 +319,19 @@ mod tests {
         assert_eq!(back.attempt_reached, Some([3, 0, 0]));
         assert!(back.attempt_steps.unwrap()[1].is_nan() && back.attempt_ratio.unwrap().iter().all(|v| v.is_nan()));
         // Tasks without attempts leave the fields out or null.
-        let plain = EvalResult { attempt_steps: None, attempt_ratio: None, attempt_reached: None, ..r };
+        let plain = EvalResult {
+            attempt_steps: None,
+            attempt_ratio: None,
+            attempt_reached: None,
+            attempt_paired_ratio: None,
+            ..r
+        };
         let back: EvalResult = serde_json::from_str(&serde_json::to_string(&plain).unwrap()).unwrap();
         assert_eq!((back.attempt_steps, back.attempt_ratio, back.attempt_reached), (None, None, None));
         // A result saved before attempt_reached existed still loads.
         let old = r#"{"env_steps":1,"updates":1,"policy_version":1,"episodes":1,"return_mean":0.0,
             "return_std":0.0,"success_rate":null,"attempt_steps":[3.0,null,null],"attempt_ratio":[null,null]}"#;
-        assert_eq!(serde_json::from_str::<EvalResult>(old).unwrap().attempt_reached, None);
+        let old = serde_json::from_str::<EvalResult>(old).unwrap();
+        assert_eq!((old.attempt_reached, old.attempt_paired_ratio), (None, None));
     }
 }

@@ -214,6 +214,7 @@ fn wire_eval(r: &EvalResult) -> v1::EvalResult {
         attempt_steps: r.attempt_steps.map(Vec::from).unwrap_or_default(),
         attempt_ratio: r.attempt_ratio.map(Vec::from).unwrap_or_default(),
         attempt_reached: r.attempt_reached.map(|a| a.map(|n| n as u32).to_vec()).unwrap_or_default(),
+        attempt_paired_ratio: r.attempt_paired_ratio.map(Vec::from).unwrap_or_default(),
     }
 }
 

@@ -297,8 +297,8 @@ impl Progress {
 pub(crate) struct Metrics {
     jsonl: BufWriter<fs::File>,
     eval_csv: BufWriter<fs::File>,
-    /// Whether `eval.csv` has the `reached` columns (see [`eval::CSV_HEADER`]).
-    eval_csv_reached: bool,
+    /// How many of [`eval::CSV_HEADER`]'s columns `eval.csv` has (older runs have fewer).
+    eval_csv_columns: usize,
     tb: EventWriter,
 }
 
@@ -311,13 +311,21 @@ impl Metrics {
         };
         let csv_path = dir.join("eval.csv");
         let new_csv = !append || !csv_path.exists();
-        // A resumed run keeps its file's layout (runs from before the `reached` columns have 12).
-        let eval_csv_reached = new_csv
-            || fs::read_to_string(&csv_path)
-                .with_context(|| format!("reading {}", csv_path.display()))?
-                .lines()
-                .next()
-                .is_none_or(|header| header.split(',').count() > eval::CSV_COLUMNS_BEFORE_REACHED);
+        // A resumed run keeps its file's layout (runs from before the `reached` columns have 12, from
+        // before the `paired` ones 15).
+        let newest = eval::CSV_LAYOUTS[eval::CSV_LAYOUTS.len() - 1];
+        let eval_csv_columns = if new_csv {
+            newest
+        } else {
+            let text = fs::read_to_string(&csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
+            text.lines().next().map_or(newest, |header| header.split(',').count())
+        };
+        if !eval::CSV_LAYOUTS.contains(&eval_csv_columns) {
+            anyhow::bail!(
+                "{}: a header of {eval_csv_columns} columns is none of eval.csv's layouts",
+                csv_path.display()
+            );
+        }
         let mut eval_csv = BufWriter::new(open("eval.csv")?);
         if new_csv {
             writeln!(eval_csv, "{}", eval::CSV_HEADER)?;
@@ -325,7 +333,7 @@ impl Metrics {
         Ok(Metrics {
             jsonl: BufWriter::new(open("metrics.jsonl")?),
             eval_csv,
-            eval_csv_reached,
+            eval_csv_columns,
             tb: EventWriter::create(dir)?,
         })
     }
@@ -373,30 +381,7 @@ impl Metrics {
         if let Some(s) = r.success_rate {
             self.tb.scalar("eval/success_rate", r.env_steps, s)?;
         }
-        let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
-        let a = r.attempt_steps.map(|a| a.map(Some)).unwrap_or([None; 3]);
-        let q = r.attempt_ratio.map(|a| a.map(Some)).unwrap_or([None; 2]);
-        write!(
-            self.eval_csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
-            r.env_steps,
-            r.updates,
-            r.policy_version,
-            r.episodes,
-            r.return_mean,
-            r.return_std,
-            opt(r.success_rate),
-            opt(a[0]),
-            opt(a[1]),
-            opt(a[2]),
-            opt(q[0]),
-            opt(q[1])
-        )?;
-        if self.eval_csv_reached {
-            let n = r.attempt_reached.map(|a| a.map(|n| n.to_string())).unwrap_or_default();
-            write!(self.eval_csv, ",{},{},{}", n[0], n[1], n[2])?;
-        }
-        writeln!(self.eval_csv)?;
+        writeln!(self.eval_csv, "{}", eval::csv_row(r, self.eval_csv_columns))?;
         writeln!(self.jsonl, "{}", serde_json::json!({"kind": "eval", "result": r}))?;
         self.flush()
     }
@@ -443,6 +428,7 @@ mod tests {
             attempt_steps: Some([50.0, 20.0, f64::NAN]),
             attempt_ratio: Some([0.5, f64::NAN]),
             attempt_reached: Some([90, 40, 0]),
+            attempt_paired_ratio: Some([0.4, f64::NAN]),
         };
         let csv = dir.join("eval.csv");
         Metrics::open(&dir, false).unwrap().eval(&r).unwrap();
@@ -451,15 +437,26 @@ mod tests {
             (back.len(), back[0].attempt_reached, back[0].attempt_ratio.unwrap()[0]),
             (1, Some([90, 40, 0]), 0.5)
         );
+        assert_eq!(back[0].attempt_paired_ratio.unwrap()[0], 0.4);
+        assert!(back[0].attempt_paired_ratio.unwrap()[1].is_nan());
 
         // A run folder from before the reached columns: appending keeps its 12 columns, and it reads back.
-        let old_header = eval::CSV_HEADER.split(',').take(eval::CSV_COLUMNS_BEFORE_REACHED).collect::<Vec<_>>();
+        let old_header = eval::CSV_HEADER.split(',').take(12).collect::<Vec<_>>();
         fs::write(&csv, format!("{}\n1,1,1,1,0,0,,3,NaN,NaN,NaN,NaN\n", old_header.join(","))).unwrap();
         Metrics::open(&dir, true).unwrap().eval(&r).unwrap();
         let text = fs::read_to_string(&csv).unwrap();
         assert!(text.lines().all(|l| l.split(',').count() == 12), "{text}");
         let back = eval::read_csv(&csv).unwrap();
         assert_eq!((back.len(), back[1].attempt_reached, back[1].return_mean), (2, None, 9.5));
+
+        // One from before the paired columns keeps its 15.
+        let old_header = eval::CSV_HEADER.split(',').take(15).collect::<Vec<_>>();
+        fs::write(&csv, format!("{}\n1,1,1,1,0,0,,3,NaN,NaN,NaN,NaN,1,0,0\n", old_header.join(","))).unwrap();
+        Metrics::open(&dir, true).unwrap().eval(&r).unwrap();
+        let text = fs::read_to_string(&csv).unwrap();
+        assert!(text.lines().all(|l| l.split(',').count() == 15), "{text}");
+        let back = eval::read_csv(&csv).unwrap();
+        assert_eq!((back[1].attempt_reached, back[1].attempt_paired_ratio), (Some([90, 40, 0]), None));
         fs::remove_dir_all(&dir).unwrap();
     }
 }

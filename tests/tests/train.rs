@@ -210,6 +210,40 @@ keep_checkpoints = 2
     assert!(second.env_steps >= 1600 && second.updates > first.updates, "{first:?} then {second:?}");
     let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
     assert_eq!(eval.lines().count(), 4, "the resumed run appends its evaluation:\n{eval}");
+
+    // `hippo eval --all-checkpoints --csv` evaluates each kept checkpoint into eval.csv's layout, which
+    // `hippo plot` reads; an unknown checkpoint is refused by name.
+    let hippo = tests::binary("learner", "hippo");
+    let csv = dir.join("all.csv");
+    let out = std::process::Command::new(&hippo)
+        .args(["eval", "--all-checkpoints", "--episodes", "2", "--csv"])
+        .args([&csv, &dir])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rows = learner::eval::read_csv(&csv).unwrap();
+    let ckpts = checkpoint::list(&dir.join("checkpoints"));
+    assert_eq!(rows.len(), ckpts.len());
+    assert!(rows.windows(2).all(|w| w[0].env_steps < w[1].env_steps && w[1].env_steps <= second.env_steps));
+    assert!(rows.iter().all(|r| r.episodes == 2 && r.return_mean.is_finite()));
+    let name = ckpts[0].file_name().unwrap();
+    let one = std::process::Command::new(&hippo).arg("eval").arg("--checkpoint").arg(name).arg(&dir).output().unwrap();
+    assert!(one.status.success(), "{}", String::from_utf8_lossy(&one.stderr));
+    assert!(String::from_utf8_lossy(&one.stdout).contains(&format!("at {} env steps", rows[0].env_steps)));
+    let bad =
+        std::process::Command::new(&hippo).args(["eval", "--checkpoint", "ckpt-nope"]).arg(&dir).output().unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("ckpt-nope"), "{}", String::from_utf8_lossy(&bad.stderr));
+    let png = dir.join("all.png");
+    let plot = std::process::Command::new(&hippo)
+        .arg("plot")
+        .arg(format!("all={}", csv.display()))
+        .arg("--out")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(plot.status.success(), "{}", String::from_utf8_lossy(&plot.stderr));
+    assert_eq!(&std::fs::read(&png).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

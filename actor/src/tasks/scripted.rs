@@ -190,13 +190,14 @@ mod tests {
     use crate::tasks::{TaskEvent, watermaze::Watermaze};
 
     /// Counted as the evaluation counts them: the mean over episodes of attempt 2 / attempt 1, the
-    /// episodes it is taken over, and the ratio of the mean attempt steps as `hippo eval` prints them
-    /// (attempt 2 over the episodes that completed it, attempt 1 over those that completed attempt 1).
-    fn attempt2_ratio(remember: bool, episodes: u64) -> (f64, usize, f64) {
+    /// episodes it is taken over, the ratio of the mean attempt steps as `hippo eval` prints them
+    /// (attempt 2 over the episodes that completed it, attempt 1 over those that completed attempt 1),
+    /// and the same ratio with both means over the episodes that completed attempt 2.
+    fn attempt2_ratio(remember: bool, episodes: u64) -> (f64, usize, f64, f64) {
         let mut task = Watermaze::new(false);
         let mut searcher = WatermazeSearcher::new(remember);
         let (mut obs, mut action) = ([0.0f32; 5], [0.0f32; 2]);
-        let (mut ratios, mut first, mut second) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut ratios, mut first, mut second, mut paired_first) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for seed in 0..episodes {
             task.reset(1000 + seed, &mut obs).unwrap();
             searcher.reset();
@@ -218,22 +219,25 @@ mod tests {
             if attempts.len() >= 2 {
                 ratios.push(attempts[1] as f64 / attempts[0] as f64);
                 second.push(attempts[1] as f64);
+                paired_first.push(attempts[0] as f64);
             }
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-        (mean(&ratios), ratios.len(), mean(&second) / mean(&first))
+        (mean(&ratios), ratios.len(), mean(&second) / mean(&first), mean(&second) / mean(&paired_first))
     }
 
     #[test]
     fn the_water_maze_attempt_ratio_tells_memory_from_search() {
-        let (with, n_with, of_means_with) = attempt2_ratio(true, 300);
-        let (without, n_without, of_means_without) = attempt2_ratio(false, 300);
+        let (with, n_with, of_means_with, paired_with) = attempt2_ratio(true, 300);
+        let (without, n_without, of_means_without, paired_without) = attempt2_ratio(false, 300);
         println!(
             "spiral searcher, attempt 2 / attempt 1: {with:.2} remembering ({n_with} episodes), \
              {without:.2} searching again ({n_without} episodes); ratio of the mean steps: \
-             {of_means_with:.2} remembering, {of_means_without:.2} searching again"
+             {of_means_with:.2} remembering, {of_means_without:.2} searching again; over the same episodes: \
+             {paired_with:.2} remembering, {paired_without:.2} searching again"
         );
         assert!(of_means_with < of_means_without, "{of_means_with} vs {of_means_without}");
+        assert!(paired_with < 0.6 && paired_without > 0.8, "{paired_with} vs {paired_without}");
         assert!(n_with > 150 && n_without > 150, "the spiral finds the platform in most episodes");
         assert!(with < 0.6, "remembering: {with}");
         assert!(without > 1.0, "searching again: {without}");

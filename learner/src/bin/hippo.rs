@@ -43,12 +43,25 @@ enum Command {
         device: DeviceChoice,
     },
     /// Evaluate a run's newest checkpoint (deterministic policy, seeds disjoint from training).
+    ///
+    /// With --all-checkpoints it evaluates every kept checkpoint, oldest first; with --csv it also writes
+    /// the results in eval.csv's layout, which `hippo plot LABEL=FILE.csv` reads.
     Eval {
         /// The run folder.
         run_dir: PathBuf,
         /// Evaluation episodes.
         #[arg(long, default_value_t = 100)]
         episodes: usize,
+        /// Evaluate this checkpoint instead of the newest: a folder, or its name under RUN_DIR/checkpoints
+        /// (they are named by learner updates, e.g. ckpt-0000004980).
+        #[arg(long, conflicts_with = "all_checkpoints")]
+        checkpoint: Option<PathBuf>,
+        /// Evaluate every checkpoint the run kept, oldest first.
+        #[arg(long)]
+        all_checkpoints: bool,
+        /// Also write the results to this CSV file (eval.csv's columns).
+        #[arg(long)]
+        csv: Option<PathBuf>,
         /// Water maze: also draw the first six evaluation episodes' paths, attempt by attempt, with the
         /// hidden platform, into this PNG (the paper's figure 3c-e).
         #[arg(long)]
@@ -99,7 +112,8 @@ enum Command {
     /// evaluation return), with a band of +-1 std across runs (a single run's return band is its std over
     /// evaluation episodes).
     Plot {
-        /// Run folders (each with eval.csv); a label can be given as LABEL=DIR.
+        /// Run folders (each with eval.csv) or CSV files in its layout (`hippo eval --csv`); a label can be
+        /// given as LABEL=DIR or LABEL=FILE.csv.
         runs: Vec<String>,
         /// Output PNG.
         #[arg(long, default_value = "learning_curves.png")]
@@ -131,6 +145,11 @@ enum Metric {
     Attempt2OfMeans,
     /// Water maze: the same for attempt 3.
     Attempt3OfMeans,
+    /// Water maze: mean steps of attempt 2 divided by the mean steps of attempt 1, both over the
+    /// episodes that completed attempt 2 (a searcher without memory scores about 1).
+    Attempt2Paired,
+    /// Water maze: the same for attempt 3.
+    Attempt3Paired,
 }
 
 impl Metric {
@@ -143,6 +162,8 @@ impl Metric {
             Metric::Attempt3Ratio => r.attempt_ratio?[1],
             Metric::Attempt2OfMeans => r.attempt_steps?[1] / r.attempt_steps?[0],
             Metric::Attempt3OfMeans => r.attempt_steps?[2] / r.attempt_steps?[0],
+            Metric::Attempt2Paired => r.attempt_paired_ratio?[0],
+            Metric::Attempt3Paired => r.attempt_paired_ratio?[1],
         };
         v.is_finite().then_some((v, 0.0))
     }
@@ -155,6 +176,8 @@ impl Metric {
             Metric::Attempt3Ratio => "attempt 3 / attempt 1 steps",
             Metric::Attempt2OfMeans => "mean attempt 2 / mean attempt 1 steps",
             Metric::Attempt3OfMeans => "mean attempt 3 / mean attempt 1 steps",
+            Metric::Attempt2Paired => "mean attempt 2 / mean attempt 1 steps, same episodes",
+            Metric::Attempt3Paired => "mean attempt 3 / mean attempt 1 steps, same episodes",
         }
     }
 }
@@ -190,22 +213,46 @@ fn main() -> Result<()> {
             }
             println!("learning curve: {}", summary.run_dir.join("learning_curve.png").display());
         }
-        Command::Eval { run_dir, episodes, trajectories } => {
+        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories } => {
             let config = TrainConfig::load(&run_dir.join("config.toml"))?;
-            let ckpt = checkpoint::latest(&run_dir.join("checkpoints"))
-                .with_context(|| format!("no checkpoint in {}", run_dir.join("checkpoints").display()))?;
+            let ckpt_dir = run_dir.join("checkpoints");
+            let ckpts = match checkpoint {
+                Some(c) if c.is_dir() => vec![c],
+                Some(c) if ckpt_dir.join(&c).is_dir() => vec![ckpt_dir.join(c)],
+                Some(c) => {
+                    bail!("--checkpoint {}: neither a folder nor a checkpoint in {}", c.display(), ckpt_dir.display())
+                }
+                None if all_checkpoints => checkpoint::list(&ckpt_dir),
+                None => checkpoint::latest(&ckpt_dir).into_iter().collect(),
+            };
+            if ckpts.is_empty() {
+                bail!("no checkpoint in {}", ckpt_dir.display());
+            }
             let spec = actor::tasks::make(&config.task)?.spec().clone();
             if trajectories.is_some() && spec.name != actor::tasks::TaskName::Watermaze {
                 bail!("--trajectories draws water-maze episodes; this run's task is {}", spec.name);
             }
             let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, tch::Device::Cpu)
                 .map_err(anyhow::Error::msg)?;
-            let state = agent.load_checkpoint(&ckpt)?;
-            let env_steps = state.extra.get("env_steps").and_then(|v| v.as_u64()).unwrap_or(0);
-            let snap = Arc::new(agent.snapshot(0));
-            println!("checkpoint {}", ckpt.display());
-            print_eval(&eval::evaluate(&config.task, &snap, episodes, env_steps)?);
-            if let Some(png) = trajectories {
+            let mut rows = Vec::new();
+            let mut snap = None;
+            for ckpt in &ckpts {
+                let state = agent.load_checkpoint(ckpt)?;
+                let env_steps = state.extra.get("env_steps").and_then(|v| v.as_u64()).unwrap_or(0);
+                let s = Arc::new(agent.snapshot(0));
+                println!("checkpoint {}", ckpt.display());
+                let result = eval::evaluate(&config.task, &s, episodes, env_steps)?;
+                print_eval(&result);
+                rows.push(eval::csv_row(&result, eval::CSV_HEADER.split(',').count()));
+                snap = Some((s, env_steps));
+            }
+            if let Some(path) = csv {
+                let text = format!("{}\n{}\n", eval::CSV_HEADER, rows.join("\n"));
+                std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+                println!("wrote {}", path.display());
+            }
+            // The trajectories are the last evaluated checkpoint's.
+            if let (Some(png), Some((snap, env_steps))) = (trajectories, snap) {
                 let paths = eval::watermaze_trajectories(&config.task, &snap, 6)?;
                 let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
                 plot::maze_trajectories(&png, &title, &paths)?;
@@ -243,12 +290,14 @@ fn main() -> Result<()> {
             for run in &runs {
                 let (label, dir) = match run.split_once('=') {
                     Some((l, d)) => (l.to_owned(), PathBuf::from(d)),
-                    None => (
-                        Path::new(run).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-                        PathBuf::from(run),
-                    ),
+                    None => {
+                        let p = Path::new(run);
+                        let name = if p.is_file() { p.file_stem() } else { p.file_name() };
+                        (name.map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), p.to_path_buf())
+                    }
                 };
-                let points: Vec<(f64, f64, f64)> = eval::read_csv(&dir.join("eval.csv"))?
+                let csv = if dir.is_file() { dir } else { dir.join("eval.csv") };
+                let points: Vec<(f64, f64, f64)> = eval::read_csv(&csv)?
                     .iter()
                     .filter_map(|r| metric.of(r).map(|(v, band)| (r.env_steps as f64, v, band)))
                     .collect();
@@ -295,8 +344,11 @@ fn print_eval(e: &eval::EvalResult) {
     }
     if let (Some(a), Some(r)) = (e.attempt_steps, e.attempt_ratio) {
         println!("  steps to the platform: attempt 1 {:.1}, 2 {:.1}, 3 {:.1}", a[0], a[1], a[2]);
-        println!("  attempt 2 / 1, 3 / 1: mean of per-episode ratios {:.2}, {:.2}", r[0], r[1]);
-        println!("                        ratio of the mean steps     {:.2}, {:.2}", a[1] / a[0], a[2] / a[0]);
+        println!("  attempt 2 / 1, 3 / 1: mean of per-episode ratios     {:.2}, {:.2}", r[0], r[1]);
+        println!("                        ratio of the mean steps         {:.2}, {:.2}", a[1] / a[0], a[2] / a[0]);
+    }
+    if let Some(p) = e.attempt_paired_ratio {
+        println!("                        the same over the same episodes {:.2}, {:.2}", p[0], p[1]);
     }
     if let Some(n) = e.attempt_reached {
         println!("  episodes that reached attempt 1: {}, 2: {}, 3: {}", n[0], n[1], n[2]);
