@@ -118,9 +118,9 @@ enum Command {
         /// Output PNG.
         #[arg(long, default_value = "learning_curves.png")]
         out: PathBuf,
-        /// Chart title.
-        #[arg(long, default_value = "evaluation return")]
-        title: String,
+        /// Chart title (default: "evaluation" and the metric).
+        #[arg(long)]
+        title: Option<String>,
         /// What to plot from each eval.csv (evaluations where it is undefined, e.g. no episode reached a
         /// second attempt, are left out).
         #[arg(long, value_enum, default_value_t = Metric::Return)]
@@ -176,8 +176,8 @@ impl Metric {
             Metric::Attempt3Ratio => "attempt 3 / attempt 1 steps",
             Metric::Attempt2OfMeans => "mean attempt 2 / mean attempt 1 steps",
             Metric::Attempt3OfMeans => "mean attempt 3 / mean attempt 1 steps",
-            Metric::Attempt2Paired => "mean attempt 2 / mean attempt 1 steps, same episodes",
-            Metric::Attempt3Paired => "mean attempt 3 / mean attempt 1 steps, same episodes",
+            Metric::Attempt2Paired => "attempt 2 / 1 mean steps, same episodes",
+            Metric::Attempt3Paired => "attempt 3 / 1 mean steps, same episodes",
         }
     }
 }
@@ -327,6 +327,7 @@ fn main() -> Result<()> {
                     plot::Series { label: format!("{label} ({} seeds)", runs.len()), points }
                 })
                 .collect();
+            let title = title.unwrap_or_else(|| format!("evaluation {}", metric.axis()));
             plot::curves(&out, &title, "environment steps", metric.axis(), &series)?;
             println!("wrote {}", out.display());
         }
