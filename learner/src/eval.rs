@@ -177,11 +177,14 @@ fn split_attempts(observations: &[f32], obs_dim: usize, relocations: &[usize]) -
 pub const CSV_HEADER: &str = "env_steps,updates,policy_version,episodes,return_mean,return_std,success_rate,\
 attempt1,attempt2,attempt3,ratio2,ratio3,reached1,reached2,reached3,paired2,paired3";
 /// The column counts `eval.csv` has had: before `reached`, before `paired`, now.
-pub const CSV_LAYOUTS: [usize; 3] = [12, 15, 17];
+pub const CSV_LAYOUTS: [usize; 3] = [12, 15, CSV_COLUMNS];
+/// The columns of [`CSV_HEADER`], the layout new files get.
+pub const CSV_COLUMNS: usize = 17;
 
 /// One row of `eval.csv` (no newline) with the first `columns` of [`CSV_HEADER`]'s columns, one of
 /// [`CSV_LAYOUTS`].
 pub fn csv_row(r: &EvalResult, columns: usize) -> String {
+    debug_assert!(CSV_LAYOUTS.contains(&columns), "{columns} columns is no eval.csv layout");
     let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
     let a = r.attempt_steps.map(|a| a.map(Some)).unwrap_or([None; 3]);
     let q = r.attempt_ratio.map(|a| a.map(Some)).unwrap_or([None; 2]);
@@ -211,7 +214,8 @@ pub fn csv_row(r: &EvalResult, columns: usize) -> String {
     row
 }
 
-/// Reads a run folder's `eval.csv` (as the run folder's metric writer wrote it) back into results.
+/// Reads an `eval.csv` (a run folder's, or one `hippo eval --csv` wrote; any of [`CSV_LAYOUTS`]) back
+/// into results.
 pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
     use anyhow::Context;
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -219,7 +223,7 @@ pub fn read_csv(path: &std::path::Path) -> anyhow::Result<Vec<EvalResult>> {
     for (i, line) in text.lines().enumerate().skip(1).filter(|(_, l)| !l.trim().is_empty()) {
         let cols: Vec<&str> = line.split(',').collect();
         if !CSV_LAYOUTS.contains(&cols.len()) {
-            anyhow::bail!("{}:{}: expected 17 (or 15, 12) columns, found {}", path.display(), i + 1, cols.len());
+            anyhow::bail!("{}:{}: expected {CSV_LAYOUTS:?} columns, found {}", path.display(), i + 1, cols.len());
         }
         let num = |k: usize| -> anyhow::Result<f64> {
             cols[k].parse().with_context(|| format!("{}:{}: column {} is not a number", path.display(), i + 1, k + 1))
@@ -275,6 +279,27 @@ mod tests {
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
         let err = watermaze_trajectories(&pendulum, &snap, 1).unwrap_err().to_string();
         assert!(err.contains("water maze only"), "{err}");
+    }
+
+    #[test]
+    fn the_csv_header_and_rows_have_the_newest_layout() {
+        assert_eq!(CSV_HEADER.split(',').count(), CSV_COLUMNS);
+        let r = EvalResult {
+            env_steps: 1,
+            updates: 1,
+            policy_version: 1,
+            episodes: 1,
+            return_mean: 0.0,
+            return_std: 0.0,
+            success_rate: None,
+            attempt_steps: None,
+            attempt_ratio: None,
+            attempt_reached: None,
+            attempt_paired_ratio: None,
+        };
+        for columns in CSV_LAYOUTS {
+            assert_eq!(csv_row(&r, columns).split(',').count(), columns);
+        }
     }
 
     #[test]

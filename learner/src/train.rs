@@ -310,16 +310,18 @@ impl Metrics {
             f.with_context(|| format!("opening {}", path.display()))
         };
         let csv_path = dir.join("eval.csv");
-        let new_csv = !append || !csv_path.exists();
         // A resumed run keeps its file's layout (runs from before the `reached` columns have 12, from
-        // before the `paired` ones 15).
-        let newest = eval::CSV_LAYOUTS[eval::CSV_LAYOUTS.len() - 1];
-        let eval_csv_columns = if new_csv {
-            newest
-        } else {
-            let text = fs::read_to_string(&csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
-            text.lines().next().map_or(newest, |header| header.split(',').count())
+        // before the `paired` ones 15); an empty file gets the header.
+        let old_header = match append && csv_path.exists() {
+            true => fs::read_to_string(&csv_path)
+                .with_context(|| format!("reading {}", csv_path.display()))?
+                .lines()
+                .next()
+                .map(str::to_owned),
+            false => None,
         };
+        let new_csv = old_header.is_none();
+        let eval_csv_columns = old_header.map_or(eval::CSV_COLUMNS, |header| header.split(',').count());
         if !eval::CSV_LAYOUTS.contains(&eval_csv_columns) {
             anyhow::bail!(
                 "{}: a header of {eval_csv_columns} columns is none of eval.csv's layouts",

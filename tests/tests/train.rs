@@ -227,7 +227,11 @@ keep_checkpoints = 2
     assert!(rows.windows(2).all(|w| w[0].env_steps < w[1].env_steps && w[1].env_steps <= second.env_steps));
     assert!(rows.iter().all(|r| r.episodes == 2 && r.return_mean.is_finite()));
     let name = ckpts[0].file_name().unwrap();
-    let one = std::process::Command::new(&hippo).arg("eval").arg("--checkpoint").arg(name).arg(&dir).output().unwrap();
+    let one = std::process::Command::new(&hippo)
+        .args(["eval", "--episodes", "2", "--checkpoint"])
+        .args([name, dir.as_os_str()])
+        .output()
+        .unwrap();
     assert!(one.status.success(), "{}", String::from_utf8_lossy(&one.stderr));
     assert!(String::from_utf8_lossy(&one.stdout).contains(&format!("at {} env steps", rows[0].env_steps)));
     let bad =

@@ -237,7 +237,7 @@ mod tests {
              {paired_with:.2} remembering, {paired_without:.2} searching again"
         );
         assert!(of_means_with < of_means_without, "{of_means_with} vs {of_means_without}");
-        assert!(paired_with < 0.6 && paired_without > 0.8, "{paired_with} vs {paired_without}");
+        assert!(paired_with < 0.6 && (0.85..1.15).contains(&paired_without), "{paired_with} vs {paired_without}");
         assert!(n_with > 150 && n_without > 150, "the spiral finds the platform in most episodes");
         assert!(with < 0.6, "remembering: {with}");
         assert!(without > 1.0, "searching again: {without}");

@@ -1,5 +1,6 @@
 //! `hippo`: train, evaluate and plot memory-based control agents.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -217,8 +218,8 @@ fn main() -> Result<()> {
             let config = TrainConfig::load(&run_dir.join("config.toml"))?;
             let ckpt_dir = run_dir.join("checkpoints");
             let ckpts = match checkpoint {
-                Some(c) if c.is_dir() => vec![c],
                 Some(c) if ckpt_dir.join(&c).is_dir() => vec![ckpt_dir.join(c)],
+                Some(c) if c.is_dir() => vec![c],
                 Some(c) => {
                     bail!("--checkpoint {}: neither a folder nor a checkpoint in {}", c.display(), ckpt_dir.display())
                 }
@@ -234,21 +235,38 @@ fn main() -> Result<()> {
             }
             let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, tch::Device::Cpu)
                 .map_err(anyhow::Error::msg)?;
-            let mut rows = Vec::new();
+            // Each row is written as it is measured, so a long evaluation stopped halfway keeps its rows.
+            let mut csv_file = match &csv {
+                Some(path)
+                    if matches!((path.canonicalize(), run_dir.join("eval.csv").canonicalize()),
+                                (Ok(a), Ok(b)) if a == b) =>
+                {
+                    bail!("--csv {}: that is the run's own eval.csv; name another file", path.display())
+                }
+                Some(path) => {
+                    let mut f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+                    writeln!(f, "{}", eval::CSV_HEADER).with_context(|| format!("writing {}", path.display()))?;
+                    Some((f, path))
+                }
+                None => None,
+            };
             let mut snap = None;
             for ckpt in &ckpts {
                 let state = agent.load_checkpoint(ckpt)?;
-                let env_steps = state.extra.get("env_steps").and_then(|v| v.as_u64()).unwrap_or(0);
-                let s = Arc::new(agent.snapshot(0));
+                let saved = |key: &str| state.extra.get(key).and_then(|v| v.as_u64()).unwrap_or(0);
+                let env_steps = saved("env_steps");
+                let s = Arc::new(agent.snapshot(saved("snapshot_version")));
                 println!("checkpoint {}", ckpt.display());
                 let result = eval::evaluate(&config.task, &s, episodes, env_steps)?;
                 print_eval(&result);
-                rows.push(eval::csv_row(&result, eval::CSV_HEADER.split(',').count()));
+                if let Some((f, path)) = &mut csv_file {
+                    writeln!(f, "{}", eval::csv_row(&result, eval::CSV_COLUMNS))
+                        .and_then(|()| f.flush())
+                        .with_context(|| format!("writing {}", path.display()))?;
+                }
                 snap = Some((s, env_steps));
             }
-            if let Some(path) = csv {
-                let text = format!("{}\n{}\n", eval::CSV_HEADER, rows.join("\n"));
-                std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+            if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
             }
             // The trajectories are the last evaluated checkpoint's.
@@ -293,7 +311,10 @@ fn main() -> Result<()> {
                     None => {
                         let p = Path::new(run);
                         let name = if p.is_file() { p.file_stem() } else { p.file_name() };
-                        (name.map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), p.to_path_buf())
+                        let name = name.map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                        // results/*/NAME.eval.csv and NAME.checkpoints.csv are labelled NAME.
+                        let name = name.trim_end_matches(".eval").trim_end_matches(".checkpoints").to_owned();
+                        (name, p.to_path_buf())
                     }
                 };
                 let csv = if dir.is_file() { dir } else { dir.join("eval.csv") };
