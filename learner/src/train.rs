@@ -70,6 +70,19 @@ type Board = Arc<Mutex<Arc<PolicySnapshot>>>;
 
 /// Runs one training run in `run_dir` (created if needed). See the module docs.
 pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device) -> Result<Summary> {
+    train_until(config, run_dir, resume, device, &AtomicBool::new(false))
+}
+
+/// [`train`], which also stops early once `interrupt` is set (by `hippo train` on Ctrl-C or SIGTERM):
+/// after the next episode it evaluates, writes a checkpoint and returns, so `--resume` continues from
+/// there and nothing collected is lost.
+pub fn train_until(
+    config: &TrainConfig,
+    run_dir: &Path,
+    resume: bool,
+    device: Device,
+    interrupt: &AtomicBool,
+) -> Result<Summary> {
     let start = Instant::now();
     let ckpt_dir = run_dir.join("checkpoints");
     fs::create_dir_all(&ckpt_dir).with_context(|| format!("creating {}", ckpt_dir.display()))?;
@@ -207,7 +220,8 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
                 last_log = Instant::now();
                 (recent_return, recent_n) = (0.0, 0);
             }
-            let finished = state.env_steps >= run.env_steps;
+            let interrupted = interrupt.load(Ordering::Relaxed);
+            let finished = state.env_steps >= run.env_steps || interrupted;
             if state.env_steps >= state.next_eval || finished {
                 let snap = Arc::new(agent.snapshot(state.snapshot_version));
                 let result = eval::evaluate(&config.task, &snap, run.eval_episodes, state.env_steps)?;
@@ -241,6 +255,13 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device)
                 while state.next_checkpoint <= state.env_steps {
                     state.next_checkpoint += run.checkpoint_every_env_steps;
                 }
+            }
+            if interrupted {
+                tracing::info!(
+                    env_steps = state.env_steps,
+                    "interrupted: evaluated and checkpointed; --resume continues"
+                );
+                break;
             }
         }
         stop.store(true, Ordering::Relaxed);

@@ -252,6 +252,55 @@ keep_checkpoints = 2
 }
 
 #[test]
+fn hippo_train_stopped_by_sigterm_evaluates_checkpoints_and_exits_cleanly() {
+    let dir = temp_dir("sigterm");
+    let config = dir.join("config.toml");
+    let run = "[run]\nenv_steps = 100000000\nwarmup_episodes = 2\nbatch_episodes = 2\nupdates_per_env_step = 0.05\n\
+               eval_every_env_steps = 100000000\neval_episodes = 2\ncheckpoint_every_env_steps = 100000000\n";
+    std::fs::write(&config, format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
+    let run_dir = dir.join("run");
+    let mut child = std::process::Command::new(tests::binary("learner", "hippo"))
+        .arg("train")
+        .arg("--config")
+        .arg(&config)
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // The run folder's config is written after the signal thread has started; give it a moment to listen.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while !run_dir.join("config.toml").is_file() {
+        assert!(std::time::Instant::now() < deadline, "the run did not start");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let kill = std::process::Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            child.kill().unwrap();
+            panic!("hippo train did not stop within 120 s of SIGTERM");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut stdout).unwrap();
+    assert!(status.success(), "{status}: {stdout}");
+    assert!(stdout.contains("trained"), "{stdout}");
+    // Long before its budget it evaluated once and wrote a checkpoint that --resume continues from.
+    let evals = learner::eval::read_csv(&run_dir.join("eval.csv")).unwrap();
+    assert_eq!(evals.len(), 1);
+    assert!(evals[0].env_steps > 0 && evals[0].env_steps < 100_000_000);
+    assert!(checkpoint::latest(&run_dir.join("checkpoints")).is_some());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn every_checked_in_preset_is_a_valid_config() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     let mut seen = 0;

@@ -200,7 +200,7 @@ fn main() -> Result<()> {
             });
             let device = device::select(device).map_err(anyhow::Error::msg)?;
             tracing::info!(run_dir = %run_dir.display(), ?device, task = %config.task.name, algorithm = ?config.agent.algorithm, "training");
-            let summary = train::train(&config, &run_dir, resume, device)?;
+            let summary = train::train_until(&config, &run_dir, resume, device, &stop_requested())?;
             println!(
                 "trained {} env steps, {} updates, {} episodes in {:.0} s; run folder {}",
                 summary.env_steps,
@@ -354,6 +354,24 @@ fn main() -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// A flag that a background thread sets on the first Ctrl-C or SIGTERM (what `docker stop` and a
+/// scheduler's kill send), so training can checkpoint and stop; a second one exits at once.
+fn stop_requested() -> Arc<std::sync::atomic::AtomicBool> {
+    let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let set = Arc::clone(&flag);
+    std::thread::spawn(move || {
+        let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
+        runtime.block_on(async {
+            replay::net::stop_signal().await;
+            set.store(true, std::sync::atomic::Ordering::Relaxed);
+            eprintln!("hippo: stopping after the next episode (evaluation and checkpoint); again to quit now");
+            replay::net::stop_signal().await;
+            std::process::exit(130);
+        });
+    });
+    flag
 }
 
 fn print_eval(e: &eval::EvalResult) {
