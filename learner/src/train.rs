@@ -333,13 +333,11 @@ impl Metrics {
         let csv_path = dir.join("eval.csv");
         // A resumed run keeps its file's layout (runs from before the `reached` columns have 12, from
         // before the `paired` ones 15); an empty file gets the header.
-        let old_header = match append && csv_path.exists() {
-            true => fs::read_to_string(&csv_path)
-                .with_context(|| format!("reading {}", csv_path.display()))?
-                .lines()
-                .next()
-                .map(str::to_owned),
-            false => None,
+        let old_header = if append && csv_path.exists() {
+            let text = fs::read_to_string(&csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
+            text.lines().next().map(str::to_owned)
+        } else {
+            None
         };
         let new_csv = old_header.is_none();
         let eval_csv_columns = old_header.map_or(eval::CSV_COLUMNS, |header| header.split(',').count());
@@ -463,23 +461,21 @@ mod tests {
         assert_eq!(back[0].attempt_paired_ratio.unwrap()[0], 0.4);
         assert!(back[0].attempt_paired_ratio.unwrap()[1].is_nan());
 
-        // A run folder from before the reached columns: appending keeps its 12 columns, and it reads back.
-        let old_header = eval::CSV_HEADER.split(',').take(12).collect::<Vec<_>>();
-        fs::write(&csv, format!("{}\n1,1,1,1,0,0,,3,NaN,NaN,NaN,NaN\n", old_header.join(","))).unwrap();
-        Metrics::open(&dir, true).unwrap().eval(&r).unwrap();
-        let text = fs::read_to_string(&csv).unwrap();
-        assert!(text.lines().all(|l| l.split(',').count() == 12), "{text}");
-        let back = eval::read_csv(&csv).unwrap();
-        assert_eq!((back.len(), back[1].attempt_reached, back[1].return_mean), (2, None, 9.5));
-
-        // One from before the paired columns keeps its 15.
-        let old_header = eval::CSV_HEADER.split(',').take(15).collect::<Vec<_>>();
-        fs::write(&csv, format!("{}\n1,1,1,1,0,0,,3,NaN,NaN,NaN,NaN,1,0,0\n", old_header.join(","))).unwrap();
-        Metrics::open(&dir, true).unwrap().eval(&r).unwrap();
-        let text = fs::read_to_string(&csv).unwrap();
-        assert!(text.lines().all(|l| l.split(',').count() == 15), "{text}");
-        let back = eval::read_csv(&csv).unwrap();
-        assert_eq!((back[1].attempt_reached, back[1].attempt_paired_ratio), (Some([90, 40, 0]), None));
+        // Run folders from before the reached columns (12) and before the paired ones (15): appending keeps
+        // the file's layout, and it reads back.
+        for (columns, row, reached) in [
+            (12, "1,1,1,1,0,0,,3,NaN,NaN,NaN,NaN", None),
+            (15, "1,1,1,1,0,0,,3,NaN,NaN,NaN,NaN,1,0,0", Some([90, 40, 0])),
+        ] {
+            let old_header = eval::CSV_HEADER.split(',').take(columns).collect::<Vec<_>>();
+            fs::write(&csv, format!("{}\n{row}\n", old_header.join(","))).unwrap();
+            Metrics::open(&dir, true).unwrap().eval(&r).unwrap();
+            let text = fs::read_to_string(&csv).unwrap();
+            assert!(text.lines().all(|l| l.split(',').count() == columns), "{text}");
+            let back = eval::read_csv(&csv).unwrap();
+            assert_eq!((back.len(), back[1].attempt_reached, back[1].return_mean), (2, reached, 9.5));
+            assert_eq!(back[1].attempt_paired_ratio, None);
+        }
         fs::remove_dir_all(&dir).unwrap();
     }
 }
