@@ -1,10 +1,11 @@
 //! Shared helpers for the integration tests: building and starting the project's own binaries as real
 //! processes, and reading the address they bound.
 
-use std::io::{BufRead, BufReader};
+use std::collections::VecDeque;
+use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 /// Returns the path of `bin` (of `package`) in the debug profile, building the workspace's binaries
 /// once per test process if needed. `./hippo test` builds them before the tests run; building the whole
@@ -28,7 +29,9 @@ pub fn binary(package: &str, bin: &str) -> PathBuf {
     target.join("debug").join(bin)
 }
 
-/// A child process that is killed (SIGKILL) when dropped, so a failing test leaves nothing behind.
+/// A child process that is killed (SIGKILL) when dropped, so a failing test leaves nothing behind. Its
+/// stderr passes through to the test's own; when a test fails, each of its processes says whether it was
+/// still running and repeats its last stderr lines in the test's captured output, beside the failure.
 #[derive(Debug)]
 pub struct Proc {
     pub child: Child,
@@ -36,7 +39,12 @@ pub struct Proc {
     pub addr: String,
     /// The further `<what> on ADDR` lines that were asked for.
     pub lines: Vec<String>,
+    name: String,
+    stderr_tail: Arc<Mutex<VecDeque<String>>>,
 }
+
+/// Stderr lines a [`Proc`] keeps for a failing test's report.
+const STDERR_TAIL: usize = 12;
 
 impl Proc {
     /// Starts `bin` with `args` and waits for its first stdout line `listening on ADDR`.
@@ -50,6 +58,7 @@ impl Proc {
             .stdout(Stdio::piped())
             .spawn()
             .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
+        let stderr_tail = pass_stderr_through(&mut child);
         let stdout = child.stdout.take().expect("piped stdout");
         let mut reader = BufReader::new(stdout);
         let mut got = Vec::new();
@@ -69,16 +78,17 @@ impl Proc {
                 sink.clear();
             }
         });
-        Proc { child, addr, lines: got }
+        Proc { child, addr, lines: got, name: describe(bin, args), stderr_tail }
     }
 
     /// Starts a client process (no address to read).
     pub fn spawn(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)]) -> Proc {
-        let child = command(bin, args, envs)
+        let mut child = command(bin, args, envs)
             .stdout(Stdio::null())
             .spawn()
             .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
-        Proc { child, addr: String::new(), lines: Vec::new() }
+        let stderr_tail = pass_stderr_through(&mut child);
+        Proc { child, addr: String::new(), lines: Vec::new(), name: describe(bin, args), stderr_tail }
     }
 
     pub fn url(&self) -> String {
@@ -108,13 +118,57 @@ impl Proc {
 
 impl Drop for Proc {
     fn drop(&mut self) {
+        if std::thread::panicking() {
+            let state = match self.child.try_wait() {
+                Ok(Some(status)) => format!("had exited ({status})"),
+                Ok(None) => "was still running".to_owned(),
+                Err(e) => format!("could not be asked ({e})"),
+            };
+            let tail = self.stderr_tail.lock().map(|t| t.iter().cloned().collect::<Vec<_>>()).unwrap_or_default();
+            // Captured by the test harness and printed with the failure.
+            eprintln!("-- {} (pid {}) {state}; its last stderr lines:", self.name, self.child.id());
+            for line in tail {
+                eprintln!("   {line}");
+            }
+        }
         self.kill9();
     }
 }
 
+/// `bin` and its first arguments, to name a process in a failing test's report.
+fn describe(bin: &std::path::Path, args: &[&str]) -> String {
+    let name = bin.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut words = vec![name];
+    words.extend(args.iter().take(6).map(|a| a.to_string()));
+    words.join(" ")
+}
+
+/// Copies the child's stderr to this process's stderr (past the test harness's capture, as an inherited
+/// stderr would be) and keeps its last [`STDERR_TAIL`] lines.
+fn pass_stderr_through(child: &mut Child) -> Arc<Mutex<VecDeque<String>>> {
+    let tail = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_TAIL)));
+    let Some(stderr) = child.stderr.take() else { return tail };
+    let keep = Arc::clone(&tail);
+    std::thread::spawn(move || {
+        let mut reader = BufReader::new(stderr);
+        let mut line = String::new();
+        while reader.read_line(&mut line).map(|n| n > 0).unwrap_or(false) {
+            let _ = std::io::stderr().write_all(line.as_bytes());
+            if let Ok(mut t) = keep.lock() {
+                if t.len() == STDERR_TAIL {
+                    t.pop_front();
+                }
+                t.push_back(line.trim_end().to_owned());
+            }
+            line.clear();
+        }
+    });
+    tail
+}
+
 fn command(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)]) -> Command {
     let mut cmd = Command::new(bin);
-    cmd.args(args).stderr(Stdio::inherit()).current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."));
+    cmd.args(args).stderr(Stdio::piped()).current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."));
     for (k, v) in envs {
         cmd.env(k, v);
     }

@@ -105,7 +105,7 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     let metrics_addr = learner_proc.lines[1].strip_prefix("metrics on ").unwrap().to_owned();
     // One actor over iceoryx2 (same host), one over gRPC stepping three task instances batched.
     let mut a1 = actor("1", "ipc", &replay_url, &learner_url, "1");
-    let _a2 = actor("2", "grpc", &replay_url, &learner_url, "3");
+    let mut a2 = actor("2", "grpc", &replay_url, &learner_url, "3");
 
     let mut rc = ReplayClient::connect(replay_url.clone()).await.unwrap();
     // Replay fills from both actors; the learner updates and publishes.
@@ -172,12 +172,19 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
 
     // kill -9 one actor in the middle of whatever episode it is stepping: replay holds only whole ones.
     a1.kill9();
-    let before = rc.info(InfoRequest::default()).await.unwrap().into_inner().episodes;
+    // Counted as inserted, not as held: at the actors' pace the buffer is full within seconds, and from
+    // then on every new episode evicts an old one.
+    let before = rc.info(InfoRequest::default()).await.unwrap().into_inner().inserted_episodes;
     let batch = rc.sample(SampleRequest { batch: 256, timeout_ms: 1000 }).await.unwrap().into_inner();
     assert!(batch.episodes.iter().all(|e| e.rewards.len() == 200 && e.observations.len() == 201 * 2));
-    eventually("the other actor to keep going", Duration::from_secs(60), || {
+    eventually("the other actor to keep going", Duration::from_secs(120), || {
+        if let Ok(Some(status)) = a2.child.try_wait() {
+            panic!("the gRPC actor exited ({status}) instead of going on");
+        }
         let mut rc = rc.clone();
-        async move { (rc.info(InfoRequest::default()).await.ok()?.into_inner().episodes > before).then_some(()) }
+        async move {
+            (rc.info(InfoRequest::default()).await.ok()?.into_inner().inserted_episodes > before).then_some(())
+        }
     })
     .await;
     // The same actor id started again continues its numbering where replay says it stopped: its new
