@@ -1,16 +1,21 @@
 //! The replay server's durability: an append-only episode log.
 //!
 //! File `episodes.log` in the data directory: the 8 bytes `HIPPOLOG`, a `u32` version, then records of
-//! `u32 length | u32 CRC32C(payload) | payload`, the payload being [`Episode::encode`]'s bytes, all
-//! little-endian.
+//! `u32 length | u32 CRC32C(payload) | payload`, all little-endian. In version 2 a payload is a kind byte
+//! and its body: `0` and [`Episode::encode`]'s bytes, or `1` and the **sequence marks**, `u32 n` then `n`
+//! pairs `u64 actor_id | u64 next_seq`. Version 1 (episodes only, no kind byte) is still read, and
+//! rewritten as version 2 when it is opened.
 //!
 //! **Fsync policy.** An episode is appended and the file fsynced *before* its acknowledgement is sent:
 //! what was acknowledged survives `kill -9` and power loss (to the extent the disk honours fsync).
 //! **Recovery.** On start the log is read front to back; a torn or corrupt tail (a crash mid-append, never
-//! acknowledged) is cut off at the last good record. **Compaction.** Evicted episodes stay in the log until
-//! it is more than twice the live data (plus 1 MiB); then the live episodes are written to a new file,
-//! fsynced, and renamed over the old one (the directory fsynced too), so a crash leaves one or the other.
+//! acknowledged) is cut off at the last good record. Every actor's next sequence number is recovered
+//! from all the episodes read and the marks, also for actors whose episodes were all evicted since.
+//! **Compaction.** Evicted episodes stay in the log until it is more than twice the live data (plus 1
+//! MiB); then the sequence marks and the live episodes are written to a new file, fsynced, and renamed
+//! over the old one (the directory fsynced too), so a crash leaves one or the other.
 
+use std::collections::BTreeMap;
 use std::fs::{self, File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
@@ -18,7 +23,11 @@ use std::path::{Path, PathBuf};
 use crate::{Episode, EpisodeBuffer};
 
 const MAGIC: &[u8; 8] = b"HIPPOLOG";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
+/// The first version: every payload an episode, with no kind byte.
+const VERSION_1: u32 = 1;
+const KIND_EPISODE: u8 = 0;
+const KIND_MARKS: u8 = 1;
 const HEADER: u64 = 12;
 const FILE: &str = "episodes.log";
 
@@ -31,11 +40,21 @@ pub struct EpisodeLog {
 }
 
 /// What recovery found.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Recovery {
     pub records: usize,
     /// Bytes cut off the end (a torn append).
     pub discarded_bytes: u64,
+    /// Per actor id, one past the highest sequence number it ever stored (evicted episodes included).
+    pub next_seq: BTreeMap<u64, u64>,
+    /// A version-1 log was rewritten in the current format.
+    pub upgraded: bool,
+}
+
+/// One record of the log.
+enum Record {
+    Episode(Episode),
+    Marks(Vec<(u64, u64)>),
 }
 
 impl EpisodeLog {
@@ -47,36 +66,50 @@ impl EpisodeLog {
         let mut bytes = Vec::new();
         file.read_to_end(&mut bytes)?;
         if bytes.is_empty() {
-            file.write_all(MAGIC)?;
-            file.write_all(&VERSION.to_le_bytes())?;
+            file.write_all(&header(VERSION))?;
             file.sync_all()?;
             sync_dir(dir)?;
-            return Ok((
-                EpisodeLog { dir: dir.to_owned(), file, len: HEADER },
-                Recovery { records: 0, discarded_bytes: 0 },
-            ));
+            return Ok((EpisodeLog { dir: dir.to_owned(), file, len: HEADER }, Recovery::default()));
         }
-        if bytes.len() < HEADER as usize || &bytes[..8] != MAGIC || bytes[8..12] != VERSION.to_le_bytes() {
+        let version = (bytes.len() >= HEADER as usize && &bytes[..8] == MAGIC)
+            .then(|| u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]))
+            .filter(|v| *v == VERSION || *v == VERSION_1);
+        let Some(version) = version else {
             return Err(std::io::Error::new(
                 std::io::ErrorKind::InvalidData,
-                format!("{} is not a hippo episode log (version {VERSION})", path.display()),
+                format!("{} is not a hippo episode log (version {VERSION_1} or {VERSION})", path.display()),
             ));
-        }
+        };
         let mut pos = HEADER as usize;
-        let mut records = 0;
-        while let Some((episode, used)) = read_record(&bytes[pos..]) {
-            // Duplicates and evictions replay exactly as they happened.
-            let _ = buffer.insert(episode);
+        let mut recovery = Recovery::default();
+        while let Some((record, used)) = read_record(&bytes[pos..], version) {
+            match record {
+                Record::Episode(episode) => {
+                    mark(&mut recovery.next_seq, episode.actor_id, episode.seq + 1);
+                    // Duplicates and evictions replay exactly as they happened.
+                    let _ = buffer.insert(episode);
+                }
+                Record::Marks(marks) => {
+                    for (actor_id, next) in marks {
+                        mark(&mut recovery.next_seq, actor_id, next);
+                    }
+                }
+            }
             pos += used;
-            records += 1;
+            recovery.records += 1;
         }
-        let discarded_bytes = (bytes.len() - pos) as u64;
-        if discarded_bytes > 0 {
+        recovery.discarded_bytes = (bytes.len() - pos) as u64;
+        if recovery.discarded_bytes > 0 {
             file.set_len(pos as u64)?;
             file.sync_all()?;
         }
         file.seek(SeekFrom::End(0))?;
-        Ok((EpisodeLog { dir: dir.to_owned(), file, len: pos as u64 }, Recovery { records, discarded_bytes }))
+        let mut log = EpisodeLog { dir: dir.to_owned(), file, len: pos as u64 };
+        if version == VERSION_1 {
+            log.rewrite(buffer, &recovery.next_seq)?;
+            recovery.upgraded = true;
+        }
+        Ok((log, recovery))
     }
 
     /// Appends `episode` and (with `sync`) fsyncs: when this returns `Ok`, the episode is durable.
@@ -87,14 +120,13 @@ impl EpisodeLog {
     /// Appends `episodes` in one write and (with `sync`) one fsync — a group commit: when this returns
     /// `Ok`, all of them are durable; on an error none of them is in the log.
     pub fn append_all(&mut self, episodes: &[&Episode], sync: bool) -> std::io::Result<()> {
-        let mut rec = Vec::with_capacity(episodes.iter().map(|e| 8 + encoded_len(e) as usize).sum());
+        let mut rec = Vec::with_capacity(episodes.iter().map(|e| 9 + encoded_len(e) as usize).sum());
         let mut payload = Vec::new();
         for episode in episodes {
             payload.clear();
+            payload.push(KIND_EPISODE);
             episode.encode(&mut payload);
-            rec.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-            rec.extend_from_slice(&crc32c(&payload).to_le_bytes());
-            rec.extend_from_slice(&payload);
+            push_record(&mut rec, &payload);
         }
         let written = self.file.write_all(&rec).and_then(|()| if sync { self.file.sync_data() } else { Ok(()) });
         if let Err(e) = written {
@@ -111,24 +143,35 @@ impl EpisodeLog {
         self.len
     }
 
-    /// Rewrites the log with just `buffer`'s episodes when it has grown past twice their size (+1 MiB).
-    /// Returns whether it compacted.
-    pub fn maybe_compact(&mut self, buffer: &EpisodeBuffer) -> std::io::Result<bool> {
-        let live: u64 = buffer.iter().map(|e| 8 + encoded_len(e)).sum();
+    /// Rewrites the log with `next_seq`'s marks and just `buffer`'s episodes when it has grown past twice
+    /// their size (+1 MiB). Returns whether it compacted.
+    pub fn maybe_compact(&mut self, buffer: &EpisodeBuffer, next_seq: &BTreeMap<u64, u64>) -> std::io::Result<bool> {
+        let live: u64 = buffer.iter().map(|e| 9 + encoded_len(e)).sum::<u64>() + 12 + 16 * next_seq.len() as u64;
         if self.len <= 2 * live + (1 << 20) {
             return Ok(false);
         }
+        self.rewrite(buffer, next_seq)?;
+        Ok(true)
+    }
+
+    /// Writes the marks and `buffer`'s episodes to a new file in the current format, fsyncs it and renames
+    /// it over the log.
+    fn rewrite(&mut self, buffer: &EpisodeBuffer, next_seq: &BTreeMap<u64, u64>) -> std::io::Result<()> {
         let tmp = self.dir.join(format!("{FILE}.compact"));
         let mut out = File::create(&tmp)?;
-        let mut bytes = Vec::with_capacity(live as usize + HEADER as usize);
-        bytes.extend_from_slice(MAGIC);
-        bytes.extend_from_slice(&VERSION.to_le_bytes());
+        let mut bytes = header(VERSION).to_vec();
+        let mut payload = vec![KIND_MARKS];
+        payload.extend_from_slice(&(next_seq.len() as u32).to_le_bytes());
+        for (actor_id, next) in next_seq {
+            payload.extend_from_slice(&actor_id.to_le_bytes());
+            payload.extend_from_slice(&next.to_le_bytes());
+        }
+        push_record(&mut bytes, &payload);
         for e in buffer.iter() {
-            let mut payload = Vec::new();
+            payload.clear();
+            payload.push(KIND_EPISODE);
             e.encode(&mut payload);
-            bytes.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-            bytes.extend_from_slice(&crc32c(&payload).to_le_bytes());
-            bytes.extend_from_slice(&payload);
+            push_record(&mut bytes, &payload);
         }
         out.write_all(&bytes)?;
         out.sync_all()?;
@@ -137,24 +180,60 @@ impl EpisodeLog {
         self.file = OpenOptions::new().read(true).write(true).open(self.dir.join(FILE))?;
         self.file.seek(SeekFrom::End(0))?;
         self.len = bytes.len() as u64;
-        Ok(true)
+        Ok(())
     }
+}
+
+fn header(version: u32) -> [u8; HEADER as usize] {
+    let mut h = [0; HEADER as usize];
+    h[..8].copy_from_slice(MAGIC);
+    h[8..].copy_from_slice(&version.to_le_bytes());
+    h
+}
+
+/// Raises `actor_id`'s next sequence number to `next`.
+fn mark(next_seq: &mut BTreeMap<u64, u64>, actor_id: u64, next: u64) {
+    let slot = next_seq.entry(actor_id).or_insert(0);
+    *slot = (*slot).max(next);
+}
+
+fn push_record(out: &mut Vec<u8>, payload: &[u8]) {
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(&crc32c(payload).to_le_bytes());
+    out.extend_from_slice(payload);
 }
 
 fn encoded_len(e: &Episode) -> u64 {
     (6 * 8 + 1 + 4 * (e.observations.len() + e.actions.len() + e.rewards.len())) as u64
 }
 
-/// One record from the front of `bytes`, or `None` at the end or at a torn/corrupt record.
-fn read_record(bytes: &[u8]) -> Option<(Episode, usize)> {
+/// One record from the front of `bytes` in a log of `version`, or `None` at the end or at a torn or
+/// corrupt record.
+fn read_record(bytes: &[u8], version: u32) -> Option<(Record, usize)> {
     let len = u32::from_le_bytes(bytes.get(..4)?.try_into().ok()?) as usize;
     let crc = u32::from_le_bytes(bytes.get(4..8)?.try_into().ok()?);
     let payload = bytes.get(8..8 + len)?;
     if crc32c(payload) != crc {
         return None;
     }
-    let (episode, used) = Episode::decode(payload).ok()?;
-    (used == len).then_some((episode, 8 + len))
+    let (kind, body) = if version == VERSION_1 { (KIND_EPISODE, payload) } else { (*payload.first()?, &payload[1..]) };
+    let record = match kind {
+        KIND_EPISODE => {
+            let (episode, used) = Episode::decode(body).ok()?;
+            (used == body.len()).then_some(Record::Episode(episode))?
+        }
+        KIND_MARKS => {
+            let n = u32::from_le_bytes(body.get(..4)?.try_into().ok()?) as usize;
+            let pairs = body.get(4..)?;
+            if pairs.len() != 16 * n {
+                return None;
+            }
+            let u64_at = |c: &[u8]| u64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
+            Record::Marks(pairs.chunks_exact(16).map(|c| (u64_at(&c[..8]), u64_at(&c[8..]))).collect())
+        }
+        _ => return None,
+    };
+    Some((record, 8 + len))
 }
 
 fn sync_dir(dir: &Path) -> std::io::Result<()> {
@@ -214,7 +293,7 @@ mod tests {
         drop(f);
         let mut b = EpisodeBuffer::new(1000);
         let (log, rec) = EpisodeLog::open(&d, &mut b).unwrap();
-        assert_eq!(rec, Recovery { records: 3, discarded_bytes: 6 });
+        assert_eq!((rec.records, rec.discarded_bytes, rec.next_seq.get(&1)), (3, 6, Some(&3)));
         assert_eq!(log.len_bytes(), good);
         assert_eq!(b.len(), 3);
         assert!(b.contains(1, 2));
@@ -231,15 +310,70 @@ mod tests {
             log.append(&e, false).unwrap();
             b.insert(e).unwrap();
         }
-        assert!(log.maybe_compact(&b).unwrap());
-        assert!(!log.maybe_compact(&b).unwrap());
+        let marks = BTreeMap::from([(2, 2000)]);
+        assert!(log.maybe_compact(&b, &marks).unwrap());
+        assert!(!log.maybe_compact(&b, &marks).unwrap());
         log.append(&episode(2, 5000, 30), true).unwrap();
         drop(log);
         let mut again = EpisodeBuffer::new(60);
         let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap();
-        assert_eq!(rec.records, 3);
+        assert_eq!(rec.records, 4, "the marks, the two live episodes and the one appended after");
         assert_eq!(again.len(), 2);
         assert!(again.contains(2, 1999) && again.contains(2, 5000));
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn an_actor_whose_episodes_were_all_evicted_keeps_its_next_seq_over_compaction_and_restart() {
+        let d = dir("marks");
+        let mut b = EpisodeBuffer::new(60);
+        let (mut log, _) = EpisodeLog::open(&d, &mut b).unwrap();
+        let mut next_seq = BTreeMap::new();
+        // Actor 7 stores five episodes, then actor 8's evict all of them.
+        for (actor, seqs) in [(7, 0..5), (8, 0..2000)] {
+            for seq in seqs {
+                let e = episode(actor, seq, 30);
+                log.append(&e, false).unwrap();
+                b.insert(e).unwrap();
+                mark(&mut next_seq, actor, seq + 1);
+            }
+        }
+        assert!(!b.iter().any(|e| e.actor_id == 7));
+        // Read back before any compaction: the evicted episodes are still in the log.
+        let (_, rec) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(60)).unwrap();
+        assert_eq!(rec.next_seq, BTreeMap::from([(7, 5), (8, 2000)]));
+        let (mut log, _) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(60)).unwrap();
+        assert!(log.maybe_compact(&b, &next_seq).unwrap());
+        drop(log);
+        let mut again = EpisodeBuffer::new(60);
+        let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap();
+        assert_eq!(rec.next_seq, BTreeMap::from([(7, 5), (8, 2000)]), "from the marks, after compaction");
+        assert_eq!(again.len(), 2);
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_version_1_log_is_read_and_rewritten_in_the_current_format() {
+        let d = dir("v1");
+        fs::create_dir_all(&d).unwrap();
+        let mut bytes = header(VERSION_1).to_vec();
+        for seq in 0..3 {
+            let mut payload = Vec::new();
+            episode(4, seq, 5).encode(&mut payload);
+            push_record(&mut bytes, &payload);
+        }
+        fs::write(d.join(FILE), &bytes).unwrap();
+        let mut b = EpisodeBuffer::new(1000);
+        let (mut log, rec) = EpisodeLog::open(&d, &mut b).unwrap();
+        assert!(rec.upgraded);
+        assert_eq!((rec.records, b.len(), rec.next_seq.get(&4)), (3, 3, Some(&3)));
+        assert_eq!(fs::read(d.join(FILE)).unwrap()[..HEADER as usize], header(VERSION));
+        log.append(&episode(4, 3, 5), true).unwrap();
+        drop(log);
+        let mut again = EpisodeBuffer::new(1000);
+        let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap();
+        assert!(!rec.upgraded);
+        assert_eq!((again.len(), rec.next_seq.get(&4)), (4, Some(&4)));
         fs::remove_dir_all(&d).unwrap();
     }
 

@@ -213,12 +213,12 @@ impl ReplayService {
             steps = buffer.steps(),
             "episode log recovered"
         );
-        let keys: Vec<(u64, u64)> = buffer.iter().map(|e| (e.actor_id, e.seq)).collect();
-        let mut state =
-            State { buffer, log, sampled_episodes: 0, sampled_batches: 0, next_seq: BTreeMap::new(), rng: 0x9E37_79B9 };
-        for (actor_id, seq) in keys {
-            state.stored_seq(actor_id, seq);
+        if recovery.upgraded {
+            tracing::info!("episode log rewritten in the current format");
         }
+        // Every actor that ever stored here, also those whose episodes were all evicted since.
+        let next_seq = recovery.next_seq;
+        let state = State { buffer, log, sampled_episodes: 0, sampled_batches: 0, next_seq, rng: 0x9E37_79B9 };
         Ok(ReplayService {
             config: Arc::new(config),
             state: Arc::new(Mutex::new(state)),
@@ -351,8 +351,8 @@ impl ReplayService {
             });
         }
         if evicted_any {
-            let State { log, buffer, .. } = &mut *st;
-            match log.maybe_compact(buffer) {
+            let State { log, buffer, next_seq, .. } = &mut *st;
+            match log.maybe_compact(buffer, next_seq) {
                 Ok(true) => tracing::info!(bytes = log.len_bytes(), "episode log compacted"),
                 Ok(false) => {}
                 // The episodes are durable in the old log; the next eviction tries again.
