@@ -82,7 +82,17 @@ impl EpisodeLog {
         };
         let mut pos = HEADER as usize;
         let mut recovery = Recovery::default();
-        while let Some((record, used)) = read_record(&bytes[pos..], version) {
+        let damaged = |pos: usize, what: String| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!(
+                    "{}: the record at byte {pos} passes its checksum but holds {what}; it was written by other \
+                     code or damaged, and nothing after it is read. Move the file aside to start empty",
+                    path.display()
+                ),
+            )
+        };
+        while let Some((record, used)) = read_record(&bytes[pos..], version).map_err(|e| damaged(pos, e))? {
             match record {
                 Record::Episode(episode) => {
                     mark(&mut recovery.next_seq, episode.actor_id, episode.seq + 1);
@@ -207,33 +217,40 @@ fn encoded_len(e: &Episode) -> u64 {
     (6 * 8 + 1 + 4 * (e.observations.len() + e.actions.len() + e.rewards.len())) as u64
 }
 
-/// One record from the front of `bytes` in a log of `version`, or `None` at the end or at a torn or
-/// corrupt record.
-fn read_record(bytes: &[u8], version: u32) -> Option<(Record, usize)> {
-    let len = u32::from_le_bytes(bytes.get(..4)?.try_into().ok()?) as usize;
-    let crc = u32::from_le_bytes(bytes.get(4..8)?.try_into().ok()?);
-    let payload = bytes.get(8..8 + len)?;
+/// One record from the front of `bytes` in a log of `version`: `Ok(None)` at the end or at a torn or
+/// corrupt record (its checksum fails), an error for a record whose checksum holds but whose content does
+/// not parse (written by other code; cutting it off would drop what follows it).
+fn read_record(bytes: &[u8], version: u32) -> Result<Option<(Record, usize)>, String> {
+    let (Some(len), Some(crc)) = (bytes.get(..4), bytes.get(4..8)) else { return Ok(None) };
+    let len = u32::from_le_bytes([len[0], len[1], len[2], len[3]]) as usize;
+    let crc = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
+    let Some(payload) = bytes.get(8..8 + len) else { return Ok(None) };
     if crc32c(payload) != crc {
-        return None;
+        return Ok(None);
     }
-    let (kind, body) = if version == VERSION_1 { (KIND_EPISODE, payload) } else { (*payload.first()?, &payload[1..]) };
+    let (kind, body) = match (version, payload.split_first()) {
+        (VERSION_1, _) => (KIND_EPISODE, payload),
+        (_, Some((&kind, body))) => (kind, body),
+        (_, None) => return Err("an empty record".into()),
+    };
     let record = match kind {
-        KIND_EPISODE => {
-            let (episode, used) = Episode::decode(body).ok()?;
-            (used == body.len()).then_some(Record::Episode(episode))?
-        }
+        KIND_EPISODE => match Episode::decode(body) {
+            Ok((episode, used)) if used == body.len() => Record::Episode(episode),
+            Ok((_, used)) => return Err(format!("an episode of {used} bytes in a record of {}", body.len())),
+            Err(e) => return Err(format!("an undecodable episode ({e})")),
+        },
         KIND_MARKS => {
-            let n = u32::from_le_bytes(body.get(..4)?.try_into().ok()?) as usize;
-            let pairs = body.get(4..)?;
-            if pairs.len() != 16 * n {
-                return None;
+            let n = body.get(..4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
+            let pairs = &body[body.len().min(4)..];
+            if n.is_none_or(|n| pairs.len() != 16 * n) {
+                return Err(format!("sequence marks of {} bytes", body.len()));
             }
             let u64_at = |c: &[u8]| u64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
             Record::Marks(pairs.chunks_exact(16).map(|c| (u64_at(&c[..8]), u64_at(&c[8..]))).collect())
         }
-        _ => return None,
+        other => return Err(format!("a record of unknown kind {other}")),
     };
-    Some((record, 8 + len))
+    Ok(Some((record, 8 + len)))
 }
 
 fn sync_dir(dir: &Path) -> std::io::Result<()> {
@@ -374,6 +391,26 @@ mod tests {
         let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap();
         assert!(!rec.upgraded);
         assert_eq!((again.len(), rec.next_seq.get(&4)), (4, Some(&4)));
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_record_that_passes_its_checksum_but_does_not_parse_is_refused_not_cut_off() {
+        let d = dir("unknown-kind");
+        let mut b = EpisodeBuffer::new(1000);
+        let (mut log, _) = EpisodeLog::open(&d, &mut b).unwrap();
+        log.append(&episode(1, 0, 5), true).unwrap();
+        let at = log.len_bytes();
+        drop(log);
+        let mut bytes = fs::read(d.join(FILE)).unwrap();
+        push_record(&mut bytes, &[9, 1, 2, 3]);
+        fs::write(d.join(FILE), &bytes).unwrap();
+        let err = EpisodeLog::open(&d, &mut EpisodeBuffer::new(1000)).unwrap_err();
+        assert!(
+            err.to_string().contains(&format!("record at byte {at}")) && err.to_string().contains("kind 9"),
+            "{err}"
+        );
+        assert_eq!(fs::read(d.join(FILE)).unwrap(), bytes, "the file is left as it was");
         fs::remove_dir_all(&d).unwrap();
     }
 
