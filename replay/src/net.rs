@@ -113,20 +113,6 @@ impl Backoff {
     }
 }
 
-#[cfg(test)]
-mod backoff_tests {
-    use super::*;
-
-    #[test]
-    fn doubles_up_to_the_cap_and_resets() {
-        let mut b = Backoff::default();
-        let waits: Vec<u128> = (0..9).map(|_| b.next_delay().as_millis()).collect();
-        assert_eq!(waits, [100, 200, 400, 800, 1600, 3200, 6400, 10_000, 10_000]);
-        b.reset();
-        assert_eq!(b.next_delay(), Backoff::FIRST);
-    }
-}
-
 /// Resolves when the process is asked to stop: Ctrl-C or SIGTERM (what `docker stop` sends). Every hippo
 /// process waits on this before its orderly shutdown.
 pub async fn stop_signal() {
@@ -141,5 +127,19 @@ pub async fn stop_signal() {
                 None => std::future::pending().await,
             }
         } => {}
+    }
+}
+
+#[cfg(test)]
+mod backoff_tests {
+    use super::*;
+
+    #[test]
+    fn doubles_up_to_the_cap_and_resets() {
+        let mut b = Backoff::default();
+        let waits: Vec<u128> = (0..9).map(|_| b.next_delay().as_millis()).collect();
+        assert_eq!(waits, [100, 200, 400, 800, 1600, 3200, 6400, 10_000, 10_000]);
+        b.reset();
+        assert_eq!(b.next_delay(), Backoff::FIRST);
     }
 }
