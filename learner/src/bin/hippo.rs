@@ -64,7 +64,8 @@ enum Command {
         #[arg(long)]
         csv: Option<PathBuf>,
         /// Water maze: also draw the first six evaluation episodes' paths, attempt by attempt, with the
-        /// hidden platform, into this PNG (the paper's figure 3c-e).
+        /// hidden platform, into this PNG (the paper's figure 3c-e). With --all-checkpoints: the newest
+        /// checkpoint's episodes.
         #[arg(long)]
         trajectories: Option<PathBuf>,
     },
