@@ -202,7 +202,7 @@ fn header(version: u32) -> [u8; HEADER as usize] {
 }
 
 /// Raises `actor_id`'s next sequence number to `next`.
-fn mark(next_seq: &mut BTreeMap<u64, u64>, actor_id: u64, next: u64) {
+pub(crate) fn mark(next_seq: &mut BTreeMap<u64, u64>, actor_id: u64, next: u64) {
     let slot = next_seq.entry(actor_id).or_insert(0);
     *slot = (*slot).max(next);
 }

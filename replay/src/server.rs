@@ -175,8 +175,7 @@ struct State {
 impl State {
     /// Notes that `(actor_id, seq)` is stored: that actor's numbering continues after it.
     fn stored_seq(&mut self, actor_id: u64, seq: u64) {
-        let next = self.next_seq.entry(actor_id).or_insert(0);
-        *next = (*next).max(seq + 1);
+        crate::log::mark(&mut self.next_seq, actor_id, seq + 1);
     }
 }
 
