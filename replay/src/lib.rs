@@ -39,6 +39,11 @@ pub struct Episode {
     pub truncated: bool,
 }
 
+/// The largest observation width, action width and episode length stored (and read back from the log).
+pub const MAX_OBS_DIM: usize = 1 << 24;
+pub const MAX_ACT_DIM: usize = 1 << 16;
+pub const MAX_STEPS: usize = 1 << 24;
+
 /// Why an episode was refused. Nothing is stored when any of these is returned.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EpisodeError {
@@ -46,6 +51,13 @@ pub enum EpisodeError {
     Empty,
     #[error("obs_dim and act_dim must be positive (got {obs_dim} and {act_dim})")]
     ZeroDim { obs_dim: usize, act_dim: usize },
+    #[error(
+        "obs_dim {obs_dim}, act_dim {act_dim} or {steps} steps exceeds the largest episode stored \
+         ({MAX_OBS_DIM}, {MAX_ACT_DIM}, {MAX_STEPS})"
+    )]
+    TooLarge { obs_dim: usize, act_dim: usize, steps: usize },
+    #[error("seq must be below {}", u64::MAX)]
+    LastSeq,
     #[error("{field} has {got} values, expected {expected} for {steps} steps")]
     Length { field: &'static str, got: usize, expected: usize, steps: usize },
     #[error("{field}[{index}] = {value} is not finite")]
@@ -89,6 +101,14 @@ impl Episode {
         }
         if self.obs_dim == 0 || self.act_dim == 0 {
             return Err(EpisodeError::ZeroDim { obs_dim: self.obs_dim, act_dim: self.act_dim });
+        }
+        // What the log's decoder reads back: an episode stored beyond these could not be recovered.
+        if self.obs_dim > MAX_OBS_DIM || self.act_dim > MAX_ACT_DIM || steps > MAX_STEPS {
+            return Err(EpisodeError::TooLarge { obs_dim: self.obs_dim, act_dim: self.act_dim, steps });
+        }
+        // The next sequence number after it must exist.
+        if self.seq == u64::MAX {
+            return Err(EpisodeError::LastSeq);
         }
         let check_len = |field, got, expected| {
             if got == expected { Ok(()) } else { Err(EpisodeError::Length { field, got, expected, steps }) }
@@ -286,7 +306,7 @@ impl Episode {
         };
         let [actor_id, seq, policy_version, obs_dim, act_dim, len] = [(); 6].map(|_| u64_at(&mut pos));
         let (obs_dim, act_dim, len) = (obs_dim? as usize, act_dim? as usize, len? as usize);
-        if obs_dim > 1 << 24 || act_dim > 1 << 16 || len > 1 << 24 {
+        if obs_dim > MAX_OBS_DIM || act_dim > MAX_ACT_DIM || len > MAX_STEPS {
             return Err(DecodeError::Implausible { obs_dim, act_dim, len });
         }
         let flags = *bytes.get(pos).ok_or(DecodeError::Truncated)?;
@@ -419,6 +439,12 @@ mod tests {
         let mut both = episode(1, 3, 5);
         both.terminated = true;
         assert_eq!(b.insert(both), Err(EpisodeError::BothEnds));
+        // Wider than the log could read back (one step, so it fits the capacity).
+        let mut wide = episode(1, 6, 1);
+        wide.act_dim = MAX_ACT_DIM + 1;
+        wide.actions = vec![0.0; MAX_ACT_DIM + 1];
+        assert!(matches!(b.insert(wide), Err(EpisodeError::TooLarge { .. })));
+        assert_eq!(b.insert(episode(1, u64::MAX, 5)), Err(EpisodeError::LastSeq));
         assert!(b.is_empty());
         b.insert(episode(1, 4, 5)).unwrap();
         let mut other = episode(1, 5, 5);

@@ -42,6 +42,7 @@ pub struct EpisodeLog {
 /// What recovery found.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Recovery {
+    /// Records read: episodes and sequence marks.
     pub records: usize,
     /// Bytes cut off the end (a torn append).
     pub discarded_bytes: u64,
@@ -58,7 +59,9 @@ enum Record {
 }
 
 impl EpisodeLog {
-    /// Opens (or creates) the log in `dir`, replays it into `buffer`, and cuts off a torn tail.
+    /// Opens (or creates) the log in `dir`, replays it into `buffer`, and cuts off a torn tail. A version-1
+    /// log is rewritten in the current format (older binaries then refuse it). A record that passes its
+    /// checksum but does not parse is refused, the file left as it was.
     pub fn open(dir: &Path, buffer: &mut EpisodeBuffer) -> std::io::Result<(Self, Recovery)> {
         fs::create_dir_all(dir)?;
         let path = dir.join(FILE);
@@ -87,7 +90,8 @@ impl EpisodeLog {
                 std::io::ErrorKind::InvalidData,
                 format!(
                     "{}: the record at byte {pos} passes its checksum but holds {what}; it was written by other \
-                     code or damaged, and nothing after it is read. Move the file aside to start empty",
+                     code or damaged. Nothing was changed; to keep the episodes before it, cut the file there \
+                     (truncate -s {pos})",
                     path.display()
                 ),
             )
@@ -95,7 +99,7 @@ impl EpisodeLog {
         while let Some((record, used)) = read_record(&bytes[pos..], version).map_err(|e| damaged(pos, e))? {
             match record {
                 Record::Episode(episode) => {
-                    mark(&mut recovery.next_seq, episode.actor_id, episode.seq + 1);
+                    mark(&mut recovery.next_seq, episode.actor_id, episode.seq.saturating_add(1));
                     // Duplicates and evictions replay exactly as they happened.
                     let _ = buffer.insert(episode);
                 }
@@ -156,7 +160,8 @@ impl EpisodeLog {
     /// Rewrites the log with `next_seq`'s marks and just `buffer`'s episodes when it has grown past twice
     /// their size (+1 MiB). Returns whether it compacted.
     pub fn maybe_compact(&mut self, buffer: &EpisodeBuffer, next_seq: &BTreeMap<u64, u64>) -> std::io::Result<bool> {
-        let live: u64 = buffer.iter().map(|e| 9 + encoded_len(e)).sum::<u64>() + 12 + 16 * next_seq.len() as u64;
+        let live: u64 =
+            buffer.iter().map(|e| 9 + encoded_len(e)).sum::<u64>() + HEADER + 13 + 16 * next_seq.len() as u64;
         if self.len <= 2 * live + (1 << 20) {
             return Ok(false);
         }
@@ -168,7 +173,7 @@ impl EpisodeLog {
     /// it over the log.
     fn rewrite(&mut self, buffer: &EpisodeBuffer, next_seq: &BTreeMap<u64, u64>) -> std::io::Result<()> {
         let tmp = self.dir.join(format!("{FILE}.compact"));
-        let mut out = File::create(&tmp)?;
+        let mut out = OpenOptions::new().read(true).write(true).create(true).truncate(true).open(&tmp)?;
         let mut bytes = header(VERSION).to_vec();
         let mut payload = vec![KIND_MARKS];
         payload.extend_from_slice(&(next_seq.len() as u32).to_le_bytes());
@@ -186,11 +191,11 @@ impl EpisodeLog {
         out.write_all(&bytes)?;
         out.sync_all()?;
         fs::rename(&tmp, self.dir.join(FILE))?;
-        sync_dir(&self.dir)?;
-        self.file = OpenOptions::new().read(true).write(true).open(self.dir.join(FILE))?;
-        self.file.seek(SeekFrom::End(0))?;
+        // From the rename on, appends must go to the new file: keep its handle (`out`, at its end) even
+        // if the directory's fsync fails below.
+        self.file = out;
         self.len = bytes.len() as u64;
-        Ok(())
+        sync_dir(&self.dir)
     }
 }
 
@@ -225,7 +230,9 @@ fn read_record(bytes: &[u8], version: u32) -> Result<Option<(Record, usize)>, St
     let len = u32::from_le_bytes([len[0], len[1], len[2], len[3]]) as usize;
     let crc = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
     let Some(payload) = bytes.get(8..8 + len) else { return Ok(None) };
-    if crc32c(payload) != crc {
+    // No record is empty; zeros are what a crash can leave past the last write (the file's length on
+    // disk before its data), and they pass the checksum (CRC32C of nothing is 0).
+    if len == 0 || crc32c(payload) != crc {
         return Ok(None);
     }
     let (kind, body) = match (version, payload.split_first()) {
@@ -314,6 +321,14 @@ mod tests {
         assert_eq!(log.len_bytes(), good);
         assert_eq!(b.len(), 3);
         assert!(b.contains(1, 2));
+        drop(log);
+        // Zeros past the last record (a crash after the file grew, before its data reached the disk) pass
+        // the checksum of an empty record: cut off as a torn tail too.
+        let mut f = OpenOptions::new().append(true).open(d.join(FILE)).unwrap();
+        f.write_all(&[0; 64]).unwrap();
+        drop(f);
+        let (log, rec) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(1000)).unwrap();
+        assert_eq!((rec.records, rec.discarded_bytes, log.len_bytes()), (3, 64, good));
         fs::remove_dir_all(&d).unwrap();
     }
 

@@ -175,7 +175,7 @@ struct State {
 impl State {
     /// Notes that `(actor_id, seq)` is stored: that actor's numbering continues after it.
     fn stored_seq(&mut self, actor_id: u64, seq: u64) {
-        crate::log::mark(&mut self.next_seq, actor_id, seq + 1);
+        crate::log::mark(&mut self.next_seq, actor_id, seq.saturating_add(1));
     }
 }
 

@@ -151,14 +151,15 @@ fn pass_stderr_through(child: &mut Child) -> Arc<Mutex<VecDeque<String>>> {
     let keep = Arc::clone(&tail);
     std::thread::spawn(move || {
         let mut reader = BufReader::new(stderr);
-        let mut line = String::new();
-        while reader.read_line(&mut line).map(|n| n > 0).unwrap_or(false) {
-            let _ = std::io::stderr().write_all(line.as_bytes());
+        let mut line = Vec::new();
+        // Bytes, not `read_line`: a line that is not UTF-8 must not stop the draining.
+        while reader.read_until(b'\n', &mut line).map(|n| n > 0).unwrap_or(false) {
+            let _ = std::io::stderr().write_all(&line);
             if let Ok(mut t) = keep.lock() {
                 if t.len() == STDERR_TAIL {
                     t.pop_front();
                 }
-                t.push_back(line.trim_end().to_owned());
+                t.push_back(String::from_utf8_lossy(&line).trim_end().to_owned());
             }
             line.clear();
         }

@@ -172,9 +172,10 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
 
     // kill -9 one actor in the middle of whatever episode it is stepping: replay holds only whole ones.
     a1.kill9();
-    // Counted as inserted, not as held: at the actors' pace the buffer is full within seconds, and from
-    // then on every new episode evicts an old one.
-    let before = rc.info(InfoRequest::default()).await.unwrap().into_inner().inserted_episodes;
+    let ask = |id| InfoRequest { actor_id: Some(id) };
+    // Actor 2's own numbering, not the episodes held: at the actors' pace the buffer is full within
+    // seconds, and from then on every new episode evicts an old one.
+    let before = rc.info(ask(2)).await.unwrap().into_inner().next_seq;
     let batch = rc.sample(SampleRequest { batch: 256, timeout_ms: 1000 }).await.unwrap().into_inner();
     assert!(batch.episodes.iter().all(|e| e.rewards.len() == 200 && e.observations.len() == 201 * 2));
     eventually("the other actor to keep going", Duration::from_secs(120), || {
@@ -182,14 +183,11 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
             panic!("the gRPC actor exited ({status}) instead of going on");
         }
         let mut rc = rc.clone();
-        async move {
-            (rc.info(InfoRequest::default()).await.ok()?.into_inner().inserted_episodes > before).then_some(())
-        }
+        async move { (rc.info(ask(2)).await.ok()?.into_inner().next_seq > before).then_some(()) }
     })
     .await;
     // The same actor id started again continues its numbering where replay says it stopped: its new
     // episodes are stored, not taken for resends of the old ones.
-    let ask = |id| InfoRequest { actor_id: Some(id) };
     let stopped_at = rc.info(ask(1)).await.unwrap().into_inner().next_seq;
     assert!(stopped_at > 0);
     let mut a1_again = actor("1", "ipc", &replay_url, &learner_url, "1");
