@@ -137,10 +137,7 @@ impl EpisodeLog {
         let mut rec = Vec::with_capacity(episodes.iter().map(|e| 9 + encoded_len(e) as usize).sum());
         let mut payload = Vec::new();
         for episode in episodes {
-            payload.clear();
-            payload.push(KIND_EPISODE);
-            episode.encode(&mut payload);
-            push_record(&mut rec, &payload);
+            push_episode(&mut rec, &mut payload, episode);
         }
         let written = self.file.write_all(&rec).and_then(|()| if sync { self.file.sync_data() } else { Ok(()) });
         if let Err(e) = written {
@@ -183,10 +180,7 @@ impl EpisodeLog {
         }
         push_record(&mut bytes, &payload);
         for e in buffer.iter() {
-            payload.clear();
-            payload.push(KIND_EPISODE);
-            e.encode(&mut payload);
-            push_record(&mut bytes, &payload);
+            push_episode(&mut bytes, &mut payload, e);
         }
         out.write_all(&bytes)?;
         out.sync_all()?;
@@ -218,6 +212,14 @@ fn push_record(out: &mut Vec<u8>, payload: &[u8]) {
     out.extend_from_slice(payload);
 }
 
+/// Appends `episode`'s record to `out`, encoding it in `scratch`.
+fn push_episode(out: &mut Vec<u8>, scratch: &mut Vec<u8>, episode: &Episode) {
+    scratch.clear();
+    scratch.push(KIND_EPISODE);
+    episode.encode(scratch);
+    push_record(out, scratch);
+}
+
 fn encoded_len(e: &Episode) -> u64 {
     (6 * 8 + 1 + 4 * (e.observations.len() + e.actions.len() + e.rewards.len())) as u64
 }
@@ -235,11 +237,8 @@ fn read_record(bytes: &[u8], version: u32) -> Result<Option<(Record, usize)>, St
     if len == 0 || crc32c(payload) != crc {
         return Ok(None);
     }
-    let (kind, body) = match (version, payload.split_first()) {
-        (VERSION_1, _) => (KIND_EPISODE, payload),
-        (_, Some((&kind, body))) => (kind, body),
-        (_, None) => return Err("an empty record".into()),
-    };
+    // (`len > 0` here, so a version-2 payload has its kind byte.)
+    let (kind, body) = if version == VERSION_1 { (KIND_EPISODE, payload) } else { (payload[0], &payload[1..]) };
     let record = match kind {
         KIND_EPISODE => match Episode::decode(body) {
             Ok((episode, used)) if used == body.len() => Record::Episode(episode),
@@ -372,9 +371,9 @@ mod tests {
         }
         assert!(!b.iter().any(|e| e.actor_id == 7));
         // Read back before any compaction: the evicted episodes are still in the log.
-        let (_, rec) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(60)).unwrap();
+        drop(log);
+        let (mut log, rec) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(60)).unwrap();
         assert_eq!(rec.next_seq, BTreeMap::from([(7, 5), (8, 2000)]));
-        let (mut log, _) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(60)).unwrap();
         assert!(log.maybe_compact(&b, &next_seq).unwrap());
         drop(log);
         let mut again = EpisodeBuffer::new(60);
