@@ -64,6 +64,8 @@ impl EpisodeLog {
     /// checksum but does not parse is refused, the file left as it was.
     pub fn open(dir: &Path, buffer: &mut EpisodeBuffer) -> std::io::Result<(Self, Recovery)> {
         fs::create_dir_all(dir)?;
+        // A rewrite that a crash interrupted leaves its unfinished copy; nothing reads it.
+        let _ = fs::remove_file(dir.join(format!("{FILE}.compact")));
         let path = dir.join(FILE);
         let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path)?;
         let mut bytes = Vec::new();
@@ -346,8 +348,12 @@ mod tests {
         assert!(!log.maybe_compact(&b, &marks).unwrap());
         log.append(&episode(2, 5000, 30), true).unwrap();
         drop(log);
+        // What a crash in the middle of a rewrite leaves: removed when the log is next opened.
+        let leftover = d.join(format!("{FILE}.compact"));
+        fs::write(&leftover, b"half a copy").unwrap();
         let mut again = EpisodeBuffer::new(60);
         let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap();
+        assert!(!leftover.exists(), "an interrupted rewrite's copy is removed on open");
         assert_eq!(rec.records, 4, "the marks, the two live episodes and the one appended after");
         assert_eq!(again.len(), 2);
         assert!(again.contains(2, 1999) && again.contains(2, 5000));

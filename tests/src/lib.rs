@@ -41,6 +41,8 @@ pub struct Proc {
     pub lines: Vec<String>,
     name: String,
     stderr_tail: Arc<Mutex<VecDeque<String>>>,
+    /// The thread that copies stderr; it ends when the child's stderr closes.
+    stderr_copier: Option<std::thread::JoinHandle<()>>,
 }
 
 /// Stderr lines a [`Proc`] keeps for a failing test's report.
@@ -58,7 +60,7 @@ impl Proc {
             .stdout(Stdio::piped())
             .spawn()
             .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
-        let stderr_tail = pass_stderr_through(&mut child);
+        let (stderr_tail, stderr_copier) = pass_stderr_through(&mut child);
         let stdout = child.stdout.take().expect("piped stdout");
         let mut reader = BufReader::new(stdout);
         let mut got = Vec::new();
@@ -67,10 +69,16 @@ impl Proc {
             reader.read_line(&mut line).expect("reading a stdout line");
             got.push(line.trim().to_owned());
         }
-        let addr = got[0]
-            .strip_prefix("listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {:?}", got[0]))
-            .to_owned();
+        let Some(addr) = got[0].strip_prefix("listening on ").map(str::to_owned) else {
+            // Most often the child exited (an empty line is end of file): say how, and what it last said.
+            let first = got[0].clone();
+            let mut early =
+                Proc { child, addr: String::new(), lines: got, name: describe(bin, args), stderr_tail, stderr_copier };
+            let report = early.report();
+            let message = format!("{}: expected `listening on ADDR` first, got {first:?}; it {report}", early.name);
+            drop(early);
+            panic!("{message}");
+        };
         // Keep draining stdout so the child never blocks on a full pipe.
         std::thread::spawn(move || {
             let mut sink = String::new();
@@ -78,7 +86,7 @@ impl Proc {
                 sink.clear();
             }
         });
-        Proc { child, addr, lines: got, name: describe(bin, args), stderr_tail }
+        Proc { child, addr, lines: got, name: describe(bin, args), stderr_tail, stderr_copier }
     }
 
     /// Starts a client process (no address to read).
@@ -87,8 +95,8 @@ impl Proc {
             .stdout(Stdio::null())
             .spawn()
             .unwrap_or_else(|e| panic!("starting {}: {e}", bin.display()));
-        let stderr_tail = pass_stderr_through(&mut child);
-        Proc { child, addr: String::new(), lines: Vec::new(), name: describe(bin, args), stderr_tail }
+        let (stderr_tail, stderr_copier) = pass_stderr_through(&mut child);
+        Proc { child, addr: String::new(), lines: Vec::new(), name: describe(bin, args), stderr_tail, stderr_copier }
     }
 
     pub fn url(&self) -> String {
@@ -119,19 +127,47 @@ impl Proc {
 impl Drop for Proc {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            let state = match self.child.try_wait() {
-                Ok(Some(status)) => format!("had exited ({status})"),
-                Ok(None) => "was still running".to_owned(),
-                Err(e) => format!("could not be asked ({e})"),
-            };
-            let tail = self.stderr_tail.lock().map(|t| t.iter().cloned().collect::<Vec<_>>()).unwrap_or_default();
             // Captured by the test harness and printed with the failure.
-            eprintln!("-- {} (pid {}) {state}; its last stderr lines:", self.name, self.child.id());
-            for line in tail {
-                eprintln!("   {line}");
-            }
+            let report = self.report();
+            eprintln!("-- {} (pid {}) {report}", self.name, self.child.id());
         }
         self.kill9();
+    }
+}
+
+impl Proc {
+    /// Whether the process is still running (or how it ended), and its last stderr lines. A process that
+    /// just exited may still be flushing: it is given up to a second to be seen as exited.
+    fn report(&mut self) -> String {
+        let mut state = Ok(None);
+        for _ in 0..20 {
+            state = self.child.try_wait();
+            if !matches!(state, Ok(None)) {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        if matches!(state, Ok(Some(_))) {
+            // Let the copier read what the child wrote last.
+            for _ in 0..20 {
+                if self.stderr_copier.as_ref().is_none_or(|c| c.is_finished()) {
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        }
+        let state = match state {
+            Ok(Some(status)) => format!("had exited ({status})"),
+            Ok(None) => "was still running".to_owned(),
+            Err(e) => format!("could not be asked ({e})"),
+        };
+        let tail = self.stderr_tail.lock().map(|t| t.iter().cloned().collect::<Vec<_>>()).unwrap_or_default();
+        let mut out = format!("{state}; its last stderr lines:");
+        for line in tail {
+            out.push_str("\n   ");
+            out.push_str(&line);
+        }
+        out
     }
 }
 
@@ -145,11 +181,12 @@ fn describe(bin: &std::path::Path, args: &[&str]) -> String {
 
 /// Copies the child's stderr to this process's stderr (past the test harness's capture, as an inherited
 /// stderr would be) and keeps its last [`STDERR_TAIL`] lines.
-fn pass_stderr_through(child: &mut Child) -> Arc<Mutex<VecDeque<String>>> {
+#[allow(clippy::type_complexity)]
+fn pass_stderr_through(child: &mut Child) -> (Arc<Mutex<VecDeque<String>>>, Option<std::thread::JoinHandle<()>>) {
     let tail = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_TAIL)));
-    let Some(stderr) = child.stderr.take() else { return tail };
+    let Some(stderr) = child.stderr.take() else { return (tail, None) };
     let keep = Arc::clone(&tail);
-    std::thread::spawn(move || {
+    let copier = std::thread::spawn(move || {
         let mut reader = BufReader::new(stderr);
         let mut line = Vec::new();
         // Bytes, not `read_line`: a line that is not UTF-8 must not stop the draining.
@@ -164,7 +201,7 @@ fn pass_stderr_through(child: &mut Child) -> Arc<Mutex<VecDeque<String>>> {
             line.clear();
         }
     });
-    tail
+    (tail, Some(copier))
 }
 
 fn command(bin: &PathBuf, args: &[&str], envs: &[(&str, &str)]) -> Command {
@@ -218,4 +255,20 @@ pub fn temp_dir(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");
     dir
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_process_that_dies_before_listening_is_reported_with_its_exit_and_stderr() {
+        let sh = PathBuf::from("sh");
+        let args = ["-c", "echo 'error: --data-dir is not writable' >&2; exit 3"];
+        let panic = std::panic::catch_unwind(|| Proc::start(&sh, &args, &[])).expect_err("start must fail");
+        let message = panic.downcast_ref::<String>().expect("a formatted panic message");
+        assert!(message.contains("expected `listening on ADDR` first"), "{message}");
+        assert!(message.contains("had exited") && message.contains('3'), "{message}");
+        assert!(message.contains("error: --data-dir is not writable"), "{message}");
+    }
 }
