@@ -40,13 +40,16 @@ pub struct Proc {
     /// The further `<what> on ADDR` lines that were asked for.
     pub lines: Vec<String>,
     name: String,
-    stderr_tail: Arc<Mutex<VecDeque<String>>>,
+    stderr_tail: StderrTail,
     /// The thread that copies stderr; it ends when the child's stderr closes.
     stderr_copier: Option<std::thread::JoinHandle<()>>,
 }
 
 /// Stderr lines a [`Proc`] keeps for a failing test's report.
 const STDERR_TAIL: usize = 12;
+
+/// The last [`STDERR_TAIL`] stderr lines of a child, kept by the thread that copies them.
+type StderrTail = Arc<Mutex<VecDeque<String>>>;
 
 impl Proc {
     /// Starts `bin` with `args` and waits for its first stdout line `listening on ADDR`.
@@ -122,20 +125,7 @@ impl Proc {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
 
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            // Captured by the test harness and printed with the failure.
-            let report = self.report();
-            eprintln!("-- {} (pid {}) {report}", self.name, self.child.id());
-        }
-        self.kill9();
-    }
-}
-
-impl Proc {
     /// Whether the process is still running (or how it ended), and its last stderr lines. A process that
     /// just exited may still be flushing: it is given up to a second to be seen as exited.
     fn report(&mut self) -> String {
@@ -171,6 +161,17 @@ impl Proc {
     }
 }
 
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            // Captured by the test harness and printed with the failure.
+            let report = self.report();
+            eprintln!("-- {} (pid {}) {report}", self.name, self.child.id());
+        }
+        self.kill9();
+    }
+}
+
 /// `bin` and its first arguments, to name a process in a failing test's report.
 fn describe(bin: &std::path::Path, args: &[&str]) -> String {
     let name = bin.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -181,8 +182,7 @@ fn describe(bin: &std::path::Path, args: &[&str]) -> String {
 
 /// Copies the child's stderr to this process's stderr (past the test harness's capture, as an inherited
 /// stderr would be) and keeps its last [`STDERR_TAIL`] lines.
-#[allow(clippy::type_complexity)]
-fn pass_stderr_through(child: &mut Child) -> (Arc<Mutex<VecDeque<String>>>, Option<std::thread::JoinHandle<()>>) {
+fn pass_stderr_through(child: &mut Child) -> (StderrTail, Option<std::thread::JoinHandle<()>>) {
     let tail = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_TAIL)));
     let Some(stderr) = child.stderr.take() else { return (tail, None) };
     let keep = Arc::clone(&tail);
