@@ -15,6 +15,11 @@
 //! 4. Adam on both (the same batch, both gradients taken before either net moves), gradient clipping, and
 //!    soft target updates `w' <- tau w + (1 - tau) w'`.
 //!
+//! With `twin_critics` (TD3's clipped double Q, Fujimoto et al., 2018; a refinement, not the paper's) a
+//! second critic with its own target and optimiser learns beside the first: both regress on the same
+//! targets, which take the smaller of the two target critics' values, `y_t = r_t + gamma *
+//! min_i Q'_i(h_{t+1}, a'_{t+1})`, and the actor still follows the first critic alone.
+//!
 //! Because both gradients are taken under the same parameters and land on disjoint networks, the update
 //! splits into a critic half (steps 1-2) and an actor half (step 3) that run side by side on two threads
 //! when the process has two or more (`Agent::set_threads`): first both halves' forward passes, then both
@@ -70,6 +75,12 @@ pub struct AgentConfig {
     pub target_noise: f64,
     /// Clip of the target policy noise. Default 0.5.
     pub target_noise_clip: f64,
+    /// TD3's clipped double Q: a second critic (own weights, target and optimiser, initialised after
+    /// everything else so the rest of a seed's networks are unchanged); the critic targets take the
+    /// smaller of the two target critics' values, both critics regress on them, the actor follows the
+    /// first. It counters the over-estimation an actor would otherwise exploit where one critic is wrong.
+    /// Default false.
+    pub twin_critics: bool,
     /// Weight of a penalty on the squared pre-`tanh` actions in the actor's loss,
     /// `-Q(h_t, a_t) + action_reg * |u_t|^2` with `a_t = tanh(u_t)`; 0 turns it off. It keeps a policy
     /// from saturating its `tanh` where the critic's action gradient is still noise (a saturated `tanh`
@@ -93,6 +104,7 @@ impl Default for AgentConfig {
             grad_clip: 10.0,
             target_noise: 0.0,
             target_noise_clip: 0.5,
+            twin_critics: false,
             action_reg: 0.0,
             actor: NetConfig::default(),
             critic: NetConfig::default(),
@@ -204,6 +216,16 @@ fn lap(mark: &mut Instant) -> f64 {
     s
 }
 
+/// The second critic of `twin_critics`, with its target and optimiser.
+#[derive(Debug)]
+pub(crate) struct TwinCritic {
+    pub(crate) vs: nn::VarStore,
+    net: Critic,
+    pub(crate) target_vs: nn::VarStore,
+    target: Critic,
+    pub(crate) opt: Adam,
+}
+
 /// Actor, critic, their targets and optimisers.
 #[derive(Debug)]
 pub struct Agent {
@@ -219,6 +241,8 @@ pub struct Agent {
     target_critic: Critic,
     pub(crate) actor_opt: Adam,
     pub(crate) critic_opt: Adam,
+    /// The second critic, with `twin_critics`.
+    pub(crate) twin: Option<TwinCritic>,
     /// Draws the Gaussian `nu` of RSVG(0) and the target smoothing noise; saved in checkpoints.
     pub(crate) noise_rng: SplitMix64,
     /// Updates done.
@@ -265,6 +289,20 @@ impl Agent {
         let scaled = Some(("core.", config.rnn_lr_scale));
         let actor_opt = Adam::new(&actor_vs, config.actor_lr, scaled);
         let critic_opt = Adam::new(&critic_vs, config.critic_lr, scaled);
+        // Built last, so that everything above draws the same weights with or without it.
+        let twin = if config.twin_critics {
+            let vs = nn::VarStore::new(device);
+            let net = build_critic(&vs);
+            let mut target_vs = nn::VarStore::new(device);
+            let target = build_critic(&target_vs);
+            nets::init_lstm_gates(&vs, &critic_arch, &config.net(&config.critic));
+            target_vs.copy(&vs).map_err(|e| e.to_string())?;
+            target_vs.freeze();
+            let opt = Adam::new(&vs, config.critic_lr, scaled);
+            Some(TwinCritic { vs, net, target_vs, target, opt })
+        } else {
+            None
+        };
         Ok(Agent {
             config,
             device,
@@ -278,6 +316,7 @@ impl Agent {
             target_critic,
             actor_opt,
             critic_opt,
+            twin,
             noise_rng: SplitMix64::new(seed ^ 0x5eed_0f_a11_0153),
             updates: 0,
             halves: None,
@@ -346,7 +385,11 @@ impl Agent {
         let frozen = self.critic.frozen_head();
         self.actor_opt.zero_grad();
         self.critic_opt.zero_grad();
+        if let Some(twin) = &mut self.twin {
+            twin.opt.zero_grad();
+        }
         let (critic, target_critic, critic_opt) = (&mut self.critic, &mut self.target_critic, &mut self.critic_opt);
+        let twin = self.twin.as_mut();
         let (actor, target_actor, actor_opt) = (&mut self.actor, &mut self.target_actor, &mut self.actor_opt);
         let (critic_vs, target_critic_vs, tau) = (&self.critic_vs, &self.target_critic_vs, self.config.tau);
 
@@ -354,19 +397,23 @@ impl Agent {
             pool.as_deref(),
             // Steps 1-2: the critic's features h_t over the histories (sent on at once), the targets
             // y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}) from the target networks, the squared
-            // error of Q(h_t, a_t) on them, BPTT, and the critic's step 4.
+            // error of Q(h_t, a_t) on them, BPTT, and the critic's step 4 — for both critics with
+            // `twin_critics` (the loss is their sum; the reported loss their mean).
             move || {
                 let mut mark = Instant::now();
                 let h = critic.features(&c_obs, &c_prev);
                 let _ = features_tx.send(h.detach());
-                let y = tch::no_grad(|| {
-                    let a_next = target_policy(target_actor, &full_obs, &full_prev, target_nu.as_ref());
-                    let h_next = target_critic.features(&full_obs, &full_prev);
-                    &reward + gamma * &not_done * target_critic.q(&h_next, &a_next).narrow(1, 1, t)
-                });
+                let mut target_critics = vec![&*target_critic];
+                target_critics.extend(twin.as_ref().map(|tw| &tw.target));
+                let y = critic_targets(target_actor, &target_critics, &full_obs, &full_prev, target_nu.as_ref());
+                let y = &reward + gamma * &not_done * y;
                 let q = critic.q(&h, &action);
                 let n_real = c_mask.sum(Kind::Float);
-                let loss = (&q - &y).square().multiply(&c_mask).sum(Kind::Float) / &n_real;
+                let squared_error = |q: &Tensor| (q - &y).square().multiply(&c_mask).sum(Kind::Float) / &n_real;
+                let mut loss = squared_error(&q);
+                if let Some(tw) = &twin {
+                    loss = loss + squared_error(&tw.net.q(&tw.net.features(&c_obs, &c_prev), &action));
+                }
                 let q_mean = tch::no_grad(|| (&q * &c_mask).sum(Kind::Float) / &n_real);
                 let forward = lap(&mut mark);
                 loss.backward();
@@ -374,6 +421,12 @@ impl Agent {
                 let grad_norm = critic_opt.clip_grad_norm(clip);
                 critic_opt.step();
                 soft_update(target_critic_vs, critic_vs, tau);
+                if let Some(tw) = twin {
+                    tw.opt.clip_grad_norm(clip);
+                    tw.opt.step();
+                    soft_update(&tw.target_vs, &tw.vs, tau);
+                    loss = loss / 2.0;
+                }
                 Half { loss, q_mean: Some(q_mean), grad_norm, times: [forward, backward, lap(&mut mark)] }
             },
             // Step 3: -Q(h_t, a^pi_t) with the critic's features and weights held fixed, BPTT through the
@@ -415,27 +468,31 @@ impl Agent {
     }
 
     /// The critic targets `y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1})`, `[N, T]`, without
-    /// gradient. Padding steps get values too; the mask removes them from every loss.
+    /// gradient (the smaller of the two target critics' `Q'` with `twin_critics`). Padding steps get
+    /// values too; the mask removes them from every loss.
     pub fn targets(&mut self, batch: &Batch) -> Tensor {
-        let t = batch.action.size()[1];
-        tch::no_grad(|| {
-            let noise = self.target_noise(&batch.prev_action.size());
-            let a_next = target_policy(&self.target_actor, &batch.obs, &batch.prev_action, noise.as_ref());
-            let h_target = self.target_critic.features(&batch.obs, &batch.prev_action);
-            let q_next = self.target_critic.q(&h_target, &a_next).narrow(1, 1, t);
-            &batch.reward + self.config.gamma * &batch.not_done * q_next
-        })
+        let noise = self.target_noise(&batch.prev_action.size());
+        let mut target_critics = vec![&self.target_critic];
+        target_critics.extend(self.twin.as_ref().map(|tw| &tw.target));
+        let q_next = critic_targets(&self.target_actor, &target_critics, &batch.obs, &batch.prev_action, noise.as_ref());
+        &batch.reward + self.config.gamma * &batch.not_done * q_next
     }
 
-    /// The critic loss on `batch` without updating anything (for tests and diagnostics).
+    /// The critic loss on `batch` without updating anything (the mean of both critics' with
+    /// `twin_critics`, as [`UpdateStats::critic_loss`]; for tests and diagnostics).
     pub fn critic_loss(&mut self, batch: &Batch) -> f64 {
         let t = batch.action.size()[1];
         let y = self.targets(batch);
+        let (obs, prev) = (batch.obs.narrow(1, 0, t), batch.prev_action.narrow(1, 0, t));
+        let mut critics = vec![&self.critic];
+        critics.extend(self.twin.as_ref().map(|tw| &tw.net));
+        let n_real = batch.mask.sum(Kind::Float).double_value(&[]);
         tch::no_grad(|| {
-            let h = self.critic.features(&batch.obs.narrow(1, 0, t), &batch.prev_action.narrow(1, 0, t));
-            let q = self.critic.q(&h, &batch.action);
-            ((&q - y).square() * &batch.mask).sum(Kind::Float).double_value(&[])
-                / batch.mask.sum(Kind::Float).double_value(&[])
+            let losses = critics.iter().map(|c| {
+                let q = c.q(&c.features(&obs, &prev), &batch.action);
+                ((&q - &y).square() * &batch.mask).sum(Kind::Float).double_value(&[]) / n_real
+            });
+            losses.sum::<f64>() / critics.len() as f64
         })
     }
 
@@ -467,6 +524,23 @@ impl Agent {
     pub fn critic_vs(&self) -> &nn::VarStore {
         &self.critic_vs
     }
+}
+
+/// `Q'(h_{t+1}, a'_{t+1})` for `t = 1..T`, `[N, T]`, without gradient: the target policy's actions (with
+/// `noise`, see [`target_policy`]) valued by the target critic, or by the smaller of two.
+fn critic_targets(
+    target_actor: &Actor,
+    target_critics: &[&Critic],
+    obs: &Tensor,
+    prev_action: &Tensor,
+    noise: Option<&Tensor>,
+) -> Tensor {
+    let t = obs.size()[1] - 1;
+    tch::no_grad(|| {
+        let a_next = target_policy(target_actor, obs, prev_action, noise);
+        let values = target_critics.iter().map(|c| c.q(&c.features(obs, prev_action), &a_next).narrow(1, 1, t));
+        values.reduce(|a, b| a.minimum(&b)).expect("there is at least one target critic")
+    })
 }
 
 /// The target policy's actions over whole sequences: `pi'(h, nu')` for RSVG(0) (`noise` is `nu'`),

@@ -1,5 +1,5 @@
-//! Checkpoints: every tensor of the agent (actor, critic, both targets, both optimisers' moments) in one
-//! safetensors file, and the counters, RNG states and the config in a JSON file beside it.
+//! Checkpoints: every tensor of the agent (actor, critic, both targets, both optimisers' moments, and the
+//! second critic's three with `twin_critics`) in one safetensors file, and the counters, RNG states and the config in a JSON file beside it.
 //!
 //! A checkpoint is a directory `ckpt-<updates, 10 digits>` under the run's `checkpoints/`. It is written as
 //! `<name>.tmp`, every file fsynced, then renamed into place (and the parent fsynced): a half-written
@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
+use crate::adam::Adam;
 use crate::agent::{Agent, AgentConfig};
 
 /// Bumped whenever the layout changes; older checkpoints are refused with a message.
@@ -38,6 +39,9 @@ pub struct CheckpointState {
     pub updates: u64,
     pub actor_opt_step: u64,
     pub critic_opt_step: u64,
+    /// The second critic's optimiser step (`twin_critics`; 0 without).
+    #[serde(default)]
+    pub twin_opt_step: u64,
     /// SplitMix64 state of the agent's noise stream.
     pub noise_rng: u64,
     /// The agent config, compared on load: a checkpoint only resumes the same networks.
@@ -47,6 +51,32 @@ pub struct CheckpointState {
 }
 
 impl Agent {
+    /// Every network of the agent with the prefix its tensors carry in the checkpoint.
+    fn var_stores(&self) -> Vec<(&'static str, &tch::nn::VarStore)> {
+        let mut stores = vec![
+            ("actor.", &self.actor_vs),
+            ("critic.", &self.critic_vs),
+            ("target_actor.", &self.target_actor_vs),
+            ("target_critic.", &self.target_critic_vs),
+        ];
+        if let Some(twin) = &self.twin {
+            stores.extend([("critic2.", &twin.vs), ("target_critic2.", &twin.target_vs)]);
+        }
+        stores
+    }
+
+    /// Every optimiser of the agent with its prefix in the checkpoint and its step in [`CheckpointState`].
+    fn optimizers<'a>(&'a mut self, state: &CheckpointState) -> Vec<(&'static str, &'a mut Adam, u64)> {
+        let mut opts = vec![
+            ("opt_actor.", &mut self.actor_opt, state.actor_opt_step),
+            ("opt_critic.", &mut self.critic_opt, state.critic_opt_step),
+        ];
+        if let Some(twin) = &mut self.twin {
+            opts.push(("opt_critic2.", &mut twin.opt, state.twin_opt_step));
+        }
+        opts
+    }
+
     /// Writes a checkpoint for the current state into `dir` (atomically, see the module docs).
     pub fn save_checkpoint(&self, dir: &Path, extra: serde_json::Value) -> Result<PathBuf, CheckpointError> {
         self.save_checkpoint_with(dir, extra, |_| Ok(()))
@@ -67,17 +97,14 @@ impl Agent {
         }
         fs::create_dir_all(&tmp).map_err(io(&tmp))?;
         let mut tensors: Vec<(String, Tensor)> = Vec::new();
-        for (prefix, vs) in [
-            ("actor.", &self.actor_vs),
-            ("critic.", &self.critic_vs),
-            ("target_actor.", &self.target_actor_vs),
-            ("target_critic.", &self.target_critic_vs),
-        ] {
+        for (prefix, vs) in self.var_stores() {
             for (name, t) in vs.variables() {
                 tensors.push((format!("{prefix}{name}"), t.detach().to_device(tch::Device::Cpu)));
             }
         }
-        for (prefix, opt) in [("opt_actor.", &self.actor_opt), ("opt_critic.", &self.critic_opt)] {
+        let mut opts = vec![("opt_actor.", &self.actor_opt), ("opt_critic.", &self.critic_opt)];
+        opts.extend(self.twin.as_ref().map(|twin| ("opt_critic2.", &twin.opt)));
+        for (prefix, opt) in opts {
             for (name, t) in opt.state() {
                 tensors.push((format!("{prefix}{name}"), t.to_device(tch::Device::Cpu)));
             }
@@ -91,6 +118,7 @@ impl Agent {
             updates: self.updates,
             actor_opt_step: self.actor_opt.step,
             critic_opt_step: self.critic_opt.step,
+            twin_opt_step: self.twin.as_ref().map_or(0, |twin| twin.opt.step),
             noise_rng: self.noise_rng.state(),
             agent: serde_json::to_value(&self.config).unwrap_or_default(),
             extra,
@@ -137,12 +165,7 @@ impl Agent {
         let tensors =
             Tensor::read_safetensors(&weights).map_err(|e| invalid(format!("{WEIGHTS} cannot be read: {e}")))?;
         let find = |key: &str| tensors.iter().find(|(n, _)| n == key).map(|(_, t)| t);
-        for (prefix, vs) in [
-            ("actor.", &self.actor_vs),
-            ("critic.", &self.critic_vs),
-            ("target_actor.", &self.target_actor_vs),
-            ("target_critic.", &self.target_critic_vs),
-        ] {
+        for (prefix, vs) in self.var_stores() {
             for (name, mut var) in vs.variables() {
                 let key = format!("{prefix}{name}");
                 let t = find(&key).ok_or_else(|| invalid(format!("{WEIGHTS} lacks {key}")))?;
@@ -152,10 +175,7 @@ impl Agent {
                 tch::no_grad(|| var.copy_(t));
             }
         }
-        for (prefix, opt, step) in [
-            ("opt_actor.", &mut self.actor_opt, state.actor_opt_step),
-            ("opt_critic.", &mut self.critic_opt, state.critic_opt_step),
-        ] {
+        for (prefix, opt, step) in self.optimizers(&state) {
             let own: Vec<(String, Tensor)> = tensors
                 .iter()
                 .filter_map(|(n, t)| n.strip_prefix(prefix).map(|rest| (rest.to_owned(), t.shallow_clone())))

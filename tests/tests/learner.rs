@@ -284,6 +284,43 @@ fn terminated_steps_do_not_bootstrap_and_truncated_ones_do() {
 }
 
 #[test]
+fn twin_critics_take_the_smaller_target_and_leave_the_rest_of_the_seed_unchanged() {
+    let mut rng = SplitMix64::new(12);
+    let eps: Vec<_> = (0..4).map(|i| episode(i, 30, false, &mut rng)).collect();
+    let batch = Batch::new(&eps, Device::Cpu);
+    let mut single = agent(Algorithm::Rdpg);
+    let mut twin = {
+        let mut config = single.config.clone();
+        config.twin_critics = true;
+        Agent::new(config, &spec(2, 1, None), 1, Device::Cpu).unwrap()
+    };
+    // The same seed draws the same actor and first critic: the second is built after them.
+    assert_eq!(single.snapshot(0).tensors, twin.snapshot(0).tensors);
+    for (name, x) in single.critic_vs().variables() {
+        assert!(x.equal(&twin.critic_vs().variables()[&name]), "{name}");
+    }
+    // y = r + gamma * min(Q'_1, Q'_2): never above the single critic's target, and below it wherever the
+    // second target critic values the next step lower (which, from another init, happens somewhere).
+    let flat = |t: Tensor| Vec::<f32>::try_from((t * &batch.mask).flatten(0, -1)).unwrap();
+    let (y1, y2) = (flat(single.targets(&batch)), flat(twin.targets(&batch)));
+    assert!(y1.iter().zip(&y2).all(|(a, b)| b <= a), "a twin target above the first critic's");
+    let lower = y1.iter().zip(&y2).filter(|(a, b)| b < a).count();
+    let same = y1.iter().zip(&y2).filter(|(a, b)| b == a).count();
+    assert!(lower > 0 && same > 0, "{lower} lower, {same} equal of {}", y1.len());
+    // Both critics learn: the mean loss on a fixed batch falls, and the update differs from one critic's.
+    twin.set_learning_rates(1e-3, 1e-3);
+    single.set_learning_rates(1e-3, 1e-3);
+    let loss0 = twin.critic_loss(&batch);
+    let (s1, s2) = (single.update(&batch), twin.update(&batch));
+    assert_ne!(s1.critic_loss, s2.critic_loss);
+    for _ in 0..200 {
+        twin.update(&batch);
+    }
+    let loss1 = twin.critic_loss(&batch);
+    assert!(loss1 < 0.5 * loss0, "twin critic loss {loss0} -> {loss1}");
+}
+
+#[test]
 fn an_update_changes_the_parameters_and_lowers_the_critic_loss_on_a_fixed_batch() {
     let mut rng = SplitMix64::new(2);
     let eps: Vec<_> = (0..4).map(|i| episode(i, 20, false, &mut rng)).collect();

@@ -52,10 +52,14 @@ fn batches(n: usize) -> Vec<Batch> {
 }
 
 fn agent(seed: u64, hidden: usize) -> Agent {
-    agent_with_skip(seed, hidden, true)
+    agent_with(seed, hidden, true, false)
 }
 
 fn agent_with_skip(seed: u64, hidden: usize, skip: bool) -> Agent {
+    agent_with(seed, hidden, skip, false)
+}
+
+fn agent_with(seed: u64, hidden: usize, skip: bool, twin_critics: bool) -> Agent {
     let spec = TaskSpec {
         name: TaskName::Pendulum,
         full: false,
@@ -68,16 +72,31 @@ fn agent_with_skip(seed: u64, hidden: usize, skip: bool) -> Agent {
     // The resume and checkpoint tests use `skip` (the heads also read the observation embedding); the
     // embedded run below trains without.
     let nets = NetConfig { hidden, skip, ..small_nets() };
-    let config =
-        AgentConfig { algorithm: Algorithm::Rsvg0, actor: nets.clone(), critic: nets, ..AgentConfig::default() };
+    let config = AgentConfig {
+        algorithm: Algorithm::Rsvg0,
+        twin_critics,
+        actor: nets.clone(),
+        critic: nets,
+        ..AgentConfig::default()
+    };
     Agent::new(config, &spec, seed, Device::Cpu).unwrap()
 }
 
 #[test]
 fn resuming_from_a_checkpoint_continues_exactly_like_the_uninterrupted_run() {
-    let dir = temp_dir("resume");
+    resume_matches_the_uninterrupted_run(false);
+}
+
+#[test]
+fn resuming_twin_critics_continues_exactly_like_the_uninterrupted_run() {
+    // The second critic, its target and its Adam state travel in the checkpoint too.
+    resume_matches_the_uninterrupted_run(true);
+}
+
+fn resume_matches_the_uninterrupted_run(twin: bool) {
+    let dir = temp_dir(if twin { "resume-twin" } else { "resume" });
     let b = batches(6);
-    let mut original = agent(1, 8);
+    let mut original = agent_with(1, 8, true, twin);
     for batch in &b[..3] {
         original.update(batch);
     }
@@ -87,7 +106,7 @@ fn resuming_from_a_checkpoint_continues_exactly_like_the_uninterrupted_run() {
 
     // A fresh agent with another seed: everything that matters must come from the checkpoint
     // (weights, targets, Adam moments and step, the RSVG(0) noise stream, the update counter).
-    let mut resumed = agent(99, 8);
+    let mut resumed = agent_with(99, 8, true, twin);
     let state = resumed.load_checkpoint(&ckpt).unwrap();
     assert_eq!((state.updates, resumed.updates), (3, 3));
     assert_eq!(state.extra["note"], "test");
