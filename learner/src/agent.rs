@@ -507,6 +507,9 @@ impl Agent {
         self.config.critic_lr = critic_lr;
         self.actor_opt.lr = actor_lr;
         self.critic_opt.lr = critic_lr;
+        if let Some(twin) = &mut self.twin {
+            twin.opt.lr = critic_lr;
+        }
     }
 
     pub fn actor(&self) -> &Actor {
