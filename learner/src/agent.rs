@@ -79,7 +79,8 @@ pub struct AgentConfig {
     /// everything else so the rest of a seed's networks are unchanged); the critic targets take the
     /// smaller of the two target critics' values, both critics regress on them, the actor follows the
     /// first. It counters the over-estimation an actor would otherwise exploit where one critic is wrong.
-    /// Default false.
+    /// The logged critic loss is the two critics' mean; `q_mean` and the critic's gradient norm are the
+    /// first critic's. Default false.
     pub twin_critics: bool,
     /// Weight of a penalty on the squared pre-`tanh` actions in the actor's loss,
     /// `-Q(h_t, a_t) + action_reg * |u_t|^2` with `a_t = tanh(u_t)`; 0 turns it off. It keeps a policy
@@ -216,13 +217,17 @@ fn lap(mark: &mut Instant) -> f64 {
     s
 }
 
-/// The second critic of `twin_critics`, with its target and optimiser.
+/// The second critic of `twin_critics`, with its target and optimiser (the first critic's are the
+/// `critic*` fields of [`Agent`]).
 #[derive(Debug)]
 pub(crate) struct TwinCritic {
+    /// The second critic's weights (checkpointed as `critic2.*`).
     pub(crate) vs: nn::VarStore,
     net: Critic,
+    /// Its target network's weights, soft-updated towards `vs` (`target_critic2.*`).
     pub(crate) target_vs: nn::VarStore,
     target: Critic,
+    /// Its own Adam (`opt_critic2.*`).
     pub(crate) opt: Adam,
 }
 
@@ -403,16 +408,16 @@ impl Agent {
                 let mut mark = Instant::now();
                 let h = critic.features(&c_obs, &c_prev);
                 let _ = features_tx.send(h.detach());
-                let mut target_critics = vec![&*target_critic];
-                target_critics.extend(twin.as_ref().map(|tw| &tw.target));
-                let y = critic_targets(target_actor, &target_critics, &full_obs, &full_prev, target_nu.as_ref());
-                let y = &reward + gamma * &not_done * y;
+                let second_target = twin.as_ref().map(|tw| &tw.target);
+                let q_next =
+                    next_values(target_actor, target_critic, second_target, &full_obs, &full_prev, target_nu.as_ref());
+                let y = &reward + gamma * &not_done * q_next;
                 let q = critic.q(&h, &action);
                 let n_real = c_mask.sum(Kind::Float);
-                let squared_error = |q: &Tensor| (q - &y).square().multiply(&c_mask).sum(Kind::Float) / &n_real;
-                let mut loss = squared_error(&q);
+                let mut loss = squared_error(&q, &y, &c_mask, &n_real);
                 if let Some(tw) = &twin {
-                    loss = loss + squared_error(&tw.net.q(&tw.net.features(&c_obs, &c_prev), &action));
+                    let q2 = tw.net.q(&tw.net.features(&c_obs, &c_prev), &action);
+                    loss = loss + squared_error(&q2, &y, &c_mask, &n_real);
                 }
                 let q_mean = tch::no_grad(|| (&q * &c_mask).sum(Kind::Float) / &n_real);
                 let forward = lap(&mut mark);
@@ -421,12 +426,15 @@ impl Agent {
                 let grad_norm = critic_opt.clip_grad_norm(clip);
                 critic_opt.step();
                 soft_update(target_critic_vs, critic_vs, tau);
-                if let Some(tw) = twin {
+                let critics = if let Some(tw) = twin {
                     tw.opt.clip_grad_norm(clip);
                     tw.opt.step();
                     soft_update(&tw.target_vs, &tw.vs, tau);
-                    loss = loss / 2.0;
-                }
+                    2.0
+                } else {
+                    1.0
+                };
+                let loss = loss / critics;
                 Half { loss, q_mean: Some(q_mean), grad_norm, times: [forward, backward, lap(&mut mark)] }
             },
             // Step 3: -Q(h_t, a^pi_t) with the critic's features and weights held fixed, BPTT through the
@@ -472,27 +480,33 @@ impl Agent {
     /// values too; the mask removes them from every loss.
     pub fn targets(&mut self, batch: &Batch) -> Tensor {
         let noise = self.target_noise(&batch.prev_action.size());
-        let mut target_critics = vec![&self.target_critic];
-        target_critics.extend(self.twin.as_ref().map(|tw| &tw.target));
-        let q_next = critic_targets(&self.target_actor, &target_critics, &batch.obs, &batch.prev_action, noise.as_ref());
+        let second = self.twin.as_ref().map(|tw| &tw.target);
+        let (obs, prev) = (&batch.obs, &batch.prev_action);
+        let q_next = next_values(&self.target_actor, &self.target_critic, second, obs, prev, noise.as_ref());
         &batch.reward + self.config.gamma * &batch.not_done * q_next
     }
 
     /// The critic loss on `batch` without updating anything (the mean of both critics' with
     /// `twin_critics`, as [`UpdateStats::critic_loss`]; for tests and diagnostics).
     pub fn critic_loss(&mut self, batch: &Batch) -> f64 {
+        let losses = self.critic_losses(batch);
+        losses.iter().sum::<f64>() / losses.len() as f64
+    }
+
+    /// Each critic's loss on `batch` (one, or two with `twin_critics`) without updating anything.
+    pub fn critic_losses(&mut self, batch: &Batch) -> Vec<f64> {
         let t = batch.action.size()[1];
         let y = self.targets(batch);
         let (obs, prev) = (batch.obs.narrow(1, 0, t), batch.prev_action.narrow(1, 0, t));
-        let mut critics = vec![&self.critic];
-        critics.extend(self.twin.as_ref().map(|tw| &tw.net));
-        let n_real = batch.mask.sum(Kind::Float).double_value(&[]);
+        let n_real = batch.mask.sum(Kind::Float);
+        let critics = std::iter::once(&self.critic).chain(self.twin.as_ref().map(|tw| &tw.net));
         tch::no_grad(|| {
-            let losses = critics.iter().map(|c| {
-                let q = c.q(&c.features(&obs, &prev), &batch.action);
-                ((&q - &y).square() * &batch.mask).sum(Kind::Float).double_value(&[]) / n_real
-            });
-            losses.sum::<f64>() / critics.len() as f64
+            critics
+                .map(|c| {
+                    let q = c.q(&c.features(&obs, &prev), &batch.action);
+                    squared_error(&q, &y, &batch.mask, &n_real).double_value(&[])
+                })
+                .collect()
         })
     }
 
@@ -530,10 +544,11 @@ impl Agent {
 }
 
 /// `Q'(h_{t+1}, a'_{t+1})` for `t = 1..T`, `[N, T]`, without gradient: the target policy's actions (with
-/// `noise`, see [`target_policy`]) valued by the target critic, or by the smaller of two.
-fn critic_targets(
+/// `noise`, see [`target_policy`]) valued by the target critic, or by the smaller of it and `second`.
+fn next_values(
     target_actor: &Actor,
-    target_critics: &[&Critic],
+    target_critic: &Critic,
+    second: Option<&Critic>,
     obs: &Tensor,
     prev_action: &Tensor,
     noise: Option<&Tensor>,
@@ -541,9 +556,18 @@ fn critic_targets(
     let t = obs.size()[1] - 1;
     tch::no_grad(|| {
         let a_next = target_policy(target_actor, obs, prev_action, noise);
-        let values = target_critics.iter().map(|c| c.q(&c.features(obs, prev_action), &a_next).narrow(1, 1, t));
-        values.reduce(|a, b| a.minimum(&b)).expect("there is at least one target critic")
+        let value = |c: &Critic| c.q(&c.features(obs, prev_action), &a_next).narrow(1, 1, t);
+        let q = value(target_critic);
+        match second {
+            Some(c) => q.minimum(&value(c)),
+            None => q,
+        }
     })
+}
+
+/// The mean over the real steps (`mask`, `n_real` of them) of `(q - y)^2`.
+fn squared_error(q: &Tensor, y: &Tensor, mask: &Tensor, n_real: &Tensor) -> Tensor {
+    (q - y).square().multiply(mask).sum(Kind::Float) / n_real
 }
 
 /// The target policy's actions over whole sequences: `pi'(h, nu')` for RSVG(0) (`noise` is `nu'`),

@@ -1,5 +1,6 @@
 //! Checkpoints: every tensor of the agent (actor, critic, both targets, both optimisers' moments, and the
-//! second critic's three with `twin_critics`) in one safetensors file, and the counters, RNG states and the config in a JSON file beside it.
+//! second critic's three with `twin_critics`) in one safetensors file, and the counters, RNG states and
+//! the config in a JSON file beside it.
 //!
 //! A checkpoint is a directory `ckpt-<updates, 10 digits>` under the run's `checkpoints/`. It is written as
 //! `<name>.tmp`, every file fsynced, then renamed into place (and the parent fsynced): a half-written

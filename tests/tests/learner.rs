@@ -307,17 +307,17 @@ fn twin_critics_take_the_smaller_target_and_leave_the_rest_of_the_seed_unchanged
     let lower = y1.iter().zip(&y2).filter(|(a, b)| b < a).count();
     let same = y1.iter().zip(&y2).filter(|(a, b)| b == a).count();
     assert!(lower > 0 && same > 0, "{lower} lower, {same} equal of {}", y1.len());
-    // Both critics learn: the mean loss on a fixed batch falls, and the update differs from one critic's.
+    // Both critics learn, each on its own: each one's loss on a fixed batch falls by half.
     twin.set_learning_rates(1e-3, 1e-3);
-    single.set_learning_rates(1e-3, 1e-3);
-    let loss0 = twin.critic_loss(&batch);
-    let (s1, s2) = (single.update(&batch), twin.update(&batch));
-    assert_ne!(s1.critic_loss, s2.critic_loss);
+    let before = twin.critic_losses(&batch);
+    assert_eq!(before.len(), 2);
     for _ in 0..200 {
         twin.update(&batch);
     }
-    let loss1 = twin.critic_loss(&batch);
-    assert!(loss1 < 0.5 * loss0, "twin critic loss {loss0} -> {loss1}");
+    let after = twin.critic_losses(&batch);
+    for (i, (b, a)) in before.iter().zip(&after).enumerate() {
+        assert!(*a < 0.5 * b, "critic {}: loss {b} -> {a}", i + 1);
+    }
 }
 
 #[test]
