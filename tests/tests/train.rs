@@ -55,10 +55,6 @@ fn agent(seed: u64, hidden: usize) -> Agent {
     agent_with(seed, hidden, true, false)
 }
 
-fn agent_with_skip(seed: u64, hidden: usize, skip: bool) -> Agent {
-    agent_with(seed, hidden, skip, false)
-}
-
 fn agent_with(seed: u64, hidden: usize, skip: bool, twin_critics: bool) -> Agent {
     let spec = TaskSpec {
         name: TaskName::Pendulum,
@@ -128,7 +124,7 @@ fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
     assert!(err.contains("different agent config"), "{err}");
     assert!(err.contains("actor.hidden: saved 8, this run 6") && err.contains("critic.hidden"), "{err}");
     // A checkpoint written before a config field existed (here `skip`) resumes with its default.
-    let plain = agent_with_skip(1, 8, false).save_checkpoint(&dir.join("plain"), serde_json::Value::Null).unwrap();
+    let plain = agent_with(1, 8, false, false).save_checkpoint(&dir.join("plain"), serde_json::Value::Null).unwrap();
     let older = dir.join("ckpt-0000000041");
     std::fs::create_dir_all(&older).unwrap();
     std::fs::copy(plain.join("weights.safetensors"), older.join("weights.safetensors")).unwrap();
@@ -138,7 +134,7 @@ fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
         assert!(state["agent"][net].as_object_mut().unwrap().remove("skip").is_some());
     }
     std::fs::write(older.join("state.json"), state.to_string()).unwrap();
-    agent_with_skip(1, 8, false).load_checkpoint(&older).unwrap();
+    agent_with(1, 8, false, false).load_checkpoint(&older).unwrap();
     let err = agent(1, 8).load_checkpoint(&older).unwrap_err().to_string();
     assert!(err.contains("actor.skip: saved false, this run true"), "{err}");
     std::fs::remove_dir_all(&older).unwrap();
