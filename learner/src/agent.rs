@@ -79,8 +79,8 @@ pub struct AgentConfig {
     /// everything else so the rest of a seed's networks are unchanged); the critic targets take the
     /// smaller of the two target critics' values, both critics regress on them, the actor follows the
     /// first. It counters the over-estimation an actor would otherwise exploit where one critic is wrong.
-    /// The logged critic loss is the two critics' mean; `q_mean` and the critic's gradient norm are the
-    /// first critic's. Default false.
+    /// The logged critic loss is the two critics' mean; `q_mean` and `critic_grad_norm` are the first
+    /// critic's, `critic2_grad_norm` the second's. Default false.
     pub twin_critics: bool,
     /// Weight of a penalty on the squared pre-`tanh` actions in the actor's loss,
     /// `-Q(h_t, a_t) + action_reg * |u_t|^2` with `a_t = tanh(u_t)`; 0 turns it off. It keeps a policy
@@ -193,6 +193,8 @@ pub struct UpdateStats {
     pub q_mean: f64,
     pub critic_grad_norm: f64,
     pub actor_grad_norm: f64,
+    /// The second critic's gradient norm (before clipping) with `twin_critics`, else `None`.
+    pub critic2_grad_norm: Option<f64>,
     /// Time in forward passes and losses, in BPTT, and in clipping + Adam + soft updates, each summed over
     /// both halves of the update (with the halves side by side, their sum exceeds the wall time).
     pub forward_s: f64,
@@ -205,6 +207,8 @@ struct Half {
     loss: Tensor,
     q_mean: Option<Tensor>,
     grad_norm: f64,
+    /// The second critic's, in the critic's half with `twin_critics`.
+    grad_norm2: Option<f64>,
     /// Seconds in forward + loss, backward, and optimizer.
     times: [f64; 3],
 }
@@ -426,16 +430,14 @@ impl Agent {
                 let grad_norm = critic_opt.clip_grad_norm(clip);
                 critic_opt.step();
                 soft_update(target_critic_vs, critic_vs, tau);
-                let critics = if let Some(tw) = twin {
-                    tw.opt.clip_grad_norm(clip);
+                let grad_norm2 = twin.map(|tw| {
+                    let norm = tw.opt.clip_grad_norm(clip);
                     tw.opt.step();
                     soft_update(&tw.target_vs, &tw.vs, tau);
-                    2.0
-                } else {
-                    1.0
-                };
-                let loss = loss / critics;
-                Half { loss, q_mean: Some(q_mean), grad_norm, times: [forward, backward, lap(&mut mark)] }
+                    norm
+                });
+                let loss = if grad_norm2.is_some() { loss / 2.0 } else { loss };
+                Half { loss, q_mean: Some(q_mean), grad_norm, grad_norm2, times: [forward, backward, lap(&mut mark)] }
             },
             // Step 3: -Q(h_t, a^pi_t) with the critic's features and weights held fixed, BPTT through the
             // actor's unrolled network, and the actor's Adam step (its target moves after both halves:
@@ -455,7 +457,7 @@ impl Agent {
                 let backward = lap(&mut mark);
                 let grad_norm = actor_opt.clip_grad_norm(clip);
                 actor_opt.step();
-                Half { loss, q_mean: None, grad_norm, times: [forward, backward, lap(&mut mark)] }
+                Half { loss, q_mean: None, grad_norm, grad_norm2: None, times: [forward, backward, lap(&mut mark)] }
             },
         );
         let mut mark = Instant::now();
@@ -469,6 +471,7 @@ impl Agent {
             q_mean: critic_half.q_mean.map_or(f64::NAN, |q| q.double_value(&[])),
             critic_grad_norm: critic_half.grad_norm,
             actor_grad_norm: actor_half.grad_norm,
+            critic2_grad_norm: critic_half.grad_norm2,
             forward_s: cf + af,
             backward_s: cb + ab,
             optimizer_s: co + ao + lap(&mut mark),

@@ -376,10 +376,15 @@ impl Metrics {
         ] {
             self.tb.scalar(tag, env_steps, v)?;
         }
+        if let Some(v) = s.critic2_grad_norm {
+            self.tb.scalar("losses/critic2_grad_norm", env_steps, v)?;
+        }
         let record = serde_json::json!({
             "kind": "update", "updates": updates, "env_steps": env_steps, "critic_loss": s.critic_loss,
-            "actor_loss": s.actor_loss, "q_mean": s.q_mean, "sample_s": sample_s, "forward_s": s.forward_s,
-            "backward_s": s.backward_s, "optimizer_s": s.optimizer_s,
+            "actor_loss": s.actor_loss, "q_mean": s.q_mean, "critic_grad_norm": s.critic_grad_norm,
+            "actor_grad_norm": s.actor_grad_norm, "critic2_grad_norm": s.critic2_grad_norm,
+            "sample_s": sample_s, "forward_s": s.forward_s, "backward_s": s.backward_s,
+            "optimizer_s": s.optimizer_s,
         });
         writeln!(self.jsonl, "{record}")?;
         Ok(())

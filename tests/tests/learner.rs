@@ -312,8 +312,12 @@ fn twin_critics_take_the_smaller_target_and_leave_the_rest_of_the_seed_unchanged
     let before = twin.critic_losses(&batch);
     assert_eq!(before.len(), 2);
     for _ in 0..200 {
-        twin.update(&batch);
+        let stats = twin.update(&batch);
+        // The second critic's gradient is measured, and it is its own.
+        let norm2 = stats.critic2_grad_norm.expect("twin critics report the second critic's gradient norm");
+        assert!(norm2.is_finite() && norm2 > 0.0 && norm2 != stats.critic_grad_norm, "{norm2}");
     }
+    assert_eq!(single.update(&batch).critic2_grad_norm, None);
     let after = twin.critic_losses(&batch);
     for (i, (b, a)) in before.iter().zip(&after).enumerate() {
         assert!(*a < 0.5 * b, "critic {}: loss {b} -> {a}", i + 1);
