@@ -131,6 +131,8 @@ pub struct MazeTrajectory {
     pub platform: [f64; 2],
     /// Positions, one list per attempt (a relocation starts the next one).
     pub attempts: Vec<Vec<[f64; 2]>>,
+    /// Steps to the platform on each attempt that reached it, in order (the last attempt may not have).
+    pub steps: Vec<usize>,
 }
 
 /// The first `episodes` evaluation episodes of `snapshot` on the water maze (the same seeds as
@@ -152,9 +154,30 @@ pub fn watermaze_trajectories(
         let seed = EVAL_SEED_BASE + i as u64;
         let (episode, info) = runner.run_episode(seed, Mode::Greedy)?;
         let attempts = split_attempts(&episode.observations, episode.obs_dim, &info.relocations);
-        out.push(MazeTrajectory { platform: tasks::watermaze::platform_for_seed(seed), attempts });
+        let platform = tasks::watermaze::platform_for_seed(seed);
+        out.push(MazeTrajectory { platform, attempts, steps: info.attempt_steps });
     }
     Ok(out)
+}
+
+/// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].
+pub const ATTEMPTS_CSV_HEADER: &str = "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,steps";
+
+/// The rows of `--attempts-csv`, one per attempt: the episode's platform, where the attempt started, how far that is from the platform's
+/// edge (what a straight path must cover), and its steps to the platform (empty where the episode ended
+/// first). With the oracle's ~9 steps per attempt beside it, it tells a return from memory from a search.
+pub fn attempts_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
+    let mut rows = Vec::new();
+    for (i, p) in paths.iter().enumerate() {
+        for (k, points) in p.attempts.iter().enumerate() {
+            let Some(&[x, y]) = points.first() else { continue };
+            let edge = ((x - p.platform[0]).hypot(y - p.platform[1]) - tasks::watermaze::PLATFORM_RADIUS).max(0.0);
+            let steps = p.steps.get(k).map(usize::to_string).unwrap_or_default();
+            let (seed, [px, py]) = (EVAL_SEED_BASE + i as u64, p.platform);
+            rows.push(format!("{i},{seed},{px:.4},{py:.4},{},{x:.4},{y:.4},{edge:.4},{steps}", k + 1));
+        }
+    }
+    rows
 }
 
 /// The positions (the first two entries of each observation) of an episode, cut before each observation
@@ -279,6 +302,23 @@ mod tests {
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
         let err = watermaze_trajectories(&pendulum, &snap, 1).unwrap_err().to_string();
         assert!(err.contains("water maze only"), "{err}");
+    }
+
+    #[test]
+    fn the_attempts_csv_lists_every_attempt_with_its_start_distance_and_steps() {
+        let path = MazeTrajectory {
+            platform: [0.1, 0.0],
+            attempts: vec![vec![[0.6, 0.0], [0.5, 0.0]], vec![[0.1, -0.9]], vec![[-0.2, 0.4], [-0.1, 0.3]]],
+            steps: vec![7, 12],
+        };
+        let rows = attempts_csv_rows(&[path.clone(), path]);
+        let seed = EVAL_SEED_BASE + 1;
+        assert_eq!(rows.len(), 6);
+        assert_eq!(rows[0], format!("0,{EVAL_SEED_BASE},0.1000,0.0000,1,0.6000,0.0000,0.3000,7"));
+        assert_eq!(rows[4], format!("1,{seed},0.1000,0.0000,2,0.1000,-0.9000,0.7000,12"));
+        // The third attempt never reached the platform: no steps.
+        assert_eq!(rows[5], format!("1,{seed},0.1000,0.0000,3,-0.2000,0.4000,0.3000,"));
+        assert!(rows.iter().all(|r| r.split(',').count() == ATTEMPTS_CSV_HEADER.split(',').count()));
     }
 
     #[test]

@@ -68,6 +68,11 @@ enum Command {
         /// checkpoint's episodes.
         #[arg(long)]
         trajectories: Option<PathBuf>,
+        /// Water maze: also write one CSV row per attempt of each of the --episodes evaluation episodes
+        /// (episode, seed, the platform's centre, attempt, start x and y, start distance to the platform's
+        /// edge, steps to the platform, empty where the episode ended first). With --all-checkpoints: the newest checkpoint's.
+        #[arg(long)]
+        attempts_csv: Option<PathBuf>,
     },
     /// Learner updates per second on synthetic pendulum-shaped episodes, with the time split into sampling,
     /// forward, backward and optimizer (CPU unless --device says otherwise).
@@ -215,7 +220,7 @@ fn main() -> Result<()> {
             }
             println!("learning curve: {}", summary.run_dir.join("learning_curve.png").display());
         }
-        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories } => {
+        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories, attempts_csv } => {
             let config = TrainConfig::load(&run_dir.join("config.toml"))?;
             let ckpt_dir = run_dir.join("checkpoints");
             let ckpts = match checkpoint {
@@ -231,8 +236,13 @@ fn main() -> Result<()> {
                 bail!("no checkpoint in {}", ckpt_dir.display());
             }
             let spec = actor::tasks::make(&config.task)?.spec().clone();
-            if trajectories.is_some() && spec.name != actor::tasks::TaskName::Watermaze {
-                bail!("--trajectories draws water-maze episodes; this run's task is {}", spec.name);
+            if spec.name != actor::tasks::TaskName::Watermaze {
+                if trajectories.is_some() {
+                    bail!("--trajectories draws water-maze episodes; this run's task is {}", spec.name);
+                }
+                if attempts_csv.is_some() {
+                    bail!("--attempts-csv lists water-maze attempts; this run's task is {}", spec.name);
+                }
             }
             let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, tch::Device::Cpu)
                 .map_err(anyhow::Error::msg)?;
@@ -270,7 +280,13 @@ fn main() -> Result<()> {
             if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
             }
-            // The trajectories are the last evaluated checkpoint's.
+            // The trajectories and attempts are the last evaluated checkpoint's.
+            if let (Some(path), Some((snap, _))) = (&attempts_csv, &snap) {
+                let rows = eval::attempts_csv_rows(&eval::watermaze_trajectories(&config.task, snap, episodes)?);
+                let text = std::iter::once(eval::ATTEMPTS_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
+                std::fs::write(path, text.join("\n") + "\n").with_context(|| format!("writing {}", path.display()))?;
+                println!("attempts {}", path.display());
+            }
             if let (Some(png), Some((snap, env_steps))) = (trajectories, snap) {
                 let paths = eval::watermaze_trajectories(&config.task, &snap, 6)?;
                 let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
