@@ -161,11 +161,18 @@ pub fn watermaze_trajectories(
 }
 
 /// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].
-pub const ATTEMPTS_CSV_HEADER: &str = "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,steps";
+pub const ATTEMPTS_CSV_HEADER: &str =
+    "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,steps,after_x,after_y,heading_error";
+
+/// `heading_error` compares the platform's direction with the displacement over this many steps.
+pub const HEADING_STEPS: usize = 3;
 
 /// The rows of `--attempts-csv`, one per attempt: the episode's platform, where the attempt started, how far that is from the platform's
 /// edge (what a straight path must cover), and its steps to the platform (empty where the episode ended
-/// first). With the oracle's ~9 steps per attempt beside it, it tells a return from memory from a search.
+/// first), where it was [`HEADING_STEPS`] steps later, and the heading error: the angle in degrees, 0 to
+/// 180, between that displacement and the direction of the platform's centre (empty where the attempt is
+/// shorter). Set against the oracle's ~9 steps per attempt and against the heading error towards another
+/// episode's platform, they tell a return from memory from a search.
 pub fn attempts_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
     let mut rows = Vec::new();
     for (i, p) in paths.iter().enumerate() {
@@ -174,7 +181,12 @@ pub fn attempts_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
             let edge = ((x - p.platform[0]).hypot(y - p.platform[1]) - tasks::watermaze::PLATFORM_RADIUS).max(0.0);
             let steps = p.steps.get(k).map(usize::to_string).unwrap_or_default();
             let (seed, [px, py]) = (EVAL_SEED_BASE + i as u64, p.platform);
-            rows.push(format!("{i},{seed},{px:.4},{py:.4},{},{x:.4},{y:.4},{edge:.4},{steps}", k + 1));
+            // The angle between where the first HEADING_STEPS steps went and where the platform lies.
+            let heading = points.get(HEADING_STEPS).map_or(",,".into(), |&[hx, hy]| {
+                let turn = (hy - y).atan2(hx - x) - (py - y).atan2(px - x);
+                format!("{hx:.4},{hy:.4},{:.1}", turn.sin().atan2(turn.cos()).abs().to_degrees())
+            });
+            rows.push(format!("{i},{seed},{px:.4},{py:.4},{},{x:.4},{y:.4},{edge:.4},{steps},{heading}", k + 1));
         }
     }
     rows
@@ -308,16 +320,21 @@ mod tests {
     fn the_attempts_csv_lists_every_attempt_with_its_start_distance_and_steps() {
         let path = MazeTrajectory {
             platform: [0.1, 0.0],
-            attempts: vec![vec![[0.6, 0.0], [0.5, 0.0]], vec![[0.1, -0.9]], vec![[-0.2, 0.4], [-0.1, 0.3]]],
+            attempts: vec![
+                vec![[0.6, 0.0], [0.5, 0.0], [0.4, 0.0], [0.3, 0.0]],
+                vec![[0.1, -0.9]],
+                vec![[-0.2, 0.4], [-0.2, 0.5], [-0.2, 0.6], [-0.2, 0.7]],
+            ],
             steps: vec![7, 12],
         };
         let rows = attempts_csv_rows(&[path.clone(), path]);
         let seed = EVAL_SEED_BASE + 1;
         assert_eq!(rows.len(), 6);
-        assert_eq!(rows[0], format!("0,{EVAL_SEED_BASE},0.1000,0.0000,1,0.6000,0.0000,0.3000,7"));
-        assert_eq!(rows[4], format!("1,{seed},0.1000,0.0000,2,0.1000,-0.9000,0.7000,12"));
-        // The third attempt never reached the platform: no steps.
-        assert_eq!(rows[5], format!("1,{seed},0.1000,0.0000,3,-0.2000,0.4000,0.3000,"));
+        assert_eq!(rows[0], format!("0,{EVAL_SEED_BASE},0.1000,0.0000,1,0.6000,0.0000,0.3000,7,0.3000,0.0000,0.0"));
+        assert_eq!(rows[4], format!("1,{seed},0.1000,0.0000,2,0.1000,-0.9000,0.7000,12,,,"));
+        // The third attempt never reached the platform: no steps. It went up, the platform lies down
+        // and to the right at (0.3, -0.4): 180 - atan(4/3) degrees off.
+        assert_eq!(rows[5], format!("1,{seed},0.1000,0.0000,3,-0.2000,0.4000,0.3000,,-0.2000,0.7000,143.1"));
         assert!(rows.iter().all(|r| r.split(',').count() == ATTEMPTS_CSV_HEADER.split(',').count()));
     }
 

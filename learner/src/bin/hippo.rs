@@ -70,7 +70,8 @@ enum Command {
         trajectories: Option<PathBuf>,
         /// Water maze: also write one CSV row per attempt of each of the --episodes evaluation episodes
         /// (episode, seed, the platform's centre, attempt, start x and y, start distance to the platform's
-        /// edge, steps to the platform, empty where the episode ended first). With --all-checkpoints: the newest checkpoint's.
+        /// edge, steps to the platform, empty where the episode ended first, the position 3 steps on, and
+        /// the heading error: degrees between that displacement and the platform's direction). With --all-checkpoints: the newest checkpoint's.
         #[arg(long)]
         attempts_csv: Option<PathBuf>,
     },
