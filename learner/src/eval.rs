@@ -167,12 +167,13 @@ pub const ATTEMPTS_CSV_HEADER: &str =
 /// `heading_error` compares the platform's direction with the displacement over this many steps.
 pub const HEADING_STEPS: usize = 3;
 
-/// The rows of `--attempts-csv`, one per attempt: the episode's platform, where the attempt started, how far that is from the platform's
-/// edge (what a straight path must cover), and its steps to the platform (empty where the episode ended
-/// first), where it was [`HEADING_STEPS`] steps later, and the heading error: the angle in degrees, 0 to
-/// 180, between that displacement and the direction of the platform's centre (empty where the attempt is
-/// shorter). Set against the oracle's ~9 steps per attempt and against the heading error towards another
-/// episode's platform, they tell a return from memory from a search.
+/// The rows of `--attempts-csv`, one per attempt: the episode's platform; where the attempt started and
+/// how far that is from the platform's edge (what a straight path must cover); its steps to the platform
+/// (empty where the episode ended first); where it was [`HEADING_STEPS`] steps later, and the heading
+/// error: the angle in degrees, 0 to 180, between that displacement and the direction of the platform's
+/// centre (both empty where the attempt is shorter). Set against the oracle's ~9 steps per attempt and
+/// against the heading error towards other episodes' platforms, they tell a return from memory from a
+/// search (`scripts/watermaze_attempts.py`).
 pub fn attempts_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
     let mut rows = Vec::new();
     for (i, p) in paths.iter().enumerate() {

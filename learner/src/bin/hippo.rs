@@ -68,10 +68,12 @@ enum Command {
         /// checkpoint's episodes.
         #[arg(long)]
         trajectories: Option<PathBuf>,
-        /// Water maze: also write one CSV row per attempt of each of the --episodes evaluation episodes
-        /// (episode, seed, the platform's centre, attempt, start x and y, start distance to the platform's
-        /// edge, steps to the platform, empty where the episode ended first, the position 3 steps on, and
-        /// the heading error: degrees between that displacement and the platform's direction). With --all-checkpoints: the newest checkpoint's.
+        /// Water maze: also write one CSV row per attempt of each of the --episodes evaluation episodes:
+        /// episode, seed, the platform's centre, attempt, start x and y, start distance to the platform's
+        /// edge, steps to the platform (empty where the episode ended first), the position 3 steps on,
+        /// and the heading error (degrees between that displacement and the platform's direction).
+        /// `python3 scripts/watermaze_attempts.py FILE` summarises it. With --all-checkpoints: the newest
+        /// checkpoint's episodes.
         #[arg(long)]
         attempts_csv: Option<PathBuf>,
     },
