@@ -4,11 +4,13 @@
 For each attempt (1 = the first search, 2 and 3 = after the first and second relocation) it prints:
 - the steps to the platform: mean, quartiles, and how many attempts took 60 steps or more;
 - the straight-line bound: the fewest steps that cover the attempt's start distance to the platform's
-  edge at full acceleration from rest, stepped as the task steps (2 m/s^2, drag 0.5 /s, dt 0.1 s); the
-  oracle that sees the platform takes about 9 steps per attempt;
+  edge on the straight line to its centre at full acceleration from rest, stepped as the task steps
+  (drag 0.5 /s, dt 0.1 s; actions are clipped per axis, so full acceleration along a direction at angle
+  phi is 2 / max(|cos phi|, |sin phi|) m/s^2, up to 2 sqrt 2 on a diagonal); the oracle that sees the
+  platform takes about 9 steps per attempt;
 - the heading error: degrees between the first 3 steps' displacement and the direction of the
   episode's own platform, beside the same towards other episodes' platforms (each start paired with 20
-  platforms drawn from the other episodes that it could have had, at least 0.4 from it). On attempt 1
+  platforms drawn from the other episodes, each one it could have had: at least 0.4 from it). On attempt 1
   the two must agree, since nothing tells the policy where the platform is; the gap on attempts 2 and 3
   is what memory adds to the direction it sets off in.
 
@@ -22,11 +24,15 @@ import statistics as st
 import sys
 
 
-def straight_line_steps(distance):
+def straight_line_steps(row):
+    x, y, px, py = (float(row[k]) for k in ("start_x", "start_y", "platform_x", "platform_y"))
+    distance = float(row["start_distance"])
+    phi = math.atan2(py - y, px - x)
+    accel = 2.0 / max(abs(math.cos(phi)), abs(math.sin(phi)))
     p = v = 0.0
     n = 0
     while p < distance:
-        v += (2.0 - 0.5 * v) * 0.1
+        v += (accel - 0.5 * v) * 0.1
         p += v * 0.1
         n += 1
     return n
@@ -42,7 +48,8 @@ def main(path):
     rows = list(csv.DictReader(open(path, newline="")))
     if not rows or "heading_error" not in rows[0]:
         sys.exit(f"{path}: not a CSV written by `hippo eval --attempts-csv`")
-    platforms = list({r["episode"]: (float(r["platform_x"]), float(r["platform_y"])) for r in rows}.values())
+    platforms = {r["episode"]: (float(r["platform_x"]), float(r["platform_y"])) for r in rows}
+    episodes = sorted(platforms)
     rng = random.Random(0)
     print(f"{path}: {len(platforms)} episodes")
     for k in (1, 2, 3):
@@ -51,7 +58,7 @@ def main(path):
         if len(done) < 2:
             continue
         steps = [int(r["steps"]) for r in done]
-        bound = [straight_line_steps(float(r["start_distance"])) for r in done]
+        bound = [straight_line_steps(r) for r in done]
         q1, q2, q3 = st.quantiles(steps, n=4)
         long = sum(s >= 60 for s in steps) / len(steps)
         print(f"attempt {k}: reached in {len(done)} of {len(attempt)}: steps mean {st.mean(steps):.1f}, "
@@ -63,8 +70,9 @@ def main(path):
         for r in headed:
             x, y = float(r["start_x"]), float(r["start_y"])
             for _ in range(20):
-                px, py = rng.choice(platforms)
-                if math.hypot(x - px, y - py) >= 0.4:
+                episode = rng.choice(episodes)
+                px, py = platforms[episode]
+                if episode != r["episode"] and math.hypot(x - px, y - py) >= 0.4:
                     other.append(heading_error(r, px, py))
         within = lambda v: sum(e <= 30 for e in v) / len(v)
         print(f"           heading error: own platform mean {st.mean(own):.0f} deg ({within(own):.0%} within 30), "

@@ -334,7 +334,7 @@ mod tests {
         assert_eq!(rows[0], format!("0,{EVAL_SEED_BASE},0.1000,0.0000,1,0.6000,0.0000,0.3000,7,0.3000,0.0000,0.0"));
         assert_eq!(rows[4], format!("1,{seed},0.1000,0.0000,2,0.1000,-0.9000,0.7000,12,,,"));
         // The third attempt never reached the platform: no steps. It went up, the platform lies down
-        // and to the right at (0.3, -0.4): 180 - atan(4/3) degrees off.
+        // and to the right at (0.3, -0.4): 90 + atan(4/3) degrees off.
         assert_eq!(rows[5], format!("1,{seed},0.1000,0.0000,3,-0.2000,0.4000,0.3000,,-0.2000,0.7000,143.1"));
         assert!(rows.iter().all(|r| r.split(',').count() == ATTEMPTS_CSV_HEADER.split(',').count()));
     }
