@@ -3,11 +3,9 @@
 
 For each attempt (1 = the first search, 2 and 3 = after the first and second relocation) it prints:
 - the steps to the platform: mean, quartiles, and how many attempts took 60 steps or more;
-- the straight-line bound: the fewest steps that cover the attempt's start distance to the platform's
-  edge on the straight line to its centre at full acceleration from rest, stepped as the task steps
-  (drag 0.5 /s, dt 0.1 s; actions are clipped per axis, so full acceleration along a direction at angle
-  phi is 2 / max(|cos phi|, |sin phi|) m/s^2, up to 2 sqrt 2 on a diagonal); the oracle that sees the
-  platform takes about 9 steps per attempt;
+- the straight-line bound (the CSV's `straight_steps`, from `learner::eval::straight_line_steps`): the
+  fewest steps from rest that cover the attempt's start distance to the platform's edge on the straight
+  line to its centre, as the task steps; the oracle that sees the platform takes about 9 steps;
 - the heading error: degrees between the first 3 steps' displacement and the direction of the
   episode's own platform, beside the same towards other episodes' platforms (each start paired with 20
   platforms drawn from the other episodes, each one it could have had: at least 0.4 from it). On attempt 1
@@ -24,20 +22,6 @@ import statistics as st
 import sys
 
 
-def straight_line_steps(row):
-    x, y, px, py = (float(row[k]) for k in ("start_x", "start_y", "platform_x", "platform_y"))
-    distance = float(row["start_distance"])
-    phi = math.atan2(py - y, px - x)
-    accel = 2.0 / max(abs(math.cos(phi)), abs(math.sin(phi)))
-    p = v = 0.0
-    n = 0
-    while p < distance:
-        v += (accel - 0.5 * v) * 0.1
-        p += v * 0.1
-        n += 1
-    return n
-
-
 def heading_error(row, px, py):
     x, y, hx, hy = (float(row[k]) for k in ("start_x", "start_y", "after_x", "after_y"))
     d = math.atan2(hy - y, hx - x) - math.atan2(py - y, px - x)
@@ -46,7 +30,7 @@ def heading_error(row, px, py):
 
 def main(path):
     rows = list(csv.DictReader(open(path, newline="")))
-    if not rows or "heading_error" not in rows[0]:
+    if not rows or "straight_steps" not in rows[0]:
         sys.exit(f"{path}: not a CSV written by `hippo eval --attempts-csv`")
     platforms = {r["episode"]: (float(r["platform_x"]), float(r["platform_y"])) for r in rows}
     episodes = sorted(platforms)
@@ -58,7 +42,7 @@ def main(path):
         if len(done) < 2:
             continue
         steps = [int(r["steps"]) for r in done]
-        bound = [straight_line_steps(r) for r in done]
+        bound = [int(r["straight_steps"]) for r in done]
         q1, q2, q3 = st.quantiles(steps, n=4)
         long = sum(s >= 60 for s in steps) / len(steps)
         print(f"attempt {k}: reached in {len(done)} of {len(attempt)}: steps mean {st.mean(steps):.1f}, "

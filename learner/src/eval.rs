@@ -161,14 +161,15 @@ pub fn watermaze_trajectories(
 }
 
 /// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].
-pub const ATTEMPTS_CSV_HEADER: &str =
-    "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,steps,after_x,after_y,heading_error";
+pub const ATTEMPTS_CSV_HEADER: &str = "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,straight_steps,steps,after_x,after_y,\
+     heading_error";
 
 /// `heading_error` compares the platform's direction with the displacement over this many steps.
 pub const HEADING_STEPS: usize = 3;
 
 /// The rows of `--attempts-csv`, one per attempt: the episode's platform; where the attempt started and
-/// how far that is from the platform's edge (what a straight path must cover); its steps to the platform
+/// how far that is from the platform's edge (what a straight path must cover), and the fewest steps that
+/// cover it ([`straight_line_steps`]); its steps to the platform
 /// (empty where the episode ended first); where it was [`HEADING_STEPS`] steps later, and the heading
 /// error: the angle in degrees, 0 to 180, between that displacement and the direction of the platform's
 /// centre (both empty where the attempt is shorter). Set against the oracle's ~9 steps per attempt and
@@ -182,15 +183,38 @@ pub fn attempts_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
             let edge = ((x - p.platform[0]).hypot(y - p.platform[1]) - tasks::watermaze::PLATFORM_RADIUS).max(0.0);
             let steps = p.steps.get(k).map(usize::to_string).unwrap_or_default();
             let (seed, [px, py]) = (EVAL_SEED_BASE + i as u64, p.platform);
+            let straight = straight_line_steps([x, y], p.platform);
             // The angle between where the first HEADING_STEPS steps went and where the platform lies.
             let heading = points.get(HEADING_STEPS).map_or(",,".into(), |&[hx, hy]| {
                 let turn = (hy - y).atan2(hx - x) - (py - y).atan2(px - x);
                 format!("{hx:.4},{hy:.4},{:.1}", turn.sin().atan2(turn.cos()).abs().to_degrees())
             });
-            rows.push(format!("{i},{seed},{px:.4},{py:.4},{},{x:.4},{y:.4},{edge:.4},{steps},{heading}", k + 1));
+            let attempt = k + 1;
+            rows.push(format!(
+                "{i},{seed},{px:.4},{py:.4},{attempt},{x:.4},{y:.4},{edge:.4},{straight},{steps},{heading}"
+            ));
         }
     }
     rows
+}
+
+/// The fewest water-maze steps from rest at `start` to the edge of the platform centred at `platform`: full
+/// acceleration on the straight line to the centre, stepped as the task steps. Actions are clipped per axis,
+/// so full acceleration along a direction at angle `phi` is `MAX_ACCEL / max(|cos phi|, |sin phi|)` (up to
+/// `sqrt 2` times more on a diagonal).
+pub fn straight_line_steps(start: [f64; 2], platform: [f64; 2]) -> usize {
+    use tasks::watermaze::{DRAG, DT, MAX_ACCEL, PLATFORM_RADIUS};
+    let (dx, dy) = (platform[0] - start[0], platform[1] - start[1]);
+    let distance = dx.hypot(dy) - PLATFORM_RADIUS;
+    let phi = dy.atan2(dx);
+    let accel = MAX_ACCEL / phi.cos().abs().max(phi.sin().abs());
+    let (mut p, mut v, mut n) = (0.0, 0.0, 0);
+    while p < distance {
+        v += (accel - DRAG * v) * DT;
+        p += v * DT;
+        n += 1;
+    }
+    n
 }
 
 /// The positions (the first two entries of each observation) of an episode, cut before each observation
@@ -331,12 +355,15 @@ mod tests {
         let rows = attempts_csv_rows(&[path.clone(), path]);
         let seed = EVAL_SEED_BASE + 1;
         assert_eq!(rows.len(), 6);
-        assert_eq!(rows[0], format!("0,{EVAL_SEED_BASE},0.1000,0.0000,1,0.6000,0.0000,0.3000,7,0.3000,0.0000,0.0"));
-        assert_eq!(rows[4], format!("1,{seed},0.1000,0.0000,2,0.1000,-0.9000,0.7000,12,,,"));
+        assert_eq!(rows[0], format!("0,{EVAL_SEED_BASE},0.1000,0.0000,1,0.6000,0.0000,0.3000,6,7,0.3000,0.0000,0.0"));
+        assert_eq!(rows[4], format!("1,{seed},0.1000,0.0000,2,0.1000,-0.9000,0.7000,9,12,,,"));
         // The third attempt never reached the platform: no steps. It went up, the platform lies down
         // and to the right at (0.3, -0.4): 90 + atan(4/3) degrees off.
-        assert_eq!(rows[5], format!("1,{seed},0.1000,0.0000,3,-0.2000,0.4000,0.3000,,-0.2000,0.7000,143.1"));
+        assert_eq!(rows[5], format!("1,{seed},0.1000,0.0000,3,-0.2000,0.4000,0.3000,5,,-0.2000,0.7000,143.1"));
         assert!(rows.iter().all(|r| r.split(',').count() == ATTEMPTS_CSV_HEADER.split(',').count()));
+        // Per-axis clipping makes a diagonal faster than an axis at the same distance.
+        let d = 0.8 / 2f64.sqrt();
+        assert!(straight_line_steps([0.0, 0.0], [d, d]) < straight_line_steps([0.0, 0.0], [0.8, 0.0]));
     }
 
     #[test]

@@ -70,7 +70,8 @@ enum Command {
         trajectories: Option<PathBuf>,
         /// Water maze: also write one CSV row per attempt of each of the --episodes evaluation episodes:
         /// episode, seed, the platform's centre, attempt, start x and y, start distance to the platform's
-        /// edge, steps to the platform (empty where the episode ended first), the position 3 steps on,
+        /// edge, the fewest steps a straight path needs, steps to the platform (empty where the episode
+        /// ended first), the position 3 steps on,
         /// and the heading error (degrees between that displacement and the platform's direction).
         /// `python3 scripts/watermaze_attempts.py FILE` summarises it. With --all-checkpoints: the newest
         /// checkpoint's episodes.
@@ -283,18 +284,23 @@ fn main() -> Result<()> {
             if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
             }
-            // The trajectories and attempts are the last evaluated checkpoint's.
-            if let (Some(path), Some((snap, _))) = (&attempts_csv, &snap) {
-                let rows = eval::attempts_csv_rows(&eval::watermaze_trajectories(&config.task, snap, episodes)?);
-                let text = std::iter::once(eval::ATTEMPTS_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
-                std::fs::write(path, text.join("\n") + "\n").with_context(|| format!("writing {}", path.display()))?;
-                println!("attempts {}", path.display());
-            }
-            if let (Some(png), Some((snap, env_steps))) = (trajectories, snap) {
-                let paths = eval::watermaze_trajectories(&config.task, &snap, 6)?;
-                let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
-                plot::maze_trajectories(&png, &title, &paths)?;
-                println!("trajectories {}", png.display());
+            // The trajectories and attempts are the last evaluated checkpoint's, from one set of episodes
+            // (the same seeds: the trajectories are the first six).
+            if let Some((snap, env_steps)) = snap.filter(|_| attempts_csv.is_some() || trajectories.is_some()) {
+                let wanted = if attempts_csv.is_some() { episodes.max(6) } else { 6 };
+                let paths = eval::watermaze_trajectories(&config.task, &snap, wanted)?;
+                if let Some(path) = &attempts_csv {
+                    let rows = eval::attempts_csv_rows(&paths[..episodes.min(paths.len())]);
+                    let text = std::iter::once(eval::ATTEMPTS_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
+                    std::fs::write(path, text.join("\n") + "\n")
+                        .with_context(|| format!("writing {}", path.display()))?;
+                    println!("attempts {}", path.display());
+                }
+                if let Some(png) = trajectories {
+                    let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
+                    plot::maze_trajectories(&png, &title, &paths[..6.min(paths.len())])?;
+                    println!("trajectories {}", png.display());
+                }
             }
         }
         Command::BenchLearner { batch, steps, updates, threads, algorithm, device } => {
