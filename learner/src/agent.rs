@@ -537,6 +537,11 @@ impl Agent {
         &self.critic
     }
 
+    /// The second critic, with `twin_critics`.
+    pub fn twin_critic(&self) -> Option<&Critic> {
+        self.twin.as_ref().map(|t| &t.net)
+    }
+
     pub fn actor_vs(&self) -> &nn::VarStore {
         &self.actor_vs
     }

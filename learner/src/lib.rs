@@ -6,6 +6,7 @@
 //! - [`batch`]: whole episodes to padded, masked tensors;
 //! - [`checkpoint`]: atomic safetensors + JSON checkpoints;
 //! - [`eval`]: the evaluation protocol (deterministic policy, disjoint seeds, attempt statistics);
+//! - [`probe`]: the water maze's memory probe (how precisely each network's state holds the platform);
 //! - [`train`]: the embedded mode, actors and replay in one process;
 //! - [`config`], [`device`], [`plot`], [`tensorboard`]: the run's config, device, PNG curves and event files.
 
@@ -19,6 +20,7 @@ pub mod device;
 pub mod eval;
 pub mod nets;
 pub mod plot;
+pub mod probe;
 pub mod service;
 pub mod tensorboard;
 pub mod train;

@@ -226,9 +226,14 @@ impl Actor {
         &self.trunk.arch
     }
 
+    /// History features `h_t`, what the head reads: `[N, T, F]`.
+    pub fn features(&self, obs: &Tensor, prev_action: &Tensor) -> Tensor {
+        self.trunk.forward(obs, prev_action)
+    }
+
     /// The raw output layer over a whole sequence: `[N, T, out_dim]`.
     pub fn forward(&self, obs: &Tensor, prev_action: &Tensor) -> Tensor {
-        let mut z = self.trunk.forward(obs, prev_action);
+        let mut z = self.features(obs, prev_action);
         for layer in &self.head {
             z = z.apply(layer).relu();
         }

@@ -198,12 +198,19 @@ keep_checkpoints = 2
     let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
     assert_eq!(eval.lines().count(), 3, "header and two evaluations:\n{eval}");
     let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
-    assert!(metrics.lines().any(|l| l.contains("\"kind\":\"update\"")));
-    let episodes: Vec<serde_json::Value> = metrics
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .filter(|v: &serde_json::Value| v["kind"] == "episode")
-        .collect();
+    let records: Vec<serde_json::Value> = metrics.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let updates: Vec<&serde_json::Value> = records.iter().filter(|v| v["kind"] == "update").collect();
+    assert!(!updates.is_empty(), "metrics.jsonl holds no update record");
+    for u in &updates {
+        for field in ["critic_loss", "critic_grad_norm", "actor_grad_norm"] {
+            let v = u[field].as_f64().unwrap_or_else(|| panic!("update record without a number in {field}: {u}"));
+            assert!(v.is_finite() && v >= 0.0, "{field} = {v} in {u}");
+        }
+        // One critic in this config: the second critic's norm is written, as null.
+        assert!(u.get("critic2_grad_norm").is_some_and(|v| v.is_null()), "critic2_grad_norm in {u}");
+    }
+    assert!(updates.iter().any(|u| u["critic_grad_norm"].as_f64().unwrap() > 0.0), "every critic gradient was zero");
+    let episodes: Vec<&serde_json::Value> = records.iter().filter(|v| v["kind"] == "episode").collect();
     let actors: std::collections::BTreeSet<u64> = episodes.iter().map(|e| e["actor_id"].as_u64().unwrap()).collect();
     assert_eq!(actors.len(), 2, "both actor threads contributed");
     assert!(episodes.iter().any(|e| e["policy_version"].as_u64().unwrap() > 1), "actors picked up new snapshots");

@@ -77,6 +77,13 @@ enum Command {
         /// checkpoint's episodes.
         #[arg(long)]
         attempts_csv: Option<PathBuf>,
+        /// Water maze: also run the memory probe on the --episodes evaluation episodes. It reads the
+        /// platform's centre linearly from the actor's and the critics' trunk features at the first step
+        /// after each relocation (fitted on half the episodes, tested on the other half) and prints R² and
+        /// the error in metres, beside the observation alone (no memory) and a perfect memory of the
+        /// first find. With --all-checkpoints: the newest checkpoint.
+        #[arg(long)]
+        probe: bool,
     },
     /// Learner updates per second on synthetic pendulum-shaped episodes, with the time split into sampling,
     /// forward, backward and optimizer (CPU unless --device says otherwise).
@@ -224,7 +231,7 @@ fn main() -> Result<()> {
             }
             println!("learning curve: {}", summary.run_dir.join("learning_curve.png").display());
         }
-        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories, attempts_csv } => {
+        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories, attempts_csv, probe } => {
             let config = TrainConfig::load(&run_dir.join("config.toml"))?;
             let ckpt_dir = run_dir.join("checkpoints");
             let ckpts = match checkpoint {
@@ -246,6 +253,9 @@ fn main() -> Result<()> {
                 }
                 if attempts_csv.is_some() {
                     bail!("--attempts-csv lists water-maze attempts; this run's task is {}", spec.name);
+                }
+                if probe {
+                    bail!("--probe reads the water maze's hidden platform; this run's task is {}", spec.name);
                 }
             }
             let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, tch::Device::Cpu)
@@ -283,6 +293,10 @@ fn main() -> Result<()> {
             }
             if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
+            }
+            if let Some((snap, _)) = snap.as_ref().filter(|_| probe) {
+                // The agent still holds the last evaluated checkpoint.
+                learner::probe::memory_probe(&config.task, &agent, snap, episodes)?.print();
             }
             // The trajectories and attempts are the last evaluated checkpoint's, from one set of episodes
             // (the same seeds: the trajectories are the first six).
