@@ -2,11 +2,14 @@
 //!
 //! After a relocation the agent stands at a random place, so the observation says nothing about where
 //! the platform is; only what the recurrent state kept from the earlier attempts can. The probe runs the
-//! greedy policy on evaluation episodes, reads each network's trunk features (what its head reads: the
-//! core's state, and with `skip` the observation embedding beside it) at the first observation after
-//! every relocation, and fits a linear map from them to the platform's centre by ridge regression on the
-//! first half of the episodes. The second half tells how well it generalises: R² over both coordinates,
-//! and the mean distance in metres between the read-out and the platform's centre.
+//! greedy policy on evaluation episodes and reads each network's trunk features (what its head reads:
+//! the core's state, and with `skip` the observation embedding beside it) at the first observation after
+//! every relocation, and 5 and 10 steps on while the agent has not found the platform again. At each
+//! offset it fits a linear map from them to the platform's centre by ridge regression on the first half
+//! of the episodes. Right after a relocation the agent stood on the platform a step before, so that
+//! reading is one-step recall; the later ones show whether the memory holds on the way back. The second
+//! half tells how well it generalises: R² over both coordinates, and the mean distance in metres between
+//! the read-out and the platform's centre.
 //!
 //! Two lines frame the networks' figures: the observation itself (no memory; R² near 0) and where the
 //! agent first stood on the platform (a perfect memory of the first find, read out with no fit at all;
@@ -27,44 +30,73 @@ use crate::eval::EVAL_SEED_BASE;
 /// Ridge penalty of the probe's least squares, per fitted sample.
 const RIDGE: f64 = 1e-3;
 
-/// One line of the probe's table.
+/// How many steps after a relocation the probe reads: right after it, and twice further on while the
+/// agent has not found the platform again, to tell one-step recall (the agent stood on the platform a
+/// step before) from a memory held on the way back.
+pub const OFFSETS: [usize; 3] = [0, 5, 10];
+
+/// Fewest distinct episodes each half must have points from for an offset to be scored.
+const MIN_EPISODES: usize = 10;
+
+/// How well one set of features holds the platform at one offset, on the held-out episodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Score {
+    /// Coefficient of determination over both coordinates (`None`: no fit, or no spread to explain).
+    pub r2: Option<f64>,
+    /// Mean distance between the read-out and the platform's centre, metres.
+    pub error_m: f64,
+}
+
+/// One line of the probe's table: a set of features, scored at each of [`OFFSETS`] (`None`: too few
+/// points there).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProbeLine {
     pub name: String,
     /// Width of the features read (0: no fit).
     pub dims: usize,
-    /// Coefficient of determination on the held-out episodes' relocations (`None`: no fit).
-    pub r2: Option<f64>,
-    /// Mean distance between the read-out and the platform's centre on the held-out relocations, metres.
-    pub error_m: f64,
+    pub scores: Vec<Option<Score>>,
 }
 
-/// The probe's result: how many relocations it fitted and tested on, and its lines.
+/// The probe's result: per offset the points it fitted and tested on, and its lines.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Probe {
-    pub fit: usize,
-    pub test: usize,
+    pub fit: Vec<usize>,
+    pub test: Vec<usize>,
     pub lines: Vec<ProbeLine>,
 }
 
 impl Probe {
     pub fn print(&self) {
         println!(
-            "memory probe: the platform's centre read linearly from each network's trunk features at the first \
-             step after each relocation (fitted on {} relocations, tested on {} others)",
-            self.fit, self.test
+            "memory probe: the platform's centre read linearly from each network's trunk features k steps after \
+             each relocation, before it finds the platform again (ridge regression fitted on the first half of \
+             the episodes, R² and error in metres on the other half)"
         );
-        println!("  {:<52} {:>5} {:>6} {:>10}", "features", "dims", "R²", "error (m)");
+        let head: String = OFFSETS.iter().map(|k| format!(" {:>8} {:>7}", format!("k={k}: R²"), "error")).collect();
+        println!("  {:<52} {:>5}{head}", "features", "dims");
+        let counts: String =
+            self.fit.iter().zip(&self.test).map(|(f, t)| format!(" {:>16}", format!("{f} / {t}"))).collect();
+        println!("  {:<52} {:>5}{counts}", "points (fit / test)", "");
         for l in &self.lines {
             let dims = if l.dims == 0 { "-".to_string() } else { l.dims.to_string() };
-            let r2 = l.r2.map_or("-".to_string(), |r| format!("{r:.3}"));
-            println!("  {:<52} {:>5} {:>6} {:>10.3}", l.name, dims, r2, l.error_m);
+            let cells: String = l
+                .scores
+                .iter()
+                .map(|s| match s {
+                    Some(s) => {
+                        format!(" {:>8} {:>7.3}", s.r2.map_or("-".to_string(), |r| format!("{r:.3}")), s.error_m)
+                    }
+                    None => format!(" {:>8} {:>7}", "-", "-"),
+                })
+                .collect();
+            println!("  {:<52} {:>5}{cells}", l.name, dims);
         }
     }
 }
 
 /// Runs the probe on `episodes` greedy evaluation episodes of `snapshot` (the agent's actor), reading
-/// `agent`'s actor and critic (and second critic). Water maze only.
+/// `agent`'s actor and critic (and second critic). The partially observed water maze only: the `full`
+/// variant shows the platform in the observation.
 pub fn memory_probe(
     task: &TaskConfig,
     agent: &Agent,
@@ -75,8 +107,14 @@ pub fn memory_probe(
     if maze.spec().name != tasks::TaskName::Watermaze {
         bail!("the memory probe reads the water maze's platform; this task is {}", task.name);
     }
-    if episodes < 4 {
-        bail!("the memory probe needs at least 4 episodes (half to fit, half to test), not {episodes}");
+    if task.full {
+        bail!("the memory probe needs the partially observed water maze; the full variant shows the platform");
+    }
+    if episodes < 2 * MIN_EPISODES {
+        bail!(
+            "the memory probe needs at least {} episodes (half to fit, half to test), not {episodes}",
+            2 * MIN_EPISODES
+        );
     }
     let mut runner = Runner::new(maze, NoiseConfig::None, u64::MAX, 0);
     runner.update_policy(snapshot)?;
@@ -88,26 +126,35 @@ pub fn memory_probe(
         relocations.push(info.relocations);
         platforms.push(tasks::watermaze::platform_for_seed(seed));
     }
-    // (episode, observation index) of every relocation, split by episode into the fit and test halves.
+    let od = eps[0].obs_dim;
+    let on_platform = |i: usize, j: usize| eps[i].observations[j * od + 4] > 0.5;
+    // (episode, observation index) `k` steps after each relocation, where the episode lasts that long and
+    // the agent has not stood on the platform again since; split by episode into the fit and test halves.
     let half = episodes / 2;
-    let points = |range: std::ops::Range<usize>| -> Vec<(usize, usize)> {
-        range.flat_map(|i| relocations[i].iter().map(move |&r| (i, r))).collect()
+    let points = |range: std::ops::Range<usize>, k: usize| -> Vec<(usize, usize)> {
+        range
+            .flat_map(|i| relocations[i].iter().map(move |&r| (i, r)))
+            .filter(|&(i, r)| r + k <= eps[i].len() && (r..=r + k).all(|j| !on_platform(i, j)))
+            .map(|(i, r)| (i, r + k))
+            .collect()
     };
-    let (fit, test) = (points(0..half), points(half..episodes));
-    if fit.len() < 10 || test.is_empty() {
+    let sets: Vec<_> = OFFSETS.iter().map(|&k| (points(0..half, k), points(half..episodes, k))).collect();
+    let distinct = |set: &[(usize, usize)]| set.iter().map(|p| p.0).collect::<std::collections::BTreeSet<_>>().len();
+    let usable: Vec<bool> =
+        sets.iter().map(|(f, t)| distinct(f) >= MIN_EPISODES && distinct(t) >= MIN_EPISODES).collect();
+    if !usable[0] {
         bail!(
-            "the memory probe needs relocations to read at: {} in the fit half, {} in the test half of {episodes} \
-             episodes (a policy that rarely finds the platform has too few; evaluate more episodes)",
-            fit.len(),
-            test.len()
+            "the memory probe needs relocations to read at from {MIN_EPISODES} episodes in each half; {} and {} of \
+             {episodes} episodes have any (a policy that rarely finds the platform has too few; evaluate more \
+             episodes)",
+            distinct(&sets[0].0),
+            distinct(&sets[0].1)
         );
     }
     let batch = Batch::new(&eps, Device::Cpu);
-    let od = eps[0].obs_dim;
+    let steps = batch.obs.size()[1];
     let target = |set: &[(usize, usize)]| -> Vec<f64> { set.iter().flat_map(|&(i, _)| platforms[i]).collect() };
-    let (y_fit, y_test) = (target(&fit), target(&test));
 
-    let mut lines = Vec::new();
     let features = tch::no_grad(|| {
         let mut f = vec![("actor trunk".to_string(), agent.actor().features(&batch.obs, &batch.prev_action))];
         f.push(("critic trunk".to_string(), agent.critic().features(&batch.obs, &batch.prev_action)));
@@ -117,60 +164,82 @@ pub fn memory_probe(
         f.push(("the observation alone (no memory)".to_string(), batch.obs.shallow_clone()));
         f
     });
+    let mut lines = Vec::new();
     for (name, f) in features {
-        let f = f.to_kind(Kind::Double);
         let dims = f.size()[2] as usize;
+        let flat = f.reshape([-1, dims as i64]);
+        // The rows at `set`'s points, as f64.
         let rows = |set: &[(usize, usize)]| -> Result<Vec<f64>> {
-            let mut out = Vec::with_capacity(set.len() * dims);
-            for &(i, r) in set {
-                out.extend(Vec::<f64>::try_from(f.get(i as i64).get(r as i64))?);
-            }
-            Ok(out)
+            let index: Vec<i64> = set.iter().map(|&(i, j)| i as i64 * steps + j as i64).collect();
+            Ok(Vec::<f64>::try_from(
+                flat.index_select(0, &Tensor::from_slice(&index)).to_kind(Kind::Double).flatten(0, -1),
+            )?)
         };
-        let (r2, error_m) = ridge_fit_test(&rows(&fit)?, &y_fit, &rows(&test)?, &y_test, dims)?;
-        lines.push(ProbeLine { name, dims, r2: Some(r2), error_m });
+        let mut scores = Vec::new();
+        for ((fit, test), &ok) in sets.iter().zip(&usable) {
+            scores.push(if ok {
+                let (r2, error_m) = ridge_fit_test(&rows(fit)?, &target(fit), &rows(test)?, &target(test), dims)?;
+                Some(Score { r2, error_m })
+            } else {
+                None
+            });
+        }
+        lines.push(ProbeLine { name, dims, scores });
     }
     // A perfect memory of the first find: the position at the first observation on the platform.
     let first_on = |i: usize| -> Option<[f64; 2]> {
         eps[i].observations.chunks_exact(od).find(|o| o[4] > 0.5).map(|o| [f64::from(o[0]), f64::from(o[1])])
     };
-    let errs: Vec<f64> = test
+    let perfect = sets
         .iter()
-        .filter_map(|&(i, _)| first_on(i).map(|p| (p[0] - platforms[i][0]).hypot(p[1] - platforms[i][1])))
+        .zip(&usable)
+        .map(|((_, test), &ok)| {
+            let errs: Vec<f64> = test
+                .iter()
+                .filter_map(|&(i, _)| first_on(i).map(|p| (p[0] - platforms[i][0]).hypot(p[1] - platforms[i][1])))
+                .collect();
+            ok.then(|| Score { r2: None, error_m: errs.iter().sum::<f64>() / errs.len().max(1) as f64 })
+        })
         .collect();
     lines.push(ProbeLine {
         name: "where it first stood on the platform (perfect memory)".to_string(),
         dims: 0,
-        r2: None,
-        error_m: errs.iter().sum::<f64>() / errs.len().max(1) as f64,
+        scores: perfect,
     });
-    Ok(Probe { fit: fit.len(), test: test.len(), lines })
+    Ok(Probe { fit: sets.iter().map(|s| s.0.len()).collect(), test: sets.iter().map(|s| s.1.len()).collect(), lines })
 }
 
-/// Fits `y ≈ [x, 1] β` (2 outputs) by ridge regression on the fit rows and scores it on the test rows:
-/// R² over both outputs (against the test rows' own mean) and the mean Euclidean error. `x` rows are
-/// `dims` wide, `y` rows 2.
-pub fn ridge_fit_test(x_fit: &[f64], y_fit: &[f64], x_test: &[f64], y_test: &[f64], dims: usize) -> Result<(f64, f64)> {
-    let design = |x: &[f64]| -> Tensor {
-        let n = (x.len() / dims) as i64;
-        let x = Tensor::from_slice(x).reshape([n, dims as i64]);
-        Tensor::cat(&[x, Tensor::ones([n, 1], (Kind::Double, Device::Cpu))], 1)
-    };
-    let (xf, xt) = (design(x_fit), design(x_test));
-    let yf = Tensor::from_slice(y_fit).reshape([-1, 2]);
-    let yt = Tensor::from_slice(y_test).reshape([-1, 2]);
-    if xf.size()[0] != yf.size()[0] || xt.size()[0] != yt.size()[0] {
-        bail!("the probe's features and targets disagree in length");
+/// Fits `y ≈ x β + c` (2 outputs) by ridge regression on the fit rows and scores it on the test rows: R²
+/// over both outputs (against the test rows' own mean; `None` where they have no spread) and the mean
+/// Euclidean error. The columns are standardised on the fit rows first, so the penalty weighs every
+/// feature alike whatever its scale, and the intercept (the fit rows' mean) is not penalised. `x` rows
+/// are `dims` wide, `y` rows 2.
+pub fn ridge_fit_test(
+    x_fit: &[f64],
+    y_fit: &[f64],
+    x_test: &[f64],
+    y_test: &[f64],
+    dims: usize,
+) -> Result<(Option<f64>, f64)> {
+    let matrix = |v: &[f64], w: usize| Tensor::from_slice(v).reshape([-1, w as i64]);
+    let (xf, xt, yf, yt) = (matrix(x_fit, dims), matrix(x_test, dims), matrix(y_fit, 2), matrix(y_test, 2));
+    let n = xf.size()[0];
+    if n == 0 || n != yf.size()[0] || xt.size()[0] != yt.size()[0] || xt.size()[0] == 0 {
+        bail!("the probe's features and targets disagree in length, or a half is empty");
     }
-    let k = dims as i64 + 1;
-    let n = xf.size()[0] as f64;
-    let gram = xf.tr().matmul(&xf) + Tensor::eye(k, (Kind::Double, Device::Cpu)) * (RIDGE * n);
-    let beta = Tensor::f_linalg_solve(&gram, &xf.tr().matmul(&yf), true)?;
-    let pred = xt.matmul(&beta);
+    let (mean, std) = (xf.mean_dim(0, true, Kind::Double), xf.std_dim(0, false, true));
+    // A constant column carries nothing: dividing its zero deviations by 1 keeps it at zero.
+    let std = std.where_self(&std.gt(1e-8), &std.ones_like());
+    let (zf, zt) = ((&xf - &mean) / &std, (&xt - &mean) / &std);
+    let y_mean = yf.mean_dim(0, true, Kind::Double);
+    let gram = zf.tr().matmul(&zf) + Tensor::eye(dims as i64, (Kind::Double, Device::Cpu)) * (RIDGE * n as f64);
+    let beta = Tensor::f_linalg_solve(&gram, &zf.tr().matmul(&(&yf - &y_mean)), true)?;
+    let pred = zt.matmul(&beta) + y_mean;
     let sse = f64::try_from((&pred - &yt).square().sum(Kind::Double))?;
     let sst = f64::try_from((&yt - yt.mean_dim(0, true, Kind::Double)).square().sum(Kind::Double))?;
     let err = f64::try_from((&pred - &yt).square().sum_dim_intlist(1, false, Kind::Double).sqrt().mean(Kind::Double))?;
-    Ok((1.0 - sse / sst.max(f64::MIN_POSITIVE), err))
+    let r2 = (sst > 1e-9 * yt.size()[0] as f64).then(|| 1.0 - sse / sst);
+    Ok((r2, err))
 }
 
 #[cfg(test)]
@@ -187,29 +256,41 @@ mod tests {
             x.chunks(3).flat_map(|r| [0.5 * r[0] - 0.2 * r[2] + 0.1, 0.3 * r[1] + 0.4 * r[2] - 0.2]).collect()
         };
         let (r2, err) = ridge_fit_test(&x_fit, &map(&x_fit), &x_test, &map(&x_test), 3).unwrap();
+        let r2 = r2.unwrap();
         assert!(r2 > 0.99, "R² {r2}");
         assert!(err < 0.01, "error {err}");
         // Targets unrelated to the features: R² at most a little above 0 on the test rows.
         let (y_fit, y_test) = (draw(300 * 2), draw(100 * 2));
         let (r2, err) = ridge_fit_test(&x_fit, &y_fit, &x_test, &y_test, 3).unwrap();
+        let r2 = r2.unwrap();
         assert!(r2 < 0.05, "R² {r2}");
         assert!(err > 0.5, "error {err}");
+        // A column of constants and a test half with one target (no spread): no R², and no failure.
+        let x_const: Vec<f64> = x_fit.chunks(3).flat_map(|r| [r[0], 1.0, r[2]]).collect();
+        let (r2, _) = ridge_fit_test(&x_const, &map(&x_fit), &x_test[..30], &[0.1, 0.2].repeat(10), 3).unwrap();
+        assert_eq!(r2, None);
     }
 
     #[test]
-    fn the_probe_refuses_other_tasks_and_a_policy_that_never_reaches_the_platform() {
+    fn the_probe_refuses_other_tasks_the_full_maze_and_a_policy_that_never_reaches_the_platform() {
         let maze = TaskConfig::new(tasks::TaskName::Watermaze);
         let spec = tasks::make(&maze).unwrap().spec().clone();
         let agent = Agent::new(crate::agent::AgentConfig::default(), &spec, 1, Device::Cpu).unwrap();
-        let snap = Arc::new(agent.snapshot(1));
+        // A policy whose output layer is zero never accelerates: it stays where each episode puts it, at
+        // least 0.4 m from the platform's centre, so there is no relocation to read at.
+        let mut snap = agent.snapshot(1);
+        for t in snap.tensors.iter_mut().filter(|t| t.name.starts_with("out.")) {
+            t.data.iter_mut().for_each(|v| *v = 0.0);
+        }
+        let snap = Arc::new(snap);
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
-        let err = memory_probe(&pendulum, &agent, &snap, 8).unwrap_err().to_string();
+        let err = memory_probe(&pendulum, &agent, &snap, 40).unwrap_err().to_string();
         assert!(err.contains("water maze") && err.contains("pendulum"), "{err}");
-        let err = memory_probe(&maze, &agent, &snap, 2).unwrap_err().to_string();
-        assert!(err.contains("at least 4 episodes"), "{err}");
-        // An untrained policy's actions are near zero (the output layer starts small): it never moves
-        // far enough to find the platform, so there is no relocation to read at.
-        let err = memory_probe(&maze, &agent, &snap, 8).unwrap_err().to_string();
-        assert!(err.contains("0 in the fit half, 0 in the test half of 8"), "{err}");
+        let err = memory_probe(&maze.clone().full(true), &agent, &snap, 40).unwrap_err().to_string();
+        assert!(err.contains("full variant"), "{err}");
+        let err = memory_probe(&maze, &agent, &snap, 19).unwrap_err().to_string();
+        assert!(err.contains("at least 20 episodes"), "{err}");
+        let err = memory_probe(&maze, &agent, &snap, 20).unwrap_err().to_string();
+        assert!(err.contains("0 and 0 of 20 episodes"), "{err}");
     }
 }

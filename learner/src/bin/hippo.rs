@@ -77,11 +77,12 @@ enum Command {
         /// checkpoint's episodes.
         #[arg(long)]
         attempts_csv: Option<PathBuf>,
-        /// Water maze: also run the memory probe on the --episodes evaluation episodes. It reads the
-        /// platform's centre linearly from the actor's and the critics' trunk features at the first step
-        /// after each relocation (fitted on half the episodes, tested on the other half) and prints R² and
-        /// the error in metres, beside the observation alone (no memory) and a perfect memory of the
-        /// first find. With --all-checkpoints: the newest checkpoint.
+        /// Water maze: also run the memory probe on the --episodes evaluation episodes (at least 20). It
+        /// reads the platform's centre linearly from the actor's and the critics' trunk features 0, 5 and
+        /// 10 steps after each relocation, before the platform is found again (fitted on half the
+        /// episodes, tested on the other half), and prints R² and the error in metres, beside the
+        /// observation alone (no memory) and a perfect memory of the first find. With --all-checkpoints:
+        /// the newest checkpoint.
         #[arg(long)]
         probe: bool,
     },
@@ -294,13 +295,10 @@ fn main() -> Result<()> {
             if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
             }
-            if let Some((snap, _)) = snap.as_ref().filter(|_| probe) {
-                // The agent still holds the last evaluated checkpoint.
-                learner::probe::memory_probe(&config.task, &agent, snap, episodes)?.print();
-            }
             // The trajectories and attempts are the last evaluated checkpoint's, from one set of episodes
             // (the same seeds: the trajectories are the first six).
-            if let Some((snap, env_steps)) = snap.filter(|_| attempts_csv.is_some() || trajectories.is_some()) {
+            if let Some((snap, env_steps)) = snap.as_ref().filter(|_| attempts_csv.is_some() || trajectories.is_some())
+            {
                 let wanted = if attempts_csv.is_some() { episodes.max(6) } else { 6 };
                 let paths = eval::watermaze_trajectories(&config.task, &snap, wanted)?;
                 if let Some(path) = &attempts_csv {
@@ -315,6 +313,11 @@ fn main() -> Result<()> {
                     plot::maze_trajectories(&png, &title, &paths[..6.min(paths.len())])?;
                     println!("trajectories {}", png.display());
                 }
+            }
+            // Last, so a probe that finds too few relocations costs none of the files above.
+            if let Some((snap, _)) = snap.as_ref().filter(|_| probe) {
+                // The agent still holds the last evaluated checkpoint.
+                learner::probe::memory_probe(&config.task, &agent, snap, episodes)?.print();
             }
         }
         Command::BenchLearner { batch, steps, updates, threads, algorithm, device } => {
