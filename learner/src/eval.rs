@@ -3,8 +3,9 @@
 //! defines success, and for the water maze the steps to the platform on attempts 1, 2 and 3.
 
 use actor::policy::PolicySnapshot;
-use actor::rollout::{Mode, NoiseConfig, RolloutError, Runner};
+use actor::rollout::{EpisodeInfo, Mode, NoiseConfig, RolloutError, Runner};
 use actor::tasks::{self, TaskConfig};
+use replay::Episode;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -147,17 +148,28 @@ pub fn watermaze_trajectories(
         let msg = format!("trajectories are drawn for the water maze only, not {}", task.name);
         return Err(tasks::TaskError::Config(msg).into());
     }
-    let mut runner = Runner::new(maze, NoiseConfig::None, u64::MAX, 0);
-    runner.update_policy(snapshot)?;
-    let mut out = Vec::with_capacity(episodes);
-    for i in 0..episodes {
-        let seed = EVAL_SEED_BASE + i as u64;
-        let (episode, info) = runner.run_episode(seed, Mode::Greedy)?;
-        let attempts = split_attempts(&episode.observations, episode.obs_dim, &info.relocations);
-        let platform = tasks::watermaze::platform_for_seed(seed);
-        out.push(MazeTrajectory { platform, attempts, steps: info.attempt_steps });
-    }
+    let out = greedy_episodes(maze, snapshot, episodes)?
+        .into_iter()
+        .enumerate()
+        .map(|(i, (episode, info))| MazeTrajectory {
+            platform: tasks::watermaze::platform_for_seed(EVAL_SEED_BASE + i as u64),
+            attempts: split_attempts(&episode.observations, episode.obs_dim, &info.relocations),
+            steps: info.attempt_steps,
+        })
+        .collect();
     Ok(out)
+}
+
+/// The first `episodes` evaluation episodes of `snapshot` on `task` (seeds `EVAL_SEED_BASE + i`, the
+/// same as [`evaluate`]'s), greedy, kept whole with what each reported.
+pub fn greedy_episodes(
+    task: Box<dyn tasks::Task>,
+    snapshot: &Arc<PolicySnapshot>,
+    episodes: usize,
+) -> Result<Vec<(Episode, EpisodeInfo)>, RolloutError> {
+    let mut runner = Runner::new(task, NoiseConfig::None, u64::MAX, 0);
+    runner.update_policy(snapshot)?;
+    (0..episodes).map(|i| runner.run_episode(EVAL_SEED_BASE + i as u64, Mode::Greedy)).collect()
 }
 
 /// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].

@@ -18,14 +18,13 @@
 use std::sync::Arc;
 
 use actor::policy::PolicySnapshot;
-use actor::rollout::{Mode, NoiseConfig, Runner};
 use actor::tasks::{self, TaskConfig};
 use anyhow::{Result, bail};
 use tch::{Device, Kind, Tensor};
 
 use crate::agent::Agent;
 use crate::batch::Batch;
-use crate::eval::EVAL_SEED_BASE;
+use crate::eval::{EVAL_SEED_BASE, greedy_episodes};
 
 /// Ridge penalty of the probe's least squares, per fitted sample.
 const RIDGE: f64 = 1e-3;
@@ -116,16 +115,13 @@ pub fn memory_probe(
             2 * MIN_EPISODES
         );
     }
-    let mut runner = Runner::new(maze, NoiseConfig::None, u64::MAX, 0);
-    runner.update_policy(snapshot)?;
-    let (mut eps, mut relocations, mut platforms) = (Vec::new(), Vec::new(), Vec::new());
-    for i in 0..episodes {
-        let seed = EVAL_SEED_BASE + i as u64;
-        let (episode, info) = runner.run_episode(seed, Mode::Greedy)?;
+    let (mut eps, mut relocations) = (Vec::new(), Vec::new());
+    for (episode, info) in greedy_episodes(maze, snapshot, episodes)? {
         eps.push(Arc::new(episode));
         relocations.push(info.relocations);
-        platforms.push(tasks::watermaze::platform_for_seed(seed));
     }
+    let platforms: Vec<[f64; 2]> =
+        (0..episodes).map(|i| tasks::watermaze::platform_for_seed(EVAL_SEED_BASE + i as u64)).collect();
     let od = eps[0].obs_dim;
     let on_platform = |i: usize, j: usize| eps[i].observations[j * od + 4] > 0.5;
     // (episode, observation index) `k` steps after each relocation, where the episode lasts that long and
@@ -188,7 +184,8 @@ pub fn memory_probe(
     }
     // A perfect memory of the first find: the position at the first observation on the platform.
     let first_on = |i: usize| -> Option<[f64; 2]> {
-        eps[i].observations.chunks_exact(od).find(|o| o[4] > 0.5).map(|o| [f64::from(o[0]), f64::from(o[1])])
+        let j = (0..=eps[i].len()).find(|&j| on_platform(i, j))?;
+        Some([f64::from(eps[i].observations[j * od]), f64::from(eps[i].observations[j * od + 1])])
     };
     let perfect = sets
         .iter()
