@@ -59,26 +59,30 @@ pub fn evaluate(
     episodes: usize,
     env_steps: u64,
 ) -> Result<EvalResult, RolloutError> {
-    let mut runner = Runner::new(tasks::make(task)?, NoiseConfig::None, u64::MAX, 0);
-    runner.update_policy(snapshot)?;
-    let mut returns = Vec::with_capacity(episodes);
-    let mut successes = Vec::new();
-    let mut attempts = Vec::with_capacity(episodes);
-    for i in 0..episodes {
-        let (episode, info) = runner.run_episode(EVAL_SEED_BASE + i as u64, Mode::Greedy)?;
-        returns.push(episode.total_reward());
-        successes.extend(info.success);
-        attempts.push(info.attempt_steps);
-    }
+    let runs = greedy_episodes(tasks::make(task)?, snapshot, episodes)?;
+    Ok(summarise(task, &runs, snapshot, env_steps))
+}
+
+/// The evaluation figures of greedy episodes of `snapshot` on `task` (those of [`greedy_episodes`]), so
+/// one set of episodes can serve the evaluation and the water-maze readings that need them whole.
+pub fn summarise(
+    task: &TaskConfig,
+    runs: &[(Episode, EpisodeInfo)],
+    snapshot: &PolicySnapshot,
+    env_steps: u64,
+) -> EvalResult {
+    let returns: Vec<f64> = runs.iter().map(|(episode, _)| episode.total_reward()).collect();
+    let successes: Vec<bool> = runs.iter().filter_map(|(_, info)| info.success).collect();
+    let attempts: Vec<Vec<usize>> = runs.iter().map(|(_, info)| info.attempt_steps.clone()).collect();
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let maze = (runner.task().spec().name == tasks::TaskName::Watermaze).then(|| AttemptStats::of(&attempts));
-    Ok(EvalResult {
+    let maze = is_maze(task).then(|| AttemptStats::of(&attempts));
+    EvalResult {
         env_steps,
         updates: snapshot.learner_step,
         policy_version: snapshot.version,
-        episodes,
+        episodes: runs.len(),
         return_mean: mean,
         return_std: std,
         success_rate: (!successes.is_empty())
@@ -87,7 +91,11 @@ pub fn evaluate(
         attempt_ratio: maze.map(|m| m.ratio),
         attempt_reached: maze.map(|m| m.reached),
         attempt_paired_ratio: maze.map(|m| m.paired_ratio),
-    })
+    }
+}
+
+fn is_maze(task: &TaskConfig) -> bool {
+    task.name.parse::<tasks::TaskName>().is_ok_and(|n| n == tasks::TaskName::Watermaze)
 }
 
 /// The water-maze statistics of [`EvalResult`] (NaN where no episode got that far).
@@ -136,25 +144,22 @@ pub struct MazeTrajectory {
     pub steps: Vec<usize>,
 }
 
-/// The first `episodes` evaluation episodes of `snapshot` on the water maze (the same seeds as
-/// [`evaluate`]), cut into attempts at each relocation.
+/// Greedy water-maze episodes of [`greedy_episodes`] on `task`, cut into attempts at each relocation.
 pub fn watermaze_trajectories(
     task: &TaskConfig,
-    snapshot: &Arc<PolicySnapshot>,
-    episodes: usize,
+    runs: &[(Episode, EpisodeInfo)],
 ) -> Result<Vec<MazeTrajectory>, RolloutError> {
-    let maze = tasks::make(task)?;
-    if maze.spec().name != tasks::TaskName::Watermaze {
+    if !is_maze(task) {
         let msg = format!("trajectories are drawn for the water maze only, not {}", task.name);
         return Err(tasks::TaskError::Config(msg).into());
     }
-    let out = greedy_episodes(maze, snapshot, episodes)?
-        .into_iter()
+    let out = runs
+        .iter()
         .enumerate()
         .map(|(i, (episode, info))| MazeTrajectory {
             platform: tasks::watermaze::platform_for_seed(EVAL_SEED_BASE + i as u64),
             attempts: split_attempts(&episode.observations, episode.obs_dim, &info.relocations),
-            steps: info.attempt_steps,
+            steps: info.attempt_steps.clone(),
         })
         .collect();
     Ok(out)
@@ -338,7 +343,8 @@ mod tests {
         let arch = crate::nets::NetConfig::default()
             .actor_arch(tasks::make(&task).unwrap().spec(), actor::policy::OutputKind::Deterministic);
         let snap = Arc::new(actor::bench::random_snapshot(arch, 3));
-        let paths = watermaze_trajectories(&task, &snap, 2).unwrap();
+        let runs = greedy_episodes(tasks::make(&task).unwrap(), &snap, 2).unwrap();
+        let paths = watermaze_trajectories(&task, &runs).unwrap();
         assert_eq!(paths.len(), 2);
         for p in &paths {
             assert_eq!(p.attempts.iter().map(Vec::len).sum::<usize>(), actor::tasks::watermaze::HORIZON + 1);
@@ -349,7 +355,7 @@ mod tests {
         assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
         std::fs::remove_file(&png).unwrap();
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
-        let err = watermaze_trajectories(&pendulum, &snap, 1).unwrap_err().to_string();
+        let err = watermaze_trajectories(&pendulum, &runs).unwrap_err().to_string();
         assert!(err.contains("water maze only"), "{err}");
     }
 

@@ -17,14 +17,15 @@
 
 use std::sync::Arc;
 
-use actor::policy::PolicySnapshot;
+use actor::rollout::EpisodeInfo;
 use actor::tasks::{self, TaskConfig};
 use anyhow::{Result, bail};
+use replay::Episode;
 use tch::{Device, Kind, Tensor};
 
 use crate::agent::Agent;
 use crate::batch::Batch;
-use crate::eval::{EVAL_SEED_BASE, greedy_episodes};
+use crate::eval::EVAL_SEED_BASE;
 
 /// Ridge penalty of the probe's least squares, per fitted sample.
 const RIDGE: f64 = 1e-3;
@@ -93,33 +94,25 @@ impl Probe {
     }
 }
 
-/// Runs the probe on `episodes` greedy evaluation episodes of `snapshot` (the agent's actor), reading
-/// `agent`'s actor and critic (and second critic). The partially observed water maze only: the `full`
+/// Runs the probe on greedy evaluation episodes of the agent's actor ([`crate::eval::greedy_episodes`]:
+/// their platforms are known from their seeds), reading `agent`'s actor and critic (and second critic). The partially observed water maze only: the `full`
 /// variant shows the platform in the observation.
-pub fn memory_probe(
-    task: &TaskConfig,
-    agent: &Agent,
-    snapshot: &Arc<PolicySnapshot>,
-    episodes: usize,
-) -> Result<Probe> {
-    let maze = tasks::make(task)?;
-    if maze.spec().name != tasks::TaskName::Watermaze {
+pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeInfo)]) -> Result<Probe> {
+    if tasks::make(task)?.spec().name != tasks::TaskName::Watermaze {
         bail!("the memory probe reads the water maze's platform; this task is {}", task.name);
     }
     if task.full {
         bail!("the memory probe needs the partially observed water maze; the full variant shows the platform");
     }
+    let episodes = runs.len();
     if episodes < 2 * MIN_EPISODES {
         bail!(
             "the memory probe needs at least {} episodes (half to fit, half to test), not {episodes}",
             2 * MIN_EPISODES
         );
     }
-    let (mut eps, mut relocations) = (Vec::new(), Vec::new());
-    for (episode, info) in greedy_episodes(maze, snapshot, episodes)? {
-        eps.push(Arc::new(episode));
-        relocations.push(info.relocations);
-    }
+    let eps: Vec<Arc<Episode>> = runs.iter().map(|(episode, _)| Arc::new(episode.clone())).collect();
+    let relocations: Vec<&[usize]> = runs.iter().map(|(_, info)| info.relocations.as_slice()).collect();
     let platforms: Vec<[f64; 2]> =
         (0..episodes).map(|i| tasks::watermaze::platform_for_seed(EVAL_SEED_BASE + i as u64)).collect();
     let od = eps[0].obs_dim;
@@ -242,6 +235,7 @@ pub fn ridge_fit_test(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::eval::greedy_episodes;
 
     #[test]
     fn the_ridge_probe_recovers_a_linear_map_and_scores_noise_near_zero() {
@@ -281,13 +275,14 @@ mod tests {
         }
         let snap = Arc::new(snap);
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
-        let err = memory_probe(&pendulum, &agent, &snap, 40).unwrap_err().to_string();
+        let runs = greedy_episodes(tasks::make(&maze).unwrap(), &snap, 40).unwrap();
+        let err = memory_probe(&pendulum, &agent, &runs).unwrap_err().to_string();
         assert!(err.contains("water maze") && err.contains("pendulum"), "{err}");
-        let err = memory_probe(&maze.clone().full(true), &agent, &snap, 40).unwrap_err().to_string();
+        let err = memory_probe(&maze.clone().full(true), &agent, &runs).unwrap_err().to_string();
         assert!(err.contains("full variant"), "{err}");
-        let err = memory_probe(&maze, &agent, &snap, 19).unwrap_err().to_string();
+        let err = memory_probe(&maze, &agent, &runs[..19]).unwrap_err().to_string();
         assert!(err.contains("at least 20 episodes"), "{err}");
-        let err = memory_probe(&maze, &agent, &snap, 20).unwrap_err().to_string();
+        let err = memory_probe(&maze, &agent, &runs[..20]).unwrap_err().to_string();
         assert!(err.contains("0 and 0 of 20 episodes"), "{err}");
     }
 }

@@ -144,7 +144,19 @@ enum Command {
         /// second attempt, are left out).
         #[arg(long, value_enum, default_value_t = Metric::Return)]
         metric: Metric,
+        /// The horizontal axis: environment steps, or learner updates (to set runs with different
+        /// run.updates_per_env_step side by side). Runs grouped under one label are averaged where
+        /// they share a value of it.
+        #[arg(long, value_enum, default_value_t = XAxis::EnvSteps)]
+        x: XAxis,
     },
+}
+
+/// The horizontal axis of `hippo plot`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum XAxis {
+    EnvSteps,
+    Updates,
 }
 
 /// A column of eval.csv to plot.
@@ -276,33 +288,35 @@ fn main() -> Result<()> {
                 }
                 None => None,
             };
-            let mut snap = None;
-            for ckpt in &ckpts {
+            // The last checkpoint's evaluation episodes are kept whole: the attempts, the trajectories and
+            // the probe read those same episodes (the trajectories the first six).
+            let keep = attempts_csv.is_some() || trajectories.is_some() || probe;
+            let mut last = None;
+            for (n, ckpt) in ckpts.iter().enumerate() {
                 let state = agent.load_checkpoint(ckpt)?;
                 let saved = |key: &str| state.extra.get(key).and_then(|v| v.as_u64()).unwrap_or(0);
                 let env_steps = saved("env_steps");
                 let s = Arc::new(agent.snapshot(saved("snapshot_version")));
                 println!("checkpoint {}", ckpt.display());
-                let result = eval::evaluate(&config.task, &s, episodes, env_steps)?;
+                let wanted = if keep && n + 1 == ckpts.len() { episodes.max(6) } else { episodes };
+                let runs = eval::greedy_episodes(actor::tasks::make(&config.task)?, &s, wanted)?;
+                let result = eval::summarise(&config.task, &runs[..episodes], &s, env_steps);
                 print_eval(&result);
                 if let Some((f, path)) = &mut csv_file {
                     writeln!(f, "{}", eval::csv_row(&result, eval::CSV_COLUMNS))
                         .and_then(|()| f.flush())
                         .with_context(|| format!("writing {}", path.display()))?;
                 }
-                snap = Some((s, env_steps));
+                last = Some((env_steps, runs));
             }
             if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
             }
-            // The trajectories and attempts are the last evaluated checkpoint's, from one set of episodes
-            // (the same seeds: the trajectories are the first six).
-            if let Some((snap, env_steps)) = snap.as_ref().filter(|_| attempts_csv.is_some() || trajectories.is_some())
+            if let Some((env_steps, runs)) = last.as_ref().filter(|_| attempts_csv.is_some() || trajectories.is_some())
             {
-                let wanted = if attempts_csv.is_some() { episodes.max(6) } else { 6 };
-                let paths = eval::watermaze_trajectories(&config.task, &snap, wanted)?;
+                let paths = eval::watermaze_trajectories(&config.task, runs)?;
                 if let Some(path) = &attempts_csv {
-                    let rows = eval::attempts_csv_rows(&paths[..episodes.min(paths.len())]);
+                    let rows = eval::attempts_csv_rows(&paths[..episodes]);
                     let text = std::iter::once(eval::ATTEMPTS_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
                     std::fs::write(path, text.join("\n") + "\n")
                         .with_context(|| format!("writing {}", path.display()))?;
@@ -310,14 +324,14 @@ fn main() -> Result<()> {
                 }
                 if let Some(png) = trajectories {
                     let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
-                    plot::maze_trajectories(&png, &title, &paths[..6.min(paths.len())])?;
+                    plot::maze_trajectories(&png, &title, &paths[..6])?;
                     println!("trajectories {}", png.display());
                 }
             }
             // Last, so a probe that finds too few relocations costs none of the files above.
-            if let Some((snap, _)) = snap.as_ref().filter(|_| probe) {
+            if let Some((_, runs)) = last.as_ref().filter(|_| probe) {
                 // The agent still holds the last evaluated checkpoint.
-                learner::probe::memory_probe(&config.task, &agent, snap, episodes)?.print();
+                learner::probe::memory_probe(&config.task, &agent, &runs[..episodes])?.print();
             }
         }
         Command::BenchLearner { batch, steps, updates, threads, algorithm, device } => {
@@ -343,7 +357,7 @@ fn main() -> Result<()> {
             let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
             runtime.block_on(status(&learner, &replay, json, tls_ca.as_deref()))?;
         }
-        Command::Plot { runs, out, title, metric } => {
+        Command::Plot { runs, out, title, metric, x } => {
             if runs.is_empty() {
                 bail!("give at least one run folder");
             }
@@ -363,7 +377,13 @@ fn main() -> Result<()> {
                 let csv = if dir.is_file() { dir } else { dir.join("eval.csv") };
                 let points: Vec<(f64, f64, f64)> = eval::read_csv(&csv)?
                     .iter()
-                    .filter_map(|r| metric.of(r).map(|(v, band)| (r.env_steps as f64, v, band)))
+                    .filter_map(|r| {
+                        let at = match x {
+                            XAxis::EnvSteps => r.env_steps,
+                            XAxis::Updates => r.updates,
+                        };
+                        metric.of(r).map(|(v, band)| (at as f64, v, band))
+                    })
                     .collect();
                 match groups.iter_mut().find(|(l, _)| *l == label) {
                     Some((_, runs)) => runs.push(points),
@@ -392,7 +412,11 @@ fn main() -> Result<()> {
                 })
                 .collect();
             let title = title.unwrap_or_else(|| format!("evaluation {}", metric.axis()));
-            plot::curves(&out, &title, "environment steps", metric.axis(), &series)?;
+            let xlabel = match x {
+                XAxis::EnvSteps => "environment steps",
+                XAxis::Updates => "learner updates",
+            };
+            plot::curves(&out, &title, xlabel, metric.axis(), &series)?;
             println!("wrote {}", out.display());
         }
     }
