@@ -144,7 +144,9 @@ pub struct MazeTrajectory {
     pub steps: Vec<usize>,
 }
 
-/// Greedy water-maze episodes of [`greedy_episodes`] on `task`, cut into attempts at each relocation.
+/// Greedy water-maze episodes on `task`, cut into attempts at each relocation: the output of
+/// [`greedy_episodes`] or a prefix of it, since episode `i`'s platform is taken from its seed
+/// `EVAL_SEED_BASE + i`.
 pub fn watermaze_trajectories(
     task: &TaskConfig,
     runs: &[(Episode, EpisodeInfo)],

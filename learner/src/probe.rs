@@ -1,8 +1,8 @@
 //! The water maze's memory probe: how precisely does each network hold the hidden platform?
 //!
 //! After a relocation the agent stands at a random place, so the observation says nothing about where
-//! the platform is; only what the recurrent state kept from the earlier attempts can. The probe runs the
-//! greedy policy on evaluation episodes and reads each network's trunk features (what its head reads:
+//! the platform is; only what the recurrent state kept from the earlier attempts can. The probe takes the
+//! greedy policy's evaluation episodes and reads each network's trunk features (what its head reads:
 //! the core's state, and with `skip` the observation embedding beside it) at the first observation after
 //! every relocation, and 5 and 10 steps on while the agent has not found the platform again. At each
 //! offset it fits a linear map from them to the platform's centre by ridge regression on the first half
@@ -94,9 +94,10 @@ impl Probe {
     }
 }
 
-/// Runs the probe on greedy evaluation episodes of the agent's actor ([`crate::eval::greedy_episodes`]:
-/// their platforms are known from their seeds), reading `agent`'s actor and critic (and second critic). The partially observed water maze only: the `full`
-/// variant shows the platform in the observation.
+/// Runs the probe on greedy evaluation episodes of the agent's actor: the output of
+/// [`crate::eval::greedy_episodes`] or a prefix of it, since episode `i`'s platform is taken from its seed
+/// `EVAL_SEED_BASE + i`. It reads `agent`'s actor and critic (and second critic). The partially observed
+/// water maze only: the `full` variant shows the platform in the observation.
 pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeInfo)]) -> Result<Probe> {
     if tasks::make(task)?.spec().name != tasks::TaskName::Watermaze {
         bail!("the memory probe reads the water maze's platform; this task is {}", task.name);
@@ -275,7 +276,7 @@ mod tests {
         }
         let snap = Arc::new(snap);
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
-        let runs = greedy_episodes(tasks::make(&maze).unwrap(), &snap, 40).unwrap();
+        let runs = greedy_episodes(tasks::make(&maze).unwrap(), &snap, 20).unwrap();
         let err = memory_probe(&pendulum, &agent, &runs).unwrap_err().to_string();
         assert!(err.contains("water maze") && err.contains("pendulum"), "{err}");
         let err = memory_probe(&maze.clone().full(true), &agent, &runs).unwrap_err().to_string();

@@ -316,7 +316,7 @@ fn main() -> Result<()> {
             {
                 let paths = eval::watermaze_trajectories(&config.task, runs)?;
                 if let Some(path) = &attempts_csv {
-                    let rows = eval::attempts_csv_rows(&paths[..episodes]);
+                    let rows = eval::attempts_csv_rows(&paths[..episodes.min(paths.len())]);
                     let text = std::iter::once(eval::ATTEMPTS_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
                     std::fs::write(path, text.join("\n") + "\n")
                         .with_context(|| format!("writing {}", path.display()))?;
@@ -324,7 +324,7 @@ fn main() -> Result<()> {
                 }
                 if let Some(png) = trajectories {
                     let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
-                    plot::maze_trajectories(&png, &title, &paths[..6])?;
+                    plot::maze_trajectories(&png, &title, &paths[..6.min(paths.len())])?;
                     println!("trajectories {}", png.display());
                 }
             }
