@@ -94,7 +94,8 @@ pub fn summarise(
     }
 }
 
-fn is_maze(task: &TaskConfig) -> bool {
+/// Whether `task` names the water maze.
+pub(crate) fn is_maze(task: &TaskConfig) -> bool {
     task.name.parse::<tasks::TaskName>().is_ok_and(|n| n == tasks::TaskName::Watermaze)
 }
 

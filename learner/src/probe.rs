@@ -99,7 +99,7 @@ impl Probe {
 /// `EVAL_SEED_BASE + i`. It reads `agent`'s actor and critic (and second critic). The partially observed
 /// water maze only: the `full` variant shows the platform in the observation.
 pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeInfo)]) -> Result<Probe> {
-    if tasks::make(task)?.spec().name != tasks::TaskName::Watermaze {
+    if !crate::eval::is_maze(task) {
         bail!("the memory probe reads the water maze's platform; this task is {}", task.name);
     }
     if task.full {
