@@ -21,7 +21,7 @@ if ! "$venv/bin/python" -c "import torch" 2>/dev/null; then
   "$venv/bin/pip" install --quiet torch==2.11.0 numpy
 fi
 scripts/setup.sh
-cargo build --release --locked --quiet -p learner --bin hippo
+cargo build --release --locked --quiet -p cli --bin hippo
 
 py=() serial=() split=()
 for r in $(seq "$rounds"); do

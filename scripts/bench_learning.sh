@@ -9,7 +9,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 out=${1:-runs/bench-learning}
 mkdir -p "$out"
 scripts/setup.sh
-cargo build --release --locked --quiet -p learner --bin hippo
+cargo build --release --locked --quiet -p cli --bin hippo
 hippo=target/release/hippo
 jobs=(
   "rdpg 0" "rdpg 1" "rdpg 2" "rsvg0 0" "rsvg0 1" "rsvg0 2" "ddpg 0" "full-ddpg 0"

@@ -5,10 +5,12 @@ use std::time::{Duration, Instant};
 
 use mujoco_rs::prelude::{MjData, MjModel};
 
-use crate::policy::{Architecture, NamedTensor, Policy, PolicyError, PolicySnapshot};
-use crate::tasks::rng::SplitMix64;
-use crate::tasks::scripted::random_action;
-use crate::tasks::{self, TaskConfig, TaskError, TaskName};
+use contract::{Architecture, PolicyError};
+use policy::Policy;
+use policy::bench::random_snapshot;
+use tasks::rng::SplitMix64;
+use tasks::scripted::random_action;
+use tasks::{self, TaskConfig, TaskError, TaskName};
 
 /// One row of the benchmark table.
 #[derive(Debug, Clone)]
@@ -91,22 +93,6 @@ fn timed(budget: Duration, mut work: impl FnMut(u64)) -> (u64, f64) {
     (total, start.elapsed().as_secs_f64())
 }
 
-/// A snapshot of `arch` with seeded random weights (scaled like a trained net's, roughly unit gain).
-pub fn random_snapshot(arch: Architecture, seed: u64) -> PolicySnapshot {
-    let mut rng = SplitMix64::new(seed);
-    let tensors = arch
-        .tensor_shapes()
-        .into_iter()
-        .map(|(name, shape)| {
-            let fan_in = shape.get(1..).map_or(1, |s| s.iter().product::<usize>().max(1));
-            let k = 1.0 / (fan_in as f64).sqrt();
-            let n = shape.iter().product();
-            NamedTensor { name, shape, data: (0..n).map(|_| rng.uniform(-k, k) as f32).collect() }
-        })
-        .collect();
-    PolicySnapshot { version: 1, learner_step: 0, arch, tensors }
-}
-
 /// Microseconds per plain-Rust policy step for `arch` (one observation at a time, as an actor steps).
 pub fn policy_step(arch: Architecture, budget: Duration) -> Result<f64, PolicyError> {
     let snapshot = random_snapshot(arch, 3);
@@ -148,18 +134,18 @@ pub fn lstm64_actor(obs_dim: usize, act_dim: usize) -> Architecture {
         conv: vec![],
         obs_embed: 32,
         act_embed: 8,
-        core: crate::policy::CoreKind::Lstm,
+        core: contract::CoreKind::Lstm,
         hidden: 64,
         head: vec![128, 128],
-        output: crate::policy::OutputKind::Deterministic,
+        output: contract::OutputKind::Deterministic,
         skip: false,
     }
 }
 
 /// Steps per second of an actor's stepping loop — `envs` instances of `config`'s task, the LSTM-64
 /// policy batched over them, Gaussian exploration noise, whole episodes — for about `budget`.
-pub fn actor(config: &TaskConfig, envs: usize, budget: Duration) -> Result<Row, crate::rollout::RolloutError> {
-    use crate::rollout::{Mode, NoiseConfig, Runner};
+pub fn actor(config: &TaskConfig, envs: usize, budget: Duration) -> Result<Row, policy::rollout::RolloutError> {
+    use policy::rollout::{Mode, NoiseConfig, Runner};
     let tasks = (0..envs).map(|_| tasks::make(config)).collect::<Result<Vec<_>, _>>()?;
     let spec = tasks[0].spec().clone();
     if spec.frame.is_some() {
@@ -168,7 +154,7 @@ pub fn actor(config: &TaskConfig, envs: usize, budget: Duration) -> Result<Row, 
     let mut runner = Runner::batched(tasks, NoiseConfig::Gaussian { sigma: 0.1 }, 0, 5)?;
     runner.update_policy(&std::sync::Arc::new(random_snapshot(lstm64_actor(spec.obs_dim, spec.act_dim), 3)))?;
     let mut steps = 0u64;
-    let mut run = |steps: &mut u64| -> Result<(), crate::rollout::RolloutError> {
+    let mut run = |steps: &mut u64| -> Result<(), policy::rollout::RolloutError> {
         let seeds: Vec<u64> = (0..envs as u64).map(|k| runner.seq() + k).collect();
         for (e, _) in runner.run_episodes(&seeds, Mode::Explore)? {
             *steps += e.len() as u64;
@@ -183,16 +169,4 @@ pub fn actor(config: &TaskConfig, envs: usize, budget: Duration) -> Result<Row, 
     }
     let label = format!("actor, {envs} {} instance{}", spec.name, if envs == 1 { "" } else { "s" });
     Ok(Row { label, steps, seconds: start.elapsed().as_secs_f64() })
-}
-
-/// A one-line description of the machine: CPU model, logical cores, OS.
-pub fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
-        })
-        .unwrap_or_else(|| "unknown CPU".into());
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
-    format!("{cpu}, {cores} logical cores, {} {}", std::env::consts::OS, std::env::consts::ARCH)
 }

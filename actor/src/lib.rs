@@ -1,13 +1,14 @@
-//! hippo's actor crate.
+//! hippo's actor: the process that steps tasks with frozen policy snapshots and streams whole episodes to
+//! replay.
 //!
-//! Today it holds the task suite that actors step ([`tasks`]): seven partially observed control tasks of the
-//! paper, each with a `full` oracle variant, behind one Gymnasium-shaped [`tasks::Task`] trait, plus scripted
-//! controllers that show each task is solvable ([`tasks::scripted`]) and the throughput benchmark
-//! ([`bench`]). The actor process (policy snapshots, noise, episode streaming) builds on these.
+//! - [`process`]: the actor process: `envs` task instances stepped together by one
+//!   `policy::rollout::Runner`, the snapshot watched from the learner and swapped only between
+//!   episodes, each finished episode sent to replay over gRPC (any host) or iceoryx2 (same host) and
+//!   resent until it is acknowledged.
+//! - [`bench`]: task steps per second beside the bare MuJoCo step, policy step time, actor steps per second.
+//!
+//! The actor links no libtorch and no replay server: it knows episodes and snapshots through `contract`,
+//! the wire through `proto` and `net`.
 
 pub mod bench;
-pub mod policy;
 pub mod process;
-pub mod rollout;
-pub mod tasks;
-pub mod wire;

@@ -22,11 +22,11 @@ use tokio_stream::StreamExt;
 use tonic::Request;
 use tonic::transport::Channel;
 
-use replay::net::Backoff;
+use net::Backoff;
 
-use crate::policy::PolicySnapshot;
-use crate::rollout::{Mode, NoiseConfig, Runner, training_seed};
-use crate::tasks::{self, TaskConfig};
+use contract::PolicySnapshot;
+use policy::rollout::{Mode, NoiseConfig, Runner, training_seed};
+use tasks::{self, TaskConfig};
 
 /// One actor process's config (TOML file, flags and `HIPPO_*` environment).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,7 +82,7 @@ fn default_replay() -> String {
     "http://127.0.0.1:50051".into()
 }
 fn default_ipc_service() -> String {
-    replay::ipc::SERVICE.into()
+    net::ipc::SERVICE.into()
 }
 
 /// The episode transport to the replay server.
@@ -129,10 +129,10 @@ pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Resu
     let stats = Arc::new(ActorStats::default());
     let latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>> = Arc::new(Mutex::new(None));
     if let Some(url) = config.learner.clone() {
-        let endpoint = replay::net::endpoint(&url, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
+        let endpoint = net::endpoint(&url, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
         tokio::spawn(watch_policies(endpoint, Arc::clone(&latest), Arc::clone(&stop), config.max_message_bytes));
     }
-    let (tx, rx) = mpsc::channel::<replay::Episode>(8);
+    let (tx, rx) = mpsc::channel::<contract::Episode>(8);
     let stepper = {
         let (latest, stop, stats, config) =
             (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
@@ -216,7 +216,7 @@ fn random_actor_id() -> u64 {
         let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
         seed ^= (nanos as u64) ^ (u64::from(std::process::id()) << 32);
     }
-    crate::tasks::rng::SplitMix64::new(seed).next_u64() >> 1
+    tasks::rng::SplitMix64::new(seed).next_u64() >> 1
 }
 
 /// Where a fixed actor id's numbering continues: replay's `next_seq` for it. Retries with backoff until
@@ -247,15 +247,15 @@ async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> any
 /// after a reconnect with backoff.
 fn upload_ipc(
     config: ActorConfig,
-    mut episodes: mpsc::Receiver<replay::Episode>,
+    mut episodes: mpsc::Receiver<contract::Episode>,
     stats: Arc<ActorStats>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
-    use replay::ipc::{Answer, IpcClient, WINDOW};
+    use net::ipc::{Answer, IpcClient, WINDOW};
     let token = config.token.clone().unwrap_or_default();
     let mut client: Option<IpcClient> = None;
     let mut backoff = Backoff::default();
-    let mut unanswered: Vec<replay::Episode> = Vec::with_capacity(WINDOW);
+    let mut unanswered: Vec<contract::Episode> = Vec::with_capacity(WINDOW);
     while let Some(first) = episodes.blocking_recv() {
         unanswered.push(first);
         while unanswered.len() < WINDOW
@@ -319,7 +319,7 @@ const MAX_UNACKED: usize = 1024;
 /// Streams episodes to the replay server, resending the unacknowledged ones after every reconnect.
 async fn upload(
     config: ActorConfig,
-    mut episodes: mpsc::Receiver<replay::Episode>,
+    mut episodes: mpsc::Receiver<contract::Episode>,
     stats: Arc<ActorStats>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
@@ -429,7 +429,7 @@ async fn upload(
 async fn connect(config: &ActorConfig) -> anyhow::Result<ReplayClient<Channel>> {
     let limit = config.max_message_bytes;
     let channel =
-        replay::net::endpoint(&config.replay, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?.connect().await?;
+        net::endpoint(&config.replay, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?.connect().await?;
     Ok(ReplayClient::new(channel).max_decoding_message_size(limit).max_encoding_message_size(limit))
 }
 

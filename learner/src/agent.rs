@@ -31,10 +31,10 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use actor::policy::{CoreKind, OutputKind, PolicySnapshot};
-use actor::tasks::TaskSpec;
-use actor::tasks::rng::SplitMix64;
+use contract::{CoreKind, OutputKind, PolicySnapshot};
 use serde::{Deserialize, Serialize};
+use tasks::TaskSpec;
+use tasks::rng::SplitMix64;
 use tch::{Device, Kind, Tensor, nn};
 
 use crate::adam::{Adam, soft_update};

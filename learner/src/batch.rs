@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use replay::Episode;
+use contract::Episode;
 use tch::{Device, Tensor};
 
 /// `N` episodes padded to the longest, `T` steps. Index `t` is the paper's `t + 1`.

@@ -183,7 +183,7 @@ impl Agent {
                 .collect();
             opt.load_state(step, &own).map_err(invalid)?;
         }
-        self.noise_rng = actor::tasks::rng::SplitMix64::new(state.noise_rng);
+        self.noise_rng = tasks::rng::SplitMix64::new(state.noise_rng);
         self.updates = state.updates;
         Ok(state)
     }

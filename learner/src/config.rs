@@ -4,10 +4,10 @@
 
 use std::path::Path;
 
-use actor::rollout::NoiseConfig;
-use actor::tasks::TaskConfig;
-use replay::Sampling;
+use contract::Sampling;
+use policy::rollout::NoiseConfig;
 use serde::{Deserialize, Serialize};
+use tasks::TaskConfig;
 
 use crate::agent::AgentConfig;
 
@@ -194,7 +194,7 @@ mod tests {
             .with_overrides(&["run.env_steps=1234".into(), "agent.actor.core=gru".into(), "noise.sigma=0.3".into()])
             .unwrap();
         assert_eq!(o.run.env_steps, 1234);
-        assert_eq!(o.agent.actor.core, actor::policy::CoreKind::Gru);
+        assert_eq!(o.agent.actor.core, contract::CoreKind::Gru);
         assert_eq!(o.noise, NoiseConfig::Gaussian { sigma: 0.3 });
         assert!(c.with_overrides(&["run.actors=0".into()]).is_err());
         assert!(c.with_overrides(&["run.nope=1".into()]).unwrap_err().to_string().contains("nope"));

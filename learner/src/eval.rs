@@ -2,14 +2,14 @@
 //! are disjoint from every training seed, reporting mean ± std return, the success rate where the task
 //! defines success, and for the water maze the steps to the platform on attempts 1, 2 and 3.
 
-use actor::policy::PolicySnapshot;
-use actor::rollout::{EpisodeInfo, Mode, NoiseConfig, RolloutError, Runner};
-use actor::tasks::{self, TaskConfig};
-use replay::Episode;
+use contract::Episode;
+use contract::PolicySnapshot;
+use policy::rollout::{EpisodeInfo, Mode, NoiseConfig, RolloutError, Runner};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use tasks::{self, TaskConfig};
 
-pub use actor::rollout::EVAL_SEED_BASE;
+pub use policy::rollout::EVAL_SEED_BASE;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalResult {
@@ -36,7 +36,7 @@ pub struct EvalResult {
     /// Water maze: mean attempt-k steps divided by mean attempt-1 steps, both over the episodes that
     /// completed attempt k (k = 2, 3). Above and below the line are the same episodes, so neither a
     /// selection of short attempts nor a slow first search in other episodes moves it: a searcher with
-    /// no memory scores about 1 (`actor::tasks::scripted`'s yardstick). Absent in older results.
+    /// no memory scores about 1 (`tasks::scripted`'s yardstick). Absent in older results.
     #[serde(default, deserialize_with = "null_is_nan")]
     pub attempt_paired_ratio: Option<[f64; 2]>,
 }
@@ -344,13 +344,13 @@ mod tests {
         // A real greedy episode: every observation lands in exactly one attempt, and the drawing is written.
         let task = TaskConfig::new(tasks::TaskName::Watermaze);
         let arch = crate::nets::NetConfig::default()
-            .actor_arch(tasks::make(&task).unwrap().spec(), actor::policy::OutputKind::Deterministic);
-        let snap = Arc::new(actor::bench::random_snapshot(arch, 3));
+            .actor_arch(tasks::make(&task).unwrap().spec(), contract::OutputKind::Deterministic);
+        let snap = Arc::new(policy::bench::random_snapshot(arch, 3));
         let runs = greedy_episodes(tasks::make(&task).unwrap(), &snap, 2).unwrap();
         let paths = watermaze_trajectories(&task, &runs).unwrap();
         assert_eq!(paths.len(), 2);
         for p in &paths {
-            assert_eq!(p.attempts.iter().map(Vec::len).sum::<usize>(), actor::tasks::watermaze::HORIZON + 1);
+            assert_eq!(p.attempts.iter().map(Vec::len).sum::<usize>(), tasks::watermaze::HORIZON + 1);
             assert!(p.platform[0].hypot(p.platform[1]) <= 0.8);
         }
         let png = std::env::temp_dir().join(format!("hippo-maze-{}.png", std::process::id()));

@@ -1,4 +1,5 @@
-//! hippo's learner: RDPG, RSVG(0) and DDPG in libtorch, and the embedded `train` loop.
+//! hippo's learner: RDPG, RSVG(0) and DDPG in libtorch, its checkpoints and evaluation, and the learner
+//! service (`hippo-learner`).
 //!
 //! - [`nets`]: actor and critic networks (LSTM / GRU / tanh RNN / feed-forward, conv encoder for pixels);
 //! - [`agent`]: the update of the paper's Algorithms 1 and 2, readable top to bottom;
@@ -7,20 +8,21 @@
 //! - [`checkpoint`]: atomic safetensors + JSON checkpoints;
 //! - [`eval`]: the evaluation protocol (deterministic policy, disjoint seeds, attempt statistics);
 //! - [`probe`]: the water maze's memory probe (how precisely each network's state holds the platform);
-//! - [`train`]: the embedded mode, actors and replay in one process;
+//! - [`metrics`]: a run folder's metric files (metrics.jsonl, eval.csv, TensorBoard, the learning curve);
+//! - [`service`]: the learner process: samples from the replay server, updates, publishes snapshots,
+//!   answers gRPC queries, serves Prometheus metrics;
 //! - [`config`], [`device`], [`plot`], [`tensorboard`]: the run's config, device, PNG curves and event files.
 
 pub mod adam;
 pub mod agent;
 pub mod batch;
-pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod device;
 pub mod eval;
+pub mod metrics;
 pub mod nets;
 pub mod plot;
 pub mod probe;
 pub mod service;
 pub mod tensorboard;
-pub mod train;

@@ -6,12 +6,12 @@
 //! The actor maps `h_t` to an action, the critic maps `[h_t, a_t]` to `Q(h_t, a_t)`. Whole sequences run
 //! through libtorch's fused recurrent ops from a zero initial state.
 //!
-//! The actor computes exactly the function of `actor::policy::Policy` (the plain-Rust forward pass the
+//! The actor computes exactly the function of `policy::Policy` (the plain-Rust forward pass the
 //! actors run), with the same tensor names; the parity test in `tests/` holds them together.
 
-use actor::policy::{Architecture, ConvLayer, CoreKind, NamedTensor, OutputKind, PolicySnapshot};
-use actor::tasks::TaskSpec;
+use contract::{Architecture, ConvLayer, CoreKind, NamedTensor, OutputKind, PolicySnapshot};
 use serde::{Deserialize, Serialize};
+use tasks::TaskSpec;
 use tch::{Kind, Tensor, nn};
 
 /// Sizes of one network. Defaults are the recipe that works for recurrent off-policy agents on these tasks
@@ -256,9 +256,8 @@ impl Actor {
             (OutputKind::Gaussian, None) => out.narrow(2, 0, a),
             (OutputKind::Gaussian, Some(nu)) => {
                 let mean = out.narrow(2, 0, a);
-                let log_std = out
-                    .narrow(2, a, a)
-                    .clamp(f64::from(actor::policy::LOG_STD_MIN), f64::from(actor::policy::LOG_STD_MAX));
+                let log_std =
+                    out.narrow(2, a, a).clamp(f64::from(contract::LOG_STD_MIN), f64::from(contract::LOG_STD_MAX));
                 mean + log_std.exp() * nu
             }
         };

@@ -17,10 +17,10 @@
 
 use std::sync::Arc;
 
-use actor::rollout::EpisodeInfo;
-use actor::tasks::{self, TaskConfig};
 use anyhow::{Result, bail};
-use replay::Episode;
+use contract::Episode;
+use policy::rollout::EpisodeInfo;
+use tasks::{self, TaskConfig};
 use tch::{Device, Kind, Tensor};
 
 use crate::agent::Agent;
@@ -241,7 +241,7 @@ mod tests {
     #[test]
     fn the_ridge_probe_recovers_a_linear_map_and_scores_noise_near_zero() {
         // y = A x + b exactly: R² 1 and no error on held-out rows.
-        let mut rng = actor::tasks::rng::SplitMix64::new(7);
+        let mut rng = tasks::rng::SplitMix64::new(7);
         let mut draw = |n: usize| (0..n).map(|_| rng.next_f64() * 2.0 - 1.0).collect::<Vec<f64>>();
         let (x_fit, x_test) = (draw(300 * 3), draw(100 * 3));
         let map = |x: &[f64]| -> Vec<f64> {

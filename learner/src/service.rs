@@ -20,13 +20,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use contract::Episode;
 use proto::v1::learner_server::{Learner, LearnerServer};
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{
     self, CheckpointReply, CheckpointRequest, EvalResultsReply, EvalResultsRequest, InfoRequest, LearnerStatus,
     PolicyRequest, SampleRequest, StatusRequest,
 };
-use replay::Episode;
 use serde::{Deserialize, Serialize};
 use tch::Device;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -42,7 +42,7 @@ use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::eval::{self, EvalResult};
 
-use crate::train::Metrics;
+use crate::metrics::Metrics;
 
 /// Sampled batches kept ready ahead of the update thread.
 pub const PREFETCH: usize = 2;
@@ -112,7 +112,7 @@ impl LearnerOptions {
         if self.max_message_bytes < 1024 {
             anyhow::bail!("max_message_bytes must be at least 1024, got {}", self.max_message_bytes);
         }
-        replay::net::tls_pair(self.tls_cert.as_deref(), self.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
+        net::tls_pair(self.tls_cert.as_deref(), self.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
         Ok(())
     }
 }
@@ -233,7 +233,7 @@ pub async fn run(
     if config.run.torch_threads > 0 {
         tch::set_num_threads(config.run.torch_threads as i32);
     }
-    let spec = actor::tasks::make(&config.task)?.spec().clone();
+    let spec = tasks::make(&config.task)?.spec().clone();
     let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, device).map_err(anyhow::Error::msg)?;
     agent.set_threads(tch::get_num_threads().max(1) as usize).map_err(anyhow::Error::msg)?;
     let mut stats = Stats::default();
@@ -254,7 +254,7 @@ pub async fn run(
     // Prefetch: sample from replay ahead of the update thread.
     let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Arc<Episode>>>(PREFETCH);
     let prefetch = {
-        let endpoint = replay::net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
+        let endpoint = net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
         let (stop, limit, n) = (Arc::clone(&stop), options.max_message_bytes, config.run.batch_episodes as u32);
         tokio::spawn(async move { prefetch(endpoint, n, limit, batch_tx, stop).await })
     };
@@ -325,7 +325,7 @@ pub async fn run(
         let job = Evaluator {
             config: config.clone(),
             every: options.eval_every_updates,
-            replay: replay::net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?,
+            replay: net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?,
             run_dir: options.run_dir.clone(),
             stats: Arc::clone(&stats),
             evals: Arc::clone(&evals),
@@ -343,17 +343,16 @@ pub async fn run(
         task: config.task.name.clone(),
     };
     tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), evals, Arc::clone(&stop)));
-    let tls =
-        replay::net::tls_pair(options.tls_cert.as_deref(), options.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
-    let mut builder = replay::net::server(tls).map_err(anyhow::Error::msg)?;
-    let router = replay::net::with_health_and_reflection::<LearnerServer<LearnerService>>(&mut builder)
+    let tls = net::tls_pair(options.tls_cert.as_deref(), options.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
+    let mut builder = net::server(tls).map_err(anyhow::Error::msg)?;
+    let router = net::with_health_and_reflection::<LearnerServer<LearnerService>>(&mut builder)
         .await
         .map_err(anyhow::Error::msg)?;
     let limit = options.max_message_bytes;
     let stop_serving = Arc::clone(&stop);
     router
         .add_service(LearnerServer::new(service).max_encoding_message_size(limit).max_decoding_message_size(limit))
-        .serve_with_incoming_shutdown(replay::net::nodelay(grpc), async move {
+        .serve_with_incoming_shutdown(net::nodelay(grpc), async move {
             while !stop_serving.load(Ordering::Relaxed) {
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
@@ -402,7 +401,7 @@ impl Evaluator {
     }
 
     async fn evaluate_once(&self, metrics: &mut Metrics) -> Result<EvalResult> {
-        let snapshot = Arc::new(actor::policy::PolicySnapshot::try_from((**self.policy.borrow()).clone())?);
+        let snapshot = Arc::new(contract::PolicySnapshot::try_from((**self.policy.borrow()).clone())?);
         // Environment steps: what replay has taken in so far (the actors' steps that reached it).
         let env_steps = match self.replay.connect().await {
             Ok(ch) => ReplayClient::new(ch).info(InfoRequest::default()).await.map(|r| r.into_inner().inserted_steps),
@@ -420,7 +419,7 @@ impl Evaluator {
         let poisoned = || anyhow::anyhow!("evaluation history poisoned");
         let mut history = self.evals.lock().map_err(|_| poisoned())?.clone();
         history.push(result.clone());
-        crate::train::record_eval(&self.run_dir, &self.config, metrics, &history)?;
+        crate::metrics::record_eval(&self.run_dir, &self.config, metrics, &history)?;
         self.evals.lock().map_err(|_| poisoned())?.push(result.clone());
         Ok(result)
     }
@@ -433,7 +432,7 @@ async fn prefetch(
     out: std::sync::mpsc::SyncSender<Vec<Arc<Episode>>>,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
-    let mut backoff = replay::net::Backoff::default();
+    let mut backoff = net::Backoff::default();
     let mut client: Option<ReplayClient<Channel>> = None;
     while !stop.load(Ordering::Relaxed) {
         let c = match &mut client {

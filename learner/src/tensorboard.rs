@@ -78,7 +78,7 @@ fn put_bytes(buf: &mut Vec<u8>, field: u8, bytes: &[u8]) {
 }
 
 fn masked_crc(data: &[u8]) -> u32 {
-    let c = replay::log::crc32c(data);
+    let c = crc32c::crc32c(data);
     (c.rotate_right(15)).wrapping_add(0xA282_EAD8)
 }
 

@@ -1,5 +1,8 @@
-//! hippo's wire contract, generated from `proto/hippo.proto`. This crate alone knows wire types; the
-//! others convert to their domain types at the boundary (see the `From`/`TryFrom` impls next to them).
+//! hippo's wire contract, generated from `proto/hippo.proto`. This crate alone knows wire types:
+//! [`v1`] holds the messages and services, [`convert`] their conversions to and from the domain types of
+//! `contract` (episodes and policy snapshots).
+
+pub mod convert;
 
 #[allow(clippy::all, missing_debug_implementations)]
 pub mod v1 {

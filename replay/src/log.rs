@@ -210,7 +210,7 @@ pub(crate) fn mark(next_seq: &mut BTreeMap<u64, u64>, actor_id: u64, next: u64) 
 
 fn push_record(out: &mut Vec<u8>, payload: &[u8]) {
     out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-    out.extend_from_slice(&crc32c(payload).to_le_bytes());
+    out.extend_from_slice(&crc32c::crc32c(payload).to_le_bytes());
     out.extend_from_slice(payload);
 }
 
@@ -236,7 +236,7 @@ fn read_record(bytes: &[u8], version: u32) -> Result<Option<(Record, usize)>, St
     let Some(payload) = bytes.get(8..8 + len) else { return Ok(None) };
     // No record is empty; zeros are what a crash can leave past the last write (the file's length on
     // disk before its data), and they pass the checksum (CRC32C of nothing is 0).
-    if len == 0 || crc32c(payload) != crc {
+    if len == 0 || crc32c::crc32c(payload) != crc {
         return Ok(None);
     }
     // (`len > 0` here, so a version-2 payload has its kind byte.)
@@ -265,26 +265,6 @@ fn sync_dir(dir: &Path) -> std::io::Result<()> {
     File::open(dir)?.sync_all()
 }
 
-/// CRC32C (Castagnoli), table-driven.
-pub fn crc32c(data: &[u8]) -> u32 {
-    static TABLE: std::sync::LazyLock<[u32; 256]> = std::sync::LazyLock::new(|| {
-        let mut t = [0u32; 256];
-        for (i, slot) in t.iter_mut().enumerate() {
-            let mut c = i as u32;
-            for _ in 0..8 {
-                c = if c & 1 != 0 { (c >> 1) ^ 0x82F6_3B78 } else { c >> 1 };
-            }
-            *slot = c;
-        }
-        t
-    });
-    let mut crc = !0u32;
-    for &b in data {
-        crc = TABLE[((crc ^ u32::from(b)) & 0xFF) as usize] ^ (crc >> 8);
-    }
-    !crc
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -298,7 +278,7 @@ mod tests {
 
     #[test]
     fn crc32c_check_value() {
-        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
+        assert_eq!(crc32c::crc32c(b"123456789"), 0xE306_9283);
     }
 
     #[test]

@@ -92,7 +92,7 @@ impl Default for ReplayConfig {
             allow_unauthenticated: false,
             fsync: true,
             ipc: true,
-            ipc_service: crate::ipc::SERVICE.to_owned(),
+            ipc_service: net::ipc::SERVICE.to_owned(),
             tls_cert: None,
             tls_key: None,
         }
@@ -116,7 +116,7 @@ impl ReplayConfig {
         if self.max_message_bytes < 1024 {
             return Err("max_message_bytes must be at least 1024".into());
         }
-        crate::net::tls_pair(self.tls_cert.as_deref(), self.tls_key.as_deref())?;
+        net::tls_pair(self.tls_cert.as_deref(), self.tls_key.as_deref())?;
         if self.token.as_deref().is_none_or(str::is_empty) && !self.allow_unauthenticated {
             return Err("a write token is required: set token in the config or HIPPO_TOKEN (or allow_unauthenticated = true for local experiments)".into());
         }
@@ -368,8 +368,8 @@ impl ReplayService {
     /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]). The
     /// requests waiting together are stored as one group commit.
     pub fn serve_ipc(&self, stop: &std::sync::atomic::AtomicBool) -> Result<(), String> {
-        use crate::ipc::Answer;
-        crate::ipc::serve(&self.config.ipc_service, stop, |requests| {
+        use net::ipc::Answer;
+        net::ipc::serve(&self.config.ipc_service, stop, |requests| {
             let expected = self.config.token.as_deref().filter(|t| !t.is_empty());
             let mut answers: Vec<Option<(Answer, u64, u64)>> = Vec::with_capacity(requests.len());
             let mut group = Vec::new();
@@ -598,9 +598,9 @@ pub async fn run(
         shutdown.await;
         closing.send_replace(true);
     };
-    let tls = crate::net::tls_pair(service.config.tls_cert.as_deref(), service.config.tls_key.as_deref())?;
-    let mut builder = crate::net::server(tls)?;
-    let router = crate::net::with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
+    let tls = net::tls_pair(service.config.tls_cert.as_deref(), service.config.tls_key.as_deref())?;
+    let mut builder = net::server(tls)?;
+    let router = net::with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let ipc = service.config.ipc.then(|| {
         let (svc, stop) = (service.clone(), Arc::clone(&stop));
@@ -611,7 +611,7 @@ pub async fn run(
         })
     });
     let replay = ReplayServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
-    let serve = router.add_service(replay).serve_with_incoming_shutdown(crate::net::nodelay(listener), shutdown);
+    let serve = router.add_service(replay).serve_with_incoming_shutdown(net::nodelay(listener), shutdown);
     // Every acknowledged episode is already durable, so the drain is bounded: clients that keep idle
     // connections open do not keep the process alive.
     let result = tokio::select! {
@@ -631,40 +631,6 @@ pub async fn run(
     }
     tracing::info!("replay stopped");
     result
-}
-
-impl From<v1::Episode> for Episode {
-    fn from(e: v1::Episode) -> Self {
-        Episode {
-            actor_id: e.actor_id,
-            seq: e.seq,
-            policy_version: e.policy_version,
-            obs_dim: e.obs_dim as usize,
-            act_dim: e.act_dim as usize,
-            observations: e.observations,
-            actions: e.actions,
-            rewards: e.rewards,
-            terminated: e.terminated,
-            truncated: e.truncated,
-        }
-    }
-}
-
-impl From<&Episode> for v1::Episode {
-    fn from(e: &Episode) -> Self {
-        v1::Episode {
-            actor_id: e.actor_id,
-            seq: e.seq,
-            policy_version: e.policy_version,
-            obs_dim: e.obs_dim as u32,
-            act_dim: e.act_dim as u32,
-            observations: e.observations.clone(),
-            actions: e.actions.clone(),
-            rewards: e.rewards.clone(),
-            terminated: e.terminated,
-            truncated: e.truncated,
-        }
-    }
 }
 
 #[cfg(test)]

@@ -3,13 +3,14 @@
 
 use std::sync::Arc;
 
-use actor::policy::{ConvLayer, CoreKind, OutputKind, Policy};
-use actor::tasks::rng::SplitMix64;
-use actor::tasks::{FrameShape, TaskName, TaskSpec};
+use contract::Episode;
+use contract::{ConvLayer, CoreKind, OutputKind};
 use learner::agent::{Agent, AgentConfig, Algorithm};
 use learner::batch::Batch;
 use learner::nets::{Actor, Critic, NetConfig};
-use replay::Episode;
+use policy::Policy;
+use tasks::rng::SplitMix64;
+use tasks::{FrameShape, TaskName, TaskSpec};
 use tch::{Device, Kind, Tensor, nn};
 
 fn spec(obs_dim: usize, act_dim: usize, frame: Option<FrameShape>) -> TaskSpec {

@@ -244,7 +244,7 @@ async fn tls_serves_https_checked_against_the_ca_and_refuses_plain_text() {
     let data = dir.join("data");
     let p = server(&data, &["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--no-ipc"]);
     let url = format!("https://{}", p.addr);
-    let channel = replay::net::endpoint(&url, Some(&cert)).unwrap().connect().await.expect("TLS handshake");
+    let channel = net::endpoint(&url, Some(&cert)).unwrap().connect().await.expect("TLS handshake");
     let mut c = ReplayClient::new(channel);
     // An actor's stream: episodes go in, each acknowledgement comes back while the stream stays open.
     let (tx, rx) = tokio::sync::mpsc::channel(4);
@@ -260,7 +260,7 @@ async fn tls_serves_https_checked_against_the_ca_and_refuses_plain_text() {
     let plain = async { ReplayClient::connect(p.url()).await.ok()?.info(InfoRequest::default()).await.ok() };
     let plain = tokio::time::timeout(std::time::Duration::from_secs(3), plain).await.ok().flatten();
     assert!(plain.is_none(), "a plain-text client must not be served");
-    let err = replay::net::endpoint(&url, None).unwrap_err();
+    let err = net::endpoint(&url, None).unwrap_err();
     assert!(err.contains("CA certificate"), "{err}");
     // The health probe speaks TLS too.
     let probe = std::process::Command::new(binary("replay", "hippo-health"))

@@ -1,8 +1,8 @@
 //! The task suite's contract, checked on every task through the public `Task` interface.
 
-use actor::tasks::rng::SplitMix64;
-use actor::tasks::scripted::{self, episode_return, random_action};
-use actor::tasks::{self, Task, TaskConfig, TaskError, TaskEvent, TaskName};
+use tasks::rng::SplitMix64;
+use tasks::scripted::{self, episode_return, random_action};
+use tasks::{self, Task, TaskConfig, TaskError, TaskEvent, TaskName};
 
 fn make(name: TaskName, full: bool) -> Box<dyn Task> {
     tasks::make(&TaskConfig::new(name).full(full)).expect("every task builds")
@@ -166,7 +166,7 @@ fn cartpole_pole_length_changes_between_episodes() {
     let (lo, hi) = lengths.iter().fold((f32::MAX, f32::MIN), |(lo, hi), &l| (lo.min(l), hi.max(l)));
     assert!(hi - lo > 0.7, "lengths barely vary: {lo}..{hi}");
     // The dynamics differ: the same start and actions with two lengths give different angles.
-    let mut c = actor::tasks::Cartpole::new(false).unwrap();
+    let mut c = tasks::Cartpole::new(false).unwrap();
     let mut obs = [0.0f32; 3];
     let mut run = |length: f64| {
         c.reset_with_length(1, length, &mut obs).unwrap();
@@ -214,7 +214,7 @@ fn gripper_hides_the_home_and_full_shows_it() {
 
 #[test]
 fn watermaze_relocates_after_five_steps_on_the_platform_and_keeps_it() {
-    let mut maze = actor::tasks::Watermaze::new(true);
+    let mut maze = tasks::Watermaze::new(true);
     let mut obs = [0.0f32; 7];
     maze.reset(21, &mut obs).unwrap();
     let platform = maze.platform();
@@ -246,9 +246,9 @@ fn watermaze_relocates_after_five_steps_on_the_platform_and_keeps_it() {
 fn pixel_reacher_ignores_early_actions_and_cues_only_in_the_first_five_frames() {
     let size = 32 * 32;
     for seed in 0..6 {
-        let mut pushed = actor::tasks::PixelReacher::new(false, 32).unwrap();
-        let mut still = actor::tasks::PixelReacher::new(false, 32).unwrap();
-        let mut full = actor::tasks::PixelReacher::new(true, 32).unwrap();
+        let mut pushed = tasks::PixelReacher::new(false, 32).unwrap();
+        let mut still = tasks::PixelReacher::new(false, 32).unwrap();
+        let mut full = tasks::PixelReacher::new(true, 32).unwrap();
         let mut o_pushed = pushed.reset_vec(seed).unwrap();
         let mut o_still = still.reset_vec(seed).unwrap();
         let mut o_full = full.reset_vec(seed).unwrap();
@@ -273,11 +273,11 @@ fn pixel_reacher_ignores_early_actions_and_cues_only_in_the_first_five_frames() 
             }
         }
         assert_ne!(pushed.joint_angles(), still.joint_angles(), "actions act from step 6");
-        let target = actor::tasks::pixel_reacher::TARGETS[full.target_index()];
+        let target = tasks::pixel_reacher::TARGETS[full.target_index()];
         assert_eq!(&o_full[size..], &[target[0] as f32, target[1] as f32]);
     }
     // Both targets occur.
-    let mut t = actor::tasks::PixelReacher::new(false, 32).unwrap();
+    let mut t = tasks::PixelReacher::new(false, 32).unwrap();
     let picks: usize = (0..40)
         .map(|s| {
             t.reset_vec(s).unwrap();

@@ -3,14 +3,14 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use actor::tasks::rng::SplitMix64;
-use actor::tasks::{TaskName, TaskSpec};
+use contract::Episode;
 use learner::agent::{Agent, AgentConfig, Algorithm};
 use learner::batch::Batch;
 use learner::checkpoint;
 use learner::config::TrainConfig;
 use learner::nets::NetConfig;
-use replay::Episode;
+use tasks::rng::SplitMix64;
+use tasks::{TaskName, TaskSpec};
 use tch::Device;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -183,7 +183,7 @@ checkpoint_every_env_steps = 600
 keep_checkpoints = 2
 "#;
     let config = TrainConfig::parse(&format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
-    let first = learner::train::train(&config, &dir, false, Device::Cpu).unwrap();
+    let first = cli::train::train(&config, &dir, false, Device::Cpu).unwrap();
     assert!(first.env_steps >= 1200);
     assert!(first.updates >= 250, "updates: {}", first.updates);
     for f in ["config.toml", "metrics.jsonl", "eval.csv", "learning_curve.png"] {
@@ -218,17 +218,17 @@ keep_checkpoints = 2
     assert_eq!(ckpts.len(), 2);
 
     // The trained policy differs from a fresh one with the same seed.
-    let spec = actor::tasks::make(&config.task).unwrap().spec().clone();
+    let spec = tasks::make(&config.task).unwrap().spec().clone();
     let fresh = Agent::new(config.agent.clone(), &spec, config.run.seed, Device::Cpu).unwrap();
     let mut trained = Agent::new(config.agent.clone(), &spec, config.run.seed, Device::Cpu).unwrap();
     trained.load_checkpoint(ckpts.last().unwrap()).unwrap();
     assert_ne!(fresh.snapshot(0).tensors, trained.snapshot(0).tensors);
 
     // Starting again without --resume is refused; with it, the run continues where it stopped.
-    let again = learner::train::train(&config, &dir, false, Device::Cpu).unwrap_err().to_string();
+    let again = cli::train::train(&config, &dir, false, Device::Cpu).unwrap_err().to_string();
     assert!(again.contains("--resume"), "{again}");
     let longer = config.with_overrides(&["run.env_steps=1600".into()]).unwrap();
-    let second = learner::train::train(&longer, &dir, true, Device::Cpu).unwrap();
+    let second = cli::train::train(&longer, &dir, true, Device::Cpu).unwrap();
     assert!(second.env_steps >= 1600 && second.updates > first.updates, "{first:?} then {second:?}");
     let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
     assert_eq!(eval.lines().count(), 4, "the resumed run appends its evaluation:\n{eval}");
@@ -330,7 +330,7 @@ fn every_checked_in_preset_is_a_valid_config() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
             let config = TrainConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            actor::tasks::make(&config.task).unwrap();
+            tasks::make(&config.task).unwrap();
             seen += 1;
         }
     }

@@ -4,11 +4,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use actor::bench;
-use actor::tasks::rng::SplitMix64;
-use actor::tasks::scripted::{self, episode_return, random_action};
-use actor::tasks::{self, TaskConfig, TaskName};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
+use tasks::rng::SplitMix64;
+use tasks::scripted::{self, episode_return, random_action};
+use tasks::{self, TaskConfig, TaskName};
 
 #[derive(Debug, Parser)]
 #[command(name = "hippo-actor", version, about = "hippo's task suite: list, demonstrate and benchmark the tasks")]
@@ -186,7 +186,7 @@ fn main() -> Result<()> {
                 let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
                 let flag = std::sync::Arc::clone(&stop);
                 tokio::spawn(async move {
-                    replay::net::stop_signal().await;
+                    net::stop_signal().await;
                     flag.store(true, std::sync::atomic::Ordering::Relaxed);
                 });
                 actor::process::run(cfg, stop).await.map(|_| ())
@@ -238,11 +238,11 @@ fn main() -> Result<()> {
             }
         }
         Command::BenchPolicy { seconds } => {
-            use actor::policy::{Architecture, ConvLayer, CoreKind, OutputKind};
+            use contract::{Architecture, ConvLayer, CoreKind, OutputKind};
             if !(seconds.is_finite() && seconds > 0.0) {
                 bail!("--seconds must be a positive number, got {seconds}");
             }
-            println!("machine: {}", bench::machine());
+            println!("machine: {}", policy::bench::machine());
             println!("one thread; pendulum-shaped actor (obs 2, act 1), embeddings 32/8, head 128x128");
             println!("{:<40} {:>12}", "network", "us/step");
             let base = Architecture {
@@ -271,7 +271,7 @@ fn main() -> Result<()> {
             }
             let pixel = Architecture {
                 obs_dim: 32 * 32,
-                frame: Some(actor::tasks::FrameShape { height: 32, width: 32 }),
+                frame: Some(tasks::FrameShape { height: 32, width: 32 }),
                 conv: vec![
                     ConvLayer { channels: 16, kernel: 5, stride: 2 },
                     ConvLayer { channels: 32, kernel: 5, stride: 2 },
@@ -290,7 +290,7 @@ fn main() -> Result<()> {
             }
             let config = TaskConfig::new(task.parse()?);
             let budget = Duration::from_secs_f64(seconds);
-            println!("machine: {}", bench::machine());
+            println!("machine: {}", policy::bench::machine());
             println!(
                 "one thread; {task} with an LSTM-64 snapshot (embeddings 32/8, head 128x128), Gaussian noise, {seconds} s per row"
             );
@@ -320,7 +320,7 @@ fn main() -> Result<()> {
                 eprintln!("warning: this is a debug build; run `./hippo bench` for release figures");
             }
             let budget = Duration::from_secs_f64(seconds);
-            println!("machine: {}", bench::machine());
+            println!("machine: {}", policy::bench::machine());
             println!("one thread, random actions, {seconds} s per row");
             let bare = bench::bare_mujoco_pendulum(budget)?;
             println!("{:<36} {:>14} {:>12}", "task", "steps/s", "vs bare");

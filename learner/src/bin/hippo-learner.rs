@@ -119,7 +119,7 @@ async fn main() -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     tokio::spawn(async move {
-        replay::net::stop_signal().await;
+        net::stop_signal().await;
         tracing::info!("stopping: final checkpoint, then exit");
         flag.store(true, Ordering::Relaxed);
     });

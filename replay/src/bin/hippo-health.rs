@@ -32,7 +32,7 @@ async fn main() -> std::process::ExitCode {
     let url = if cli.addr.contains("://") { cli.addr.clone() } else { format!("http://{}", cli.addr) };
     let timeout = Duration::from_millis(cli.timeout_ms.max(1));
     let check = async {
-        let channel = replay::net::endpoint(&url, cli.tls_ca.as_deref())?
+        let channel = net::endpoint(&url, cli.tls_ca.as_deref())?
             .connect_timeout(timeout)
             .connect()
             .await

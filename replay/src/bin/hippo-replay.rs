@@ -117,7 +117,7 @@ async fn main() -> Result<()> {
     println!("listening on {addr}");
     tracing::info!(%addr, data_dir = %config.data_dir.display(), "replay server up");
     let shutdown = async {
-        replay::net::stop_signal().await;
+        net::stop_signal().await;
         tracing::info!("shutting down: no new requests, draining");
     };
     server::run(listener, service, shutdown).await.map_err(anyhow::Error::msg)

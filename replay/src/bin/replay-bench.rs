@@ -7,10 +7,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use contract::Episode;
+use net::ipc::{Answer, IpcClient};
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{self, SampleRequest};
-use replay::Episode;
-use replay::ipc::{Answer, IpcClient};
 use replay::server::{ReplayConfig, ReplayService};
 
 #[derive(Debug, Parser)]

@@ -1,7 +1,13 @@
 //! The gRPC plumbing every hippo server and client shares: health and reflection beside each service,
 //! TCP_NODELAY on accepted connections, and TLS — a server given a certificate and key (PEM) serves
 //! `https`, and a client reaching an `https://` URL checks the server against a CA certificate (PEM; the
-//! system bundle for a certificate from a public CA, the self-signed certificate itself for a private one).
+//! system bundle for a certificate from a public CA, the self-signed certificate itself for a private one);
+//! [`Backoff`] for reconnecting clients and [`stop_signal`] for the processes' shutdown.
+//!
+//! [`ipc`] is the same-host path: the iceoryx2 insert protocol that actors speak and the replay server
+//! answers, and its client.
+
+pub mod ipc;
 
 use std::path::Path;
 use std::time::Duration;

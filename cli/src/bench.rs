@@ -5,14 +5,15 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use actor::tasks::rng::SplitMix64;
-use actor::tasks::{TaskName, TaskSpec};
 use anyhow::Result;
-use replay::{Episode, EpisodeBuffer, Sampling};
+use contract::{Episode, Sampling};
+use replay::EpisodeBuffer;
+use tasks::rng::SplitMix64;
+use tasks::{TaskName, TaskSpec};
 use tch::Device;
 
-use crate::agent::{Agent, AgentConfig};
-use crate::batch::Batch;
+use learner::agent::{Agent, AgentConfig};
+use learner::batch::Batch;
 
 #[derive(Debug, Clone)]
 pub struct LearnerBench {
@@ -32,7 +33,7 @@ pub struct LearnerBench {
 
 impl LearnerBench {
     pub fn print(&self) {
-        println!("machine: {}", actor::bench::machine());
+        println!("machine: {}", policy::bench::machine());
         let how = if self.split { "critic and actor halves side by side" } else { "one half after the other" };
         println!(
             "learner update, batch {} episodes x {} steps, device {:?}, {} libtorch threads, {how}",

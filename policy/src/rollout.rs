@@ -4,12 +4,12 @@
 
 use std::sync::Arc;
 
-use replay::Episode;
+use contract::Episode;
 use serde::{Deserialize, Serialize};
 
-use crate::policy::{OutputKind, Policy, PolicyError, PolicySnapshot};
-use crate::tasks::rng::SplitMix64;
-use crate::tasks::{Task, TaskError};
+use crate::{OutputKind, Policy, PolicyError, PolicySnapshot};
+use tasks::rng::SplitMix64;
+use tasks::{Task, TaskError};
 
 /// Training episode seeds stay below this; evaluation seeds are this plus the episode index, so the
 /// two never overlap.
@@ -285,8 +285,8 @@ impl Runner {
                 e.observations.extend_from_slice(obs);
                 let t = e.rewards.len();
                 match out.event {
-                    Some(crate::tasks::TaskEvent::GoalReached) => infos[k].attempt_steps.push(t - attempt_start[k]),
-                    Some(crate::tasks::TaskEvent::Relocated) => {
+                    Some(tasks::TaskEvent::GoalReached) => infos[k].attempt_steps.push(t - attempt_start[k]),
+                    Some(tasks::TaskEvent::Relocated) => {
                         attempt_start[k] = t;
                         infos[k].relocations.push(t);
                     }
@@ -309,7 +309,7 @@ impl Runner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tasks::{TaskConfig, TaskName, make};
+    use tasks::{TaskConfig, TaskName, make};
 
     #[test]
     fn random_episodes_are_whole_and_valid() {

@@ -187,7 +187,7 @@ impl WatermazeSearcher {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tasks::{TaskEvent, watermaze::Watermaze};
+    use crate::{TaskEvent, watermaze::Watermaze};
 
     /// Counted as the evaluation counts them: the mean over episodes of attempt 2 / attempt 1, the
     /// episodes it is taken over, the ratio of the mean attempt steps as `hippo eval` prints them

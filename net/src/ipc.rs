@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 
-use crate::Episode;
+use contract::Episode;
 
 /// Default service name.
 pub const SERVICE: &str = "hippo/replay/insert";
@@ -271,7 +271,18 @@ mod tests {
             })
         });
         let client = IpcClient::connect(&name, "tok").unwrap();
-        let e = crate::tests::episode(4, 9, 200);
+        let e = Episode {
+            actor_id: 4,
+            seq: 9,
+            policy_version: 0,
+            obs_dim: 2,
+            act_dim: 1,
+            observations: (0..201 * 2).map(|i| i as f32).collect(),
+            actions: vec![0.5; 200],
+            rewards: vec![-1.0; 200],
+            terminated: false,
+            truncated: true,
+        };
         let mut answer = None;
         for _ in 0..50 {
             answer = client.insert(&e, Duration::from_millis(100)).unwrap();

@@ -6,10 +6,11 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use cli::train;
 use learner::agent::Agent;
 use learner::config::TrainConfig;
 use learner::device::{self, DeviceChoice};
-use learner::{checkpoint, eval, plot, train};
+use learner::{checkpoint, eval, plot};
 use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser)]
@@ -259,8 +260,8 @@ fn main() -> Result<()> {
             if ckpts.is_empty() {
                 bail!("no checkpoint in {}", ckpt_dir.display());
             }
-            let spec = actor::tasks::make(&config.task)?.spec().clone();
-            if spec.name != actor::tasks::TaskName::Watermaze {
+            let spec = tasks::make(&config.task)?.spec().clone();
+            if spec.name != tasks::TaskName::Watermaze {
                 if trajectories.is_some() {
                     bail!("--trajectories draws water-maze episodes; this run's task is {}", spec.name);
                 }
@@ -299,7 +300,7 @@ fn main() -> Result<()> {
                 let s = Arc::new(agent.snapshot(saved("snapshot_version")));
                 println!("checkpoint {}", ckpt.display());
                 let wanted = if keep && n + 1 == ckpts.len() { episodes.max(6) } else { episodes };
-                let runs = eval::greedy_episodes(actor::tasks::make(&config.task)?, &s, wanted)?;
+                let runs = eval::greedy_episodes(tasks::make(&config.task)?, &s, wanted)?;
                 let result = eval::summarise(&config.task, &runs[..episodes], &s, env_steps);
                 print_eval(&result);
                 if let Some((f, path)) = &mut csv_file {
@@ -343,13 +344,13 @@ fn main() -> Result<()> {
                 toml::from_str(&format!("algorithm = \"{algorithm}\"")).context("--algorithm")?;
             // The same update both ways, side by side: one pool of threads over each operation in turn,
             // and (with two or more threads, on the CPU) the critic's and the actor's halves at once.
-            let serial = learner::bench::learner(config.clone(), batch, steps, updates, false, device)?;
+            let serial = cli::bench::learner(config.clone(), batch, steps, updates, false, device)?;
             serial.print();
             if tch::get_num_threads() >= 2 && device == tch::Device::Cpu {
                 println!();
-                let split = learner::bench::learner(config, batch, steps, updates, true, device)?;
+                let split = cli::bench::learner(config, batch, steps, updates, true, device)?;
                 split.print();
-                let rate = |b: &learner::bench::LearnerBench| b.updates as f64 / b.total_s;
+                let rate = |b: &cli::bench::LearnerBench| b.updates as f64 / b.total_s;
                 println!("\nhalves side by side / one after the other: {:.2}x", rate(&split) / rate(&serial));
             }
         }
@@ -431,10 +432,10 @@ fn stop_requested() -> Arc<std::sync::atomic::AtomicBool> {
     std::thread::spawn(move || {
         let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
         runtime.block_on(async {
-            replay::net::stop_signal().await;
+            net::stop_signal().await;
             set.store(true, std::sync::atomic::Ordering::Relaxed);
             eprintln!("hippo: stopping after the next episode (evaluation and checkpoint); again to quit now");
-            replay::net::stop_signal().await;
+            net::stop_signal().await;
             std::process::exit(130);
         });
     });
@@ -469,7 +470,7 @@ async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) 
     let connect = |url: &str| {
         let url = url.to_owned();
         async move {
-            replay::net::endpoint(&url, tls_ca)
+            net::endpoint(&url, tls_ca)
                 .map_err(anyhow::Error::msg)?
                 .connect()
                 .await

@@ -1,10 +1,12 @@
-//! Conversions between the policy snapshot's domain type and its wire form (`proto::v1`). A snapshot from
-//! the wire is checked when it is turned into a runnable `Policy`; here only the enums are checked.
+//! Conversions between the domain types of `contract` (episodes, policy snapshots) and their wire forms
+//! in [`crate::v1`]. Here only the enums are checked; an episode is validated where it is stored
+//! (`contract::Episode::validate`), a snapshot where it is made runnable (`policy::Policy`).
 
-use proto::v1;
+use contract::{
+    Architecture, ConvLayer, CoreKind, Episode, FrameShape, NamedTensor, OutputKind, PolicyError, PolicySnapshot,
+};
 
-use crate::policy::{Architecture, ConvLayer, CoreKind, NamedTensor, OutputKind, PolicyError, PolicySnapshot};
-use crate::tasks::FrameShape;
+use crate::v1;
 
 impl From<&PolicySnapshot> for v1::PolicySnapshot {
     fn from(s: &PolicySnapshot) -> Self {
@@ -112,10 +114,44 @@ impl TryFrom<v1::PolicySnapshot> for PolicySnapshot {
     }
 }
 
+impl From<v1::Episode> for Episode {
+    fn from(e: v1::Episode) -> Self {
+        Episode {
+            actor_id: e.actor_id,
+            seq: e.seq,
+            policy_version: e.policy_version,
+            obs_dim: e.obs_dim as usize,
+            act_dim: e.act_dim as usize,
+            observations: e.observations,
+            actions: e.actions,
+            rewards: e.rewards,
+            terminated: e.terminated,
+            truncated: e.truncated,
+        }
+    }
+}
+
+impl From<&Episode> for v1::Episode {
+    fn from(e: &Episode) -> Self {
+        v1::Episode {
+            actor_id: e.actor_id,
+            seq: e.seq,
+            policy_version: e.policy_version,
+            obs_dim: e.obs_dim as u32,
+            act_dim: e.act_dim as u32,
+            observations: e.observations.clone(),
+            actions: e.actions.clone(),
+            rewards: e.rewards.clone(),
+            terminated: e.terminated,
+            truncated: e.truncated,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::random_snapshot;
+    use policy::bench::random_snapshot;
 
     #[test]
     fn snapshots_round_trip_through_the_wire_form() {

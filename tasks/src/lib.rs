@@ -1,4 +1,5 @@
-//! The partially observed task suite of the paper (BRIEF.md §3), behind one Gymnasium-shaped interface.
+//! hippo's task suite: the partially observed tasks of the paper (its Section 5 and Supplementary), behind one
+//! Gymnasium-shaped interface.
 //!
 //! Every task:
 //! - is built from a [`TaskConfig`] by [`make`], in a partially observed default or a `full` oracle variant
@@ -27,6 +28,7 @@ pub mod watermaze;
 use std::fmt;
 use std::str::FromStr;
 
+pub use contract::FrameShape;
 use serde::{Deserialize, Serialize};
 
 pub use cartpole::Cartpole;
@@ -169,13 +171,6 @@ pub fn make(config: &TaskConfig) -> Result<Box<dyn Task>, TaskError> {
         TaskName::PixelPendulum => Box::new(PixelPendulum::new(full, size)?),
         TaskName::PixelReacher => Box::new(PixelReacher::new(full, size)?),
     })
-}
-
-/// Shape of the frame at the front of a pixel task's observation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct FrameShape {
-    pub height: usize,
-    pub width: usize,
 }
 
 /// What a learner needs to know about a task to build networks for it.

@@ -1,0 +1,48 @@
+//! The crates are siblings, not a tower: each role links what it needs and nothing of the others.
+//! `cargo tree` reads the dependency graph from the workspace's own manifests and lock file.
+
+use std::collections::BTreeSet;
+use std::process::Command;
+
+/// Every package `package` links in a normal (non-dev, non-build) build.
+fn linked(package: &str) -> BTreeSet<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["tree", "--offline", "--locked", "-e", "normal", "--prefix", "none", "-p", package])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo tree runs");
+    assert!(out.status.success(), "cargo tree -p {package}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .map(str::to_owned)
+        .collect()
+}
+
+fn assert_absent(package: &str, forbidden: &[&str]) {
+    let deps = linked(package);
+    assert!(deps.contains(package), "cargo tree -p {package} lists {deps:?}");
+    let found: Vec<_> = forbidden.iter().filter(|f| deps.contains(**f)).collect();
+    assert!(found.is_empty(), "{package} links {found:?}");
+}
+
+#[test]
+fn the_actor_links_no_libtorch_and_no_replay_server() {
+    assert_absent("actor", &["tch", "torch-sys", "replay", "learner", "cli"]);
+}
+
+#[test]
+fn the_replay_server_links_no_mujoco_and_no_libtorch() {
+    assert_absent("replay", &["mujoco-rs", "tasks", "policy", "tch", "torch-sys", "actor", "learner", "cli"]);
+}
+
+#[test]
+fn the_learner_links_neither_the_actor_nor_the_replay_server() {
+    assert_absent("learner", &["actor", "replay", "cli"]);
+}
+
+#[test]
+fn the_contract_links_no_engine_and_no_wire_format() {
+    assert_absent("contract", &["mujoco-rs", "tch", "torch-sys", "prost", "tonic", "iceoryx2"]);
+}
