@@ -86,6 +86,11 @@ enum Command {
         /// the newest checkpoint.
         #[arg(long)]
         probe: bool,
+        /// Evaluate on the held-out test seeds (2^63 + 2^62 + i) instead of the seeds of the evaluations
+        /// during training (2^63 + i). No training-time evaluation, and so no choice of recipe, ever saw
+        /// these episodes: the figures held to a bar come from them.
+        #[arg(long)]
+        test: bool,
     },
     /// Learner updates per second on synthetic pendulum-shaped episodes, with the time split into sampling,
     /// forward, backward and optimizer (CPU unless --device says otherwise).
@@ -245,7 +250,8 @@ fn main() -> Result<()> {
             }
             println!("learning curve: {}", summary.run_dir.join("learning_curve.png").display());
         }
-        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories, attempts_csv, probe } => {
+        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories, attempts_csv, probe, test } => {
+            let seed_base = if test { eval::TEST_SEED_BASE } else { eval::EVAL_SEED_BASE };
             let config = TrainConfig::load(&run_dir.join("config.toml"))?;
             let ckpt_dir = run_dir.join("checkpoints");
             let ckpts = match checkpoint {
@@ -298,9 +304,9 @@ fn main() -> Result<()> {
                 let saved = |key: &str| state.extra.get(key).and_then(|v| v.as_u64()).unwrap_or(0);
                 let env_steps = saved("env_steps");
                 let s = Arc::new(agent.snapshot(saved("snapshot_version")));
-                println!("checkpoint {}", ckpt.display());
+                println!("checkpoint {} ({} seeds)", ckpt.display(), if test { "test" } else { "evaluation" });
                 let wanted = if keep && n + 1 == ckpts.len() { episodes.max(6) } else { episodes };
-                let runs = eval::greedy_episodes(tasks::make(&config.task)?, &s, wanted)?;
+                let runs = eval::greedy_episodes(tasks::make(&config.task)?, &s, wanted, seed_base)?;
                 let result = eval::summarise(&config.task, &runs[..episodes], &s, env_steps);
                 print_eval(&result);
                 if let Some((f, path)) = &mut csv_file {

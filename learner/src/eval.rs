@@ -1,6 +1,10 @@
-//! Evaluation as BRIEF.md §3 defines it: the deterministic policy (no noise), on episodes whose seeds
-//! are disjoint from every training seed, reporting mean ± std return, the success rate where the task
-//! defines success, and for the water maze the steps to the platform on attempts 1, 2 and 3.
+//! Evaluation: the deterministic policy (no noise), on episodes whose seeds are disjoint from every
+//! training seed, reporting mean ± std return, the success rate where the task defines success, and for
+//! the water maze the steps to the platform on attempts 1, 2 and 3 (the paper's figure 3b).
+//!
+//! Two seed sets: the evaluations during training use [`EVAL_SEED_BASE`]` + i`; a held-out test set,
+//! [`TEST_SEED_BASE`]` + i`, is read only by `hippo eval --test`, so figures held to a bar come from
+//! episodes no recipe was chosen on.
 
 use contract::Episode;
 use contract::PolicySnapshot;
@@ -9,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use tasks::{self, TaskConfig};
 
-pub use policy::rollout::EVAL_SEED_BASE;
+pub use policy::rollout::{EVAL_SEED_BASE, TEST_SEED_BASE};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalResult {
@@ -52,14 +56,14 @@ where
     Ok(values.map(|a| a.map(|v| v.unwrap_or(f64::NAN))))
 }
 
-/// Runs `episodes` greedy episodes of `snapshot` on `task`.
+/// Runs `episodes` greedy episodes of `snapshot` on `task`, seeds `EVAL_SEED_BASE + i`.
 pub fn evaluate(
     task: &TaskConfig,
     snapshot: &Arc<PolicySnapshot>,
     episodes: usize,
     env_steps: u64,
 ) -> Result<EvalResult, RolloutError> {
-    let runs = greedy_episodes(tasks::make(task)?, snapshot, episodes)?;
+    let runs = greedy_episodes(tasks::make(task)?, snapshot, episodes, EVAL_SEED_BASE)?;
     Ok(summarise(task, &runs, snapshot, env_steps))
 }
 
@@ -137,6 +141,8 @@ impl AttemptStats {
 /// One greedy water-maze episode as the paper's figure 3 draws it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MazeTrajectory {
+    /// The episode's seed.
+    pub seed: u64,
     /// The hidden platform's centre.
     pub platform: [f64; 2],
     /// Positions, one list per attempt (a relocation starts the next one).
@@ -145,9 +151,8 @@ pub struct MazeTrajectory {
     pub steps: Vec<usize>,
 }
 
-/// Greedy water-maze episodes on `task`, cut into attempts at each relocation: the output of
-/// [`greedy_episodes`] or a prefix of it, since episode `i`'s platform is taken from its seed
-/// `EVAL_SEED_BASE + i`.
+/// Greedy water-maze episodes on `task`, cut into attempts at each relocation (each episode's platform
+/// is the one its seed places).
 pub fn watermaze_trajectories(
     task: &TaskConfig,
     runs: &[(Episode, EpisodeInfo)],
@@ -158,9 +163,9 @@ pub fn watermaze_trajectories(
     }
     let out = runs
         .iter()
-        .enumerate()
-        .map(|(i, (episode, info))| MazeTrajectory {
-            platform: tasks::watermaze::platform_for_seed(EVAL_SEED_BASE + i as u64),
+        .map(|(episode, info)| MazeTrajectory {
+            seed: info.seed,
+            platform: tasks::watermaze::platform_for_seed(info.seed),
             attempts: split_attempts(&episode.observations, episode.obs_dim, &info.relocations),
             steps: info.attempt_steps.clone(),
         })
@@ -168,16 +173,17 @@ pub fn watermaze_trajectories(
     Ok(out)
 }
 
-/// The first `episodes` evaluation episodes of `snapshot` on `task` (seeds `EVAL_SEED_BASE + i`, the
-/// same as [`evaluate`]'s), greedy, kept whole with what each reported.
+/// `episodes` greedy episodes of `snapshot` on `task`, seeds `seed_base + i` ([`EVAL_SEED_BASE`], as
+/// [`evaluate`], or [`TEST_SEED_BASE`]), kept whole with what each reported.
 pub fn greedy_episodes(
     task: Box<dyn tasks::Task>,
     snapshot: &Arc<PolicySnapshot>,
     episodes: usize,
+    seed_base: u64,
 ) -> Result<Vec<(Episode, EpisodeInfo)>, RolloutError> {
     let mut runner = Runner::new(task, NoiseConfig::None, u64::MAX, 0);
     runner.update_policy(snapshot)?;
-    (0..episodes).map(|i| runner.run_episode(EVAL_SEED_BASE + i as u64, Mode::Greedy)).collect()
+    (0..episodes).map(|i| runner.run_episode(seed_base + i as u64, Mode::Greedy)).collect()
 }
 
 /// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].
@@ -202,7 +208,7 @@ pub fn attempts_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
             let Some(&[x, y]) = points.first() else { continue };
             let edge = ((x - p.platform[0]).hypot(y - p.platform[1]) - tasks::watermaze::PLATFORM_RADIUS).max(0.0);
             let steps = p.steps.get(k).map(usize::to_string).unwrap_or_default();
-            let (seed, [px, py]) = (EVAL_SEED_BASE + i as u64, p.platform);
+            let (seed, [px, py]) = (p.seed, p.platform);
             let straight = straight_line_steps([x, y], p.platform);
             // The angle between where the first HEADING_STEPS steps went and where the platform lies.
             let heading = points.get(HEADING_STEPS).map_or(",,".into(), |&[hx, hy]| {
@@ -346,7 +352,7 @@ mod tests {
         let arch = crate::nets::NetConfig::default()
             .actor_arch(tasks::make(&task).unwrap().spec(), contract::OutputKind::Deterministic);
         let snap = Arc::new(policy::bench::random_snapshot(arch, 3));
-        let runs = greedy_episodes(tasks::make(&task).unwrap(), &snap, 2).unwrap();
+        let runs = greedy_episodes(tasks::make(&task).unwrap(), &snap, 2, EVAL_SEED_BASE).unwrap();
         let paths = watermaze_trajectories(&task, &runs).unwrap();
         assert_eq!(paths.len(), 2);
         for p in &paths {
@@ -364,7 +370,8 @@ mod tests {
 
     #[test]
     fn the_attempts_csv_lists_every_attempt_with_its_start_distance_and_steps() {
-        let path = MazeTrajectory {
+        let path = |seed| MazeTrajectory {
+            seed,
             platform: [0.1, 0.0],
             attempts: vec![
                 vec![[0.6, 0.0], [0.5, 0.0], [0.4, 0.0], [0.3, 0.0]],
@@ -373,8 +380,8 @@ mod tests {
             ],
             steps: vec![7, 12],
         };
-        let rows = attempts_csv_rows(&[path.clone(), path]);
         let seed = EVAL_SEED_BASE + 1;
+        let rows = attempts_csv_rows(&[path(EVAL_SEED_BASE), path(seed)]);
         assert_eq!(rows.len(), 6);
         assert_eq!(rows[0], format!("0,{EVAL_SEED_BASE},0.1000,0.0000,1,0.6000,0.0000,0.3000,6,7,0.3000,0.0000,0.0"));
         assert_eq!(rows[4], format!("1,{seed},0.1000,0.0000,2,0.1000,-0.9000,0.7000,9,12,,,"));

@@ -25,7 +25,6 @@ use tch::{Device, Kind, Tensor};
 
 use crate::agent::Agent;
 use crate::batch::Batch;
-use crate::eval::EVAL_SEED_BASE;
 
 /// Ridge penalty of the probe's least squares, per fitted sample.
 const RIDGE: f64 = 1e-3;
@@ -94,9 +93,8 @@ impl Probe {
     }
 }
 
-/// Runs the probe on greedy evaluation episodes of the agent's actor: the output of
-/// [`crate::eval::greedy_episodes`] or a prefix of it, since episode `i`'s platform is taken from its seed
-/// `EVAL_SEED_BASE + i`. It reads `agent`'s actor and critic (and second critic). The partially observed
+/// Runs the probe on greedy evaluation episodes of the agent's actor ([`crate::eval::greedy_episodes`];
+/// each episode's platform is the one its seed places). It reads `agent`'s actor and critic (and second critic). The partially observed
 /// water maze only: the `full` variant shows the platform in the observation.
 pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeInfo)]) -> Result<Probe> {
     if !crate::eval::is_maze(task) {
@@ -115,7 +113,7 @@ pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeI
     let eps: Vec<Arc<Episode>> = runs.iter().map(|(episode, _)| Arc::new(episode.clone())).collect();
     let relocations: Vec<&[usize]> = runs.iter().map(|(_, info)| info.relocations.as_slice()).collect();
     let platforms: Vec<[f64; 2]> =
-        (0..episodes).map(|i| tasks::watermaze::platform_for_seed(EVAL_SEED_BASE + i as u64)).collect();
+        runs.iter().map(|(_, info)| tasks::watermaze::platform_for_seed(info.seed)).collect();
     let od = eps[0].obs_dim;
     let on_platform = |i: usize, j: usize| eps[i].observations[j * od + 4] > 0.5;
     // (episode, observation index) `k` steps after each relocation, where the episode lasts that long and
@@ -276,7 +274,7 @@ mod tests {
         }
         let snap = Arc::new(snap);
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
-        let runs = greedy_episodes(tasks::make(&maze).unwrap(), &snap, 20).unwrap();
+        let runs = greedy_episodes(tasks::make(&maze).unwrap(), &snap, 20, crate::eval::EVAL_SEED_BASE).unwrap();
         let err = memory_probe(&pendulum, &agent, &runs).unwrap_err().to_string();
         assert!(err.contains("water maze") && err.contains("pendulum"), "{err}");
         let err = memory_probe(&maze.clone().full(true), &agent, &runs).unwrap_err().to_string();

@@ -15,6 +15,11 @@ use tasks::{Task, TaskError};
 /// two never overlap.
 pub const EVAL_SEED_BASE: u64 = 1 << 63;
 
+/// The held-out test seeds: this plus the episode index, `2^62` above [`EVAL_SEED_BASE`], so they are
+/// neither training seeds nor the seeds of any evaluation during training (which is what recipes are
+/// chosen on). `hippo eval --test` reads a checkpoint on these.
+pub const TEST_SEED_BASE: u64 = EVAL_SEED_BASE | (1 << 62);
+
 /// The seed of episode `seq` of actor `actor_id` in a run seeded `run_seed` (embedded and distributed
 /// actors alike): below [`EVAL_SEED_BASE`], so never an evaluation seed.
 pub fn training_seed(run_seed: u64, actor_id: u64, seq: u64) -> u64 {
@@ -117,6 +122,8 @@ pub struct Runner {
 /// What a finished episode also reports, beyond the [`Episode`] itself.
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeInfo {
+    /// The seed the task was reset with.
+    pub seed: u64,
     pub success: Option<bool>,
     /// Per attempt (water maze): steps from the attempt's start to reaching the goal.
     pub attempt_steps: Vec<usize>,
@@ -234,7 +241,7 @@ impl Runner {
                 truncated: false,
             })
             .collect();
-        let mut infos = vec![EpisodeInfo::default(); n];
+        let mut infos: Vec<EpisodeInfo> = seeds.iter().map(|&seed| EpisodeInfo { seed, ..Default::default() }).collect();
         let mut attempt_start = vec![0; n];
         let mut running = vec![true; n];
         for (k, task) in self.tasks.iter_mut().enumerate() {
