@@ -250,7 +250,17 @@ fn main() -> Result<()> {
             }
             println!("learning curve: {}", summary.run_dir.join("learning_curve.png").display());
         }
-        Command::Eval { run_dir, episodes, checkpoint, all_checkpoints, csv, trajectories, attempts_csv, probe, test } => {
+        Command::Eval {
+            run_dir,
+            episodes,
+            checkpoint,
+            all_checkpoints,
+            csv,
+            trajectories,
+            attempts_csv,
+            probe,
+            test,
+        } => {
             let seed_base = if test { eval::TEST_SEED_BASE } else { eval::EVAL_SEED_BASE };
             let config = TrainConfig::load(&run_dir.join("config.toml"))?;
             let ckpt_dir = run_dir.join("checkpoints");
@@ -301,9 +311,8 @@ fn main() -> Result<()> {
             let mut last = None;
             for (n, ckpt) in ckpts.iter().enumerate() {
                 let state = agent.load_checkpoint(ckpt)?;
-                let saved = |key: &str| state.extra.get(key).and_then(|v| v.as_u64()).unwrap_or(0);
-                let env_steps = saved("env_steps");
-                let s = Arc::new(agent.snapshot(saved("snapshot_version")));
+                let env_steps = state.run.env_steps;
+                let s = Arc::new(agent.snapshot(state.run.snapshot_version));
                 println!("checkpoint {} ({} seeds)", ckpt.display(), if test { "test" } else { "evaluation" });
                 let wanted = if keep && n + 1 == ckpts.len() { episodes.max(6) } else { episodes };
                 let runs = eval::greedy_episodes(tasks::make(&config.task)?, &s, wanted, seed_base)?;

@@ -26,34 +26,19 @@ use contract::Episode;
 use contract::PolicySnapshot;
 use policy::rollout::{EpisodeInfo, Mode, Runner, training_seed};
 use replay::EpisodeBuffer;
-use serde::{Deserialize, Serialize};
 use tasks::rng::SplitMix64;
 use tasks::{self};
 use tch::Device;
 
 use learner::agent::{Agent, UpdateStats};
 use learner::batch::Batch;
-use learner::checkpoint;
+use learner::checkpoint::{self, RunState};
 use learner::config::TrainConfig;
 use learner::eval::{self, EvalResult};
 use learner::metrics::{Metrics, record_eval};
 
 /// The replay buffer's contents inside a checkpoint (when `run.checkpoint_replay`).
 const REPLAY_FILE: &str = "replay.bin";
-
-/// The trainer's own state, saved in checkpoints beside the agent's.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-struct TrainerState {
-    env_steps: u64,
-    episodes: u64,
-    snapshot_version: u64,
-    sampler_rng: u64,
-    /// Episodes each actor has started (its next episode sequence number).
-    actor_seqs: Vec<u64>,
-    next_eval: u64,
-    next_checkpoint: u64,
-    evals: Vec<EvalResult>,
-}
 
 /// What a finished run reports.
 #[derive(Debug, Clone)]
@@ -102,19 +87,18 @@ pub fn train_until(
     let spec = probe.spec().clone();
     let mut agent = Agent::new(config.agent.clone(), &spec, run.seed, device).map_err(anyhow::Error::msg)?;
     agent.set_threads(tch::get_num_threads().max(1) as usize).map_err(anyhow::Error::msg)?;
-    let mut state = TrainerState {
+    let mut state = RunState {
         sampler_rng: run.seed ^ 0x5a3e_11e5,
         actor_seqs: vec![0; run.actors],
         next_eval: run.eval_every_env_steps,
         next_checkpoint: run.checkpoint_every_env_steps,
-        ..TrainerState::default()
+        ..RunState::default()
     };
     let mut buffer = EpisodeBuffer::new(run.replay_capacity_steps);
     if resume {
         if let Some(latest) = checkpoint::latest(&ckpt_dir) {
             let saved = agent.load_checkpoint(&latest)?;
-            state = serde_json::from_value(saved.extra)
-                .with_context(|| format!("trainer state in {}", latest.display()))?;
+            state = saved.run;
             state.actor_seqs.resize(run.actors, 0);
             let replay_file = latest.join(REPLAY_FILE);
             if let Ok(bytes) = fs::read(&replay_file) {
@@ -241,8 +225,7 @@ pub fn train_until(
             }
             if state.env_steps >= state.next_checkpoint || finished {
                 state.sampler_rng = sampler.state();
-                let extra = serde_json::to_value(&state)?;
-                let path = agent.save_checkpoint_with(&ckpt_dir, extra, |dir| {
+                let path = agent.save_checkpoint_with(&ckpt_dir, &state, |dir| {
                     if !run.checkpoint_replay {
                         return Ok(());
                     }

@@ -39,7 +39,7 @@ use tch::{Device, Kind, Tensor, nn};
 
 use crate::adam::{Adam, soft_update};
 use crate::batch::Batch;
-use crate::nets::{self, Actor, Critic, NetConfig};
+use crate::nets::{self, Actor, Critic, FrozenQ, NetConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -371,24 +371,22 @@ impl Agent {
         Ok(())
     }
 
-    /// One update on `batch` (see the module docs for the steps).
+    /// One update on `batch`: the module docs' steps 1-4, in that order within each half. The critic's
+    /// half (targets, critic loss, its Adam step and soft update) and the actor's half (actor loss, its
+    /// Adam step) read the same parameters and write disjoint ones, so [`both`] may run them side by
+    /// side; the only thing that crosses over is the critic's history features `h_t`.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
-        let t = batch.action.size()[1];
+        // Every noise draw first, so the stream's order never depends on which thread uses it.
         let target_nu = self.target_noise(&batch.prev_action.size());
         let nu = match self.config.output() {
             OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
             OutputKind::Deterministic => None,
         };
-        let (gamma, clip, action_reg) = (self.config.gamma, self.config.grad_clip, self.config.action_reg);
+        let (gamma, tau, clip, action_reg) =
+            (self.config.gamma, self.config.tau, self.config.grad_clip, self.config.action_reg);
         let pool = self.halves.clone();
         // Each half owns its handles on the batch (a tensor handle may not be shared between threads).
-        let own = |x: &Tensor| x.shallow_clone();
-        let (c_obs, c_prev) = (batch.obs.narrow(1, 0, t), batch.prev_action.narrow(1, 0, t));
-        let (a_obs, a_prev) = (own(&c_obs), own(&c_prev));
-        let (full_obs, full_prev, action) = (own(&batch.obs), own(&batch.prev_action), own(&batch.action));
-        let (reward, not_done, c_mask, a_mask) =
-            (own(&batch.reward), own(&batch.not_done), own(&batch.mask), own(&batch.mask));
-        // The actor's half reads the critic's history features, which the critic's half computes first.
+        let (c_batch, a_batch) = (Histories::of(batch), Histories::of(batch));
         let (features_tx, features_rx) = std::sync::mpsc::channel::<Tensor>();
         // The actor's half reads a copy of the critic's head, so the critic may take its Adam step meanwhile.
         let frozen = self.critic.frozen_head();
@@ -400,33 +398,26 @@ impl Agent {
         let (critic, target_critic, critic_opt) = (&mut self.critic, &mut self.target_critic, &mut self.critic_opt);
         let twin = self.twin.as_mut();
         let (actor, target_actor, actor_opt) = (&mut self.actor, &mut self.target_actor, &mut self.actor_opt);
-        let (critic_vs, target_critic_vs, tau) = (&self.critic_vs, &self.target_critic_vs, self.config.tau);
+        let (critic_vs, target_critic_vs) = (&self.critic_vs, &self.target_critic_vs);
 
         let (critic_half, actor_half) = both(
             pool.as_deref(),
-            // Steps 1-2: the critic's features h_t over the histories (sent on at once), the targets
-            // y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}) from the target networks, the squared
-            // error of Q(h_t, a_t) on them, BPTT, and the critic's step 4 — for both critics with
-            // `twin_critics` (the loss is their sum; the reported loss their mean).
             move || {
+                let b = c_batch;
                 let mut mark = Instant::now();
-                let h = critic.features(&c_obs, &c_prev);
+                let h = critic.features(&b.obs, &b.prev);
                 let _ = features_tx.send(h.detach());
+                // 1. y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}), from the target networks.
                 let second_target = twin.as_ref().map(|tw| &tw.target);
-                let q_next =
-                    next_values(target_actor, target_critic, second_target, &full_obs, &full_prev, target_nu.as_ref());
-                let y = &reward + gamma * &not_done * q_next;
-                let q = critic.q(&h, &action);
-                let n_real = c_mask.sum(Kind::Float);
-                let mut loss = squared_error(&q, &y, &c_mask, &n_real);
-                if let Some(tw) = &twin {
-                    let q2 = tw.net.q(&tw.net.features(&c_obs, &c_prev), &action);
-                    loss = loss + squared_error(&q2, &y, &c_mask, &n_real);
-                }
-                let q_mean = tch::no_grad(|| (&q * &c_mask).sum(Kind::Float) / &n_real);
+                let y = critic_targets(target_actor, target_critic, second_target, &b, gamma, target_nu.as_ref());
+                // 2. The masked mean of (Q(h_t, a_t) - y_t)^2 (both critics' sum with twin critics).
+                let second = twin.as_ref().map(|tw| &tw.net);
+                let (loss, q) = critic_loss(critic, &h, second, &b, &y);
+                let q_mean = tch::no_grad(|| (&q * &b.mask).sum(Kind::Float) / b.mask.sum(Kind::Float));
                 let forward = lap(&mut mark);
                 loss.backward();
                 let backward = lap(&mut mark);
+                // 4. Adam on the critic(s), then their soft target updates.
                 let grad_norm = critic_opt.clip_grad_norm(clip);
                 critic_opt.step();
                 soft_update(target_critic_vs, critic_vs, tau);
@@ -439,29 +430,24 @@ impl Agent {
                 let loss = if grad_norm2.is_some() { loss / 2.0 } else { loss };
                 Half { loss, q_mean: Some(q_mean), grad_norm, grad_norm2, times: [forward, backward, lap(&mut mark)] }
             },
-            // Step 3: -Q(h_t, a^pi_t) with the critic's features and weights held fixed, BPTT through the
-            // actor's unrolled network, and the actor's Adam step (its target moves after both halves:
-            // the critic's half reads it).
             move || {
+                let b = a_batch;
                 let mut mark = Instant::now();
-                let (a_pi, pre) = actor.act_and_preactivation(&a_obs, &a_prev, nu.as_ref());
+                // 3. -Q(h_t, mu(h_t)) through the critic's fixed features and head, BPTT through the actor.
+                let (a_pi, pre) = actor.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
                 let h = features_rx.recv().expect("the critic's half sends its features before anything else");
-                let n_real = a_mask.sum(Kind::Float);
-                let mut per_step = -frozen.q(&h, &a_pi);
-                if action_reg > 0.0 {
-                    per_step = per_step + action_reg * pre.square().sum_dim_intlist(-1, false, Kind::Float);
-                }
-                let loss = (per_step * &a_mask).sum(Kind::Float) / &n_real;
+                let loss = actor_loss(&frozen, &h, &a_pi, &pre, &b.mask, action_reg);
                 let forward = lap(&mut mark);
                 loss.backward();
                 let backward = lap(&mut mark);
+                // 4. Adam on the actor (its target moves after both halves: the critic's half reads it).
                 let grad_norm = actor_opt.clip_grad_norm(clip);
                 actor_opt.step();
                 Half { loss, q_mean: None, grad_norm, grad_norm2: None, times: [forward, backward, lap(&mut mark)] }
             },
         );
         let mut mark = Instant::now();
-        soft_update(&self.target_actor_vs, &self.actor_vs, self.config.tau);
+        soft_update(&self.target_actor_vs, &self.actor_vs, tau);
         self.updates += 1;
         let [cf, cb, co] = critic_half.times;
         let [af, ab, ao] = actor_half.times;
@@ -478,15 +464,14 @@ impl Agent {
         }
     }
 
-    /// The critic targets `y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1})`, `[N, T]`, without
-    /// gradient (the smaller of the two target critics' `Q'` with `twin_critics`). Padding steps get
+    /// The critic targets of step 1 on `batch`, `[N, T]`, without gradient, as [`Agent::update`] forms
+    /// them ([`critic_targets`]), with a fresh draw of the target policy's noise. Padding steps get
     /// values too; the mask removes them from every loss.
     pub fn targets(&mut self, batch: &Batch) -> Tensor {
         let noise = self.target_noise(&batch.prev_action.size());
         let second = self.twin.as_ref().map(|tw| &tw.target);
-        let (obs, prev) = (&batch.obs, &batch.prev_action);
-        let q_next = next_values(&self.target_actor, &self.target_critic, second, obs, prev, noise.as_ref());
-        &batch.reward + self.config.gamma * &batch.not_done * q_next
+        let b = Histories::of(batch);
+        critic_targets(&self.target_actor, &self.target_critic, second, &b, self.config.gamma, noise.as_ref())
     }
 
     /// The critic loss on `batch` without updating anything (the mean of both critics' with
@@ -496,20 +481,30 @@ impl Agent {
         losses.iter().sum::<f64>() / losses.len() as f64
     }
 
-    /// Each critic's loss on `batch` (one, or two with `twin_critics`) without updating anything.
+    /// Each critic's loss of step 2 on `batch` (one, or two with `twin_critics`) without updating
+    /// anything, from [`Agent::targets`] and [`critic_loss`], the function the update uses.
     pub fn critic_losses(&mut self, batch: &Batch) -> Vec<f64> {
-        let t = batch.action.size()[1];
         let y = self.targets(batch);
-        let (obs, prev) = (batch.obs.narrow(1, 0, t), batch.prev_action.narrow(1, 0, t));
-        let n_real = batch.mask.sum(Kind::Float);
+        let b = Histories::of(batch);
         let critics = std::iter::once(&self.critic).chain(self.twin.as_ref().map(|tw| &tw.net));
         tch::no_grad(|| {
-            critics
-                .map(|c| {
-                    let q = c.q(&c.features(&obs, &prev), &batch.action);
-                    squared_error(&q, &y, &batch.mask, &n_real).double_value(&[])
-                })
-                .collect()
+            critics.map(|c| critic_loss(c, &c.features(&b.obs, &b.prev), None, &b, &y).0.double_value(&[])).collect()
+        })
+    }
+
+    /// The actor loss of step 3 on `batch` without updating anything, from [`actor_loss`], the function
+    /// the update uses (with a fresh `nu` for RSVG(0)).
+    pub fn actor_loss(&mut self, batch: &Batch) -> f64 {
+        let nu = match self.config.output() {
+            OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
+            OutputKind::Deterministic => None,
+        };
+        let b = Histories::of(batch);
+        let frozen = self.critic.frozen_head();
+        tch::no_grad(|| {
+            let (a_pi, pre) = self.actor.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
+            let h = self.critic.features(&b.obs, &b.prev);
+            actor_loss(&frozen, &h, &a_pi, &pre, &b.mask, self.config.action_reg).double_value(&[])
         })
     }
 
@@ -551,31 +546,85 @@ impl Agent {
     }
 }
 
-/// `Q'(h_{t+1}, a'_{t+1})` for `t = 1..T`, `[N, T]`, without gradient: the target policy's actions (with
-/// `noise`, see [`target_policy`]) valued by the target critic, or by the smaller of it and `second`.
-fn next_values(
+/// One handle per tensor of a [`Batch`] that the update's formulas read (a half owns its own, since a
+/// tensor handle may not be shared between threads): `obs` and `prev` are the histories `h_1 .. h_T`,
+/// `full_obs` and `full_prev` run on to `h_{T+1}`.
+struct Histories {
+    obs: Tensor,
+    prev: Tensor,
+    full_obs: Tensor,
+    full_prev: Tensor,
+    action: Tensor,
+    reward: Tensor,
+    not_done: Tensor,
+    mask: Tensor,
+}
+
+impl Histories {
+    fn of(batch: &Batch) -> Self {
+        let t = batch.action.size()[1];
+        Histories {
+            obs: batch.obs.narrow(1, 0, t),
+            prev: batch.prev_action.narrow(1, 0, t),
+            full_obs: batch.obs.shallow_clone(),
+            full_prev: batch.prev_action.shallow_clone(),
+            action: batch.action.shallow_clone(),
+            reward: batch.reward.shallow_clone(),
+            not_done: batch.not_done.shallow_clone(),
+            mask: batch.mask.shallow_clone(),
+        }
+    }
+}
+
+/// Step 1, the critic targets `y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1})`, `[N, T]`, without
+/// gradient: `a'` is the target policy's action (with `noise`, see [`target_policy`]), `Q'` the target
+/// critic's value or, with a `second` target critic, the smaller of the two. `not_done` is 0 after a
+/// terminated step only: a truncated one bootstraps.
+fn critic_targets(
     target_actor: &Actor,
     target_critic: &Critic,
     second: Option<&Critic>,
-    obs: &Tensor,
-    prev_action: &Tensor,
+    b: &Histories,
+    gamma: f64,
     noise: Option<&Tensor>,
 ) -> Tensor {
-    let t = obs.size()[1] - 1;
-    tch::no_grad(|| {
-        let a_next = target_policy(target_actor, obs, prev_action, noise);
-        let value = |c: &Critic| c.q(&c.features(obs, prev_action), &a_next).narrow(1, 1, t);
+    let t = b.full_obs.size()[1] - 1;
+    let q_next = tch::no_grad(|| {
+        let a_next = target_policy(target_actor, &b.full_obs, &b.full_prev, noise);
+        let value = |c: &Critic| c.q(&c.features(&b.full_obs, &b.full_prev), &a_next).narrow(1, 1, t);
         let q = value(target_critic);
         match second {
             Some(c) => q.minimum(&value(c)),
             None => q,
         }
-    })
+    });
+    &b.reward + gamma * &b.not_done * q_next
 }
 
-/// The mean over the real steps (`mask`, `n_real` of them) of `(q - y)^2`.
-fn squared_error(q: &Tensor, y: &Tensor, mask: &Tensor, n_real: &Tensor) -> Tensor {
-    (q - y).square().multiply(mask).sum(Kind::Float) / n_real
+/// Step 2, the critic loss: the mean over the real steps (the mask) of `(Q(h_t, a_t) - y_t)^2` with the
+/// critic's history features `h`, plus the same for a `second` critic (twin critics). Returns the loss
+/// and the first critic's `Q(h_t, a_t)`.
+fn critic_loss(critic: &Critic, h: &Tensor, second: Option<&Critic>, b: &Histories, y: &Tensor) -> (Tensor, Tensor) {
+    let n_real = b.mask.sum(Kind::Float);
+    let squared_error = |q: &Tensor| (q - y).square().multiply(&b.mask).sum(Kind::Float) / &n_real;
+    let q = critic.q(h, &b.action);
+    let mut loss = squared_error(&q);
+    if let Some(c) = second {
+        loss = loss + squared_error(&c.q(&c.features(&b.obs, &b.prev), &b.action));
+    }
+    (loss, q)
+}
+
+/// Step 3, the actor loss: the mean over the real steps (`mask`) of `-Q(h_t, a^pi_t)`, with the actor's
+/// actions `a_pi` (`mu(h_t)`, or RSVG(0)'s `pi(h_t, nu)`) and their pre-`tanh` values `pre`, and the
+/// critic's features `h` and head held fixed (`frozen`), so its gradient reaches the actor alone; plus
+/// `action_reg` times the squared pre-`tanh` actions.
+fn actor_loss(frozen: &FrozenQ, h: &Tensor, a_pi: &Tensor, pre: &Tensor, mask: &Tensor, action_reg: f64) -> Tensor {
+    let mut per_step = -frozen.q(h, a_pi);
+    if action_reg > 0.0 {
+        per_step = per_step + action_reg * pre.square().sum_dim_intlist(-1, false, Kind::Float);
+    }
+    (per_step * mask).sum(Kind::Float) / mask.sum(Kind::Float)
 }
 
 /// The target policy's actions over whole sequences: `pi'(h, nu')` for RSVG(0) (`noise` is `nu'`),
@@ -606,5 +655,35 @@ fn both<A: Send, B: Send>(
             let ra = a();
             (ra, b())
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::mpsc::channel;
+    use std::time::Duration;
+
+    #[test]
+    fn both_runs_the_halves_side_by_side_with_a_pool_and_in_order_without() {
+        // With a pool, `a` can wait on something only `b` sends: they run at the same time.
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let (tx, rx) = channel::<u32>();
+        let (got, sent) =
+            both(Some(&pool), move || rx.recv_timeout(Duration::from_secs(10)).ok(), move || tx.send(7).is_ok());
+        assert_eq!((got, sent), (Some(7), true), "the halves did not overlap");
+        // Without one, `a` runs first and `b` after it, on this thread: what the update relies on when
+        // the actor's half reads the features the critic's half sends.
+        let (tx, rx) = channel::<u32>();
+        let here = std::thread::current().id();
+        let (a_thread, (b_thread, seen)) = both(
+            None,
+            move || {
+                tx.send(1).unwrap();
+                std::thread::current().id()
+            },
+            move || (std::thread::current().id(), rx.try_recv().ok()),
+        );
+        assert_eq!((a_thread, b_thread, seen), (here, here, Some(1)));
     }
 }

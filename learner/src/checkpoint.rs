@@ -33,7 +33,34 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     move |source| CheckpointError::Io { path: path.to_owned(), source }
 }
 
-/// Counters and RNG states of a run, saved beside the tensors. `extra` is the trainer's own state.
+/// The run's own state, saved in every checkpoint beside the agent's: one layout for the embedded trainer
+/// and the learner service, so `hippo eval` (and a resumed run) reads either mode's checkpoints alike. A
+/// field a mode does not use keeps its default.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RunState {
+    /// Environment steps: what the embedded actors collected, or what replay had taken in when the
+    /// learner service drew its newest batch.
+    pub env_steps: u64,
+    /// The newest published snapshot's version.
+    pub snapshot_version: u64,
+    /// Episodes the embedded actors collected.
+    pub episodes: u64,
+    /// Steps of every batch the learner service sampled, summed.
+    pub sampled_steps: u64,
+    /// The embedded trainer's sampling RNG state.
+    pub sampler_rng: u64,
+    /// Episodes each embedded actor has started (its next episode sequence number).
+    pub actor_seqs: Vec<u64>,
+    /// Environment steps at which the embedded trainer evaluates next.
+    pub next_eval: u64,
+    /// Environment steps at which the embedded trainer checkpoints next.
+    pub next_checkpoint: u64,
+    /// The embedded trainer's evaluations so far (the service keeps them in eval.csv).
+    pub evals: Vec<crate::eval::EvalResult>,
+}
+
+/// Counters and RNG states of a run, saved beside the tensors.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CheckpointState {
     pub format_version: u32,
@@ -47,8 +74,9 @@ pub struct CheckpointState {
     pub noise_rng: u64,
     /// The agent config, compared on load: a checkpoint only resumes the same networks.
     pub agent: serde_json::Value,
-    /// Trainer state (environment steps, sampler RNG, snapshot version, the run config...).
-    pub extra: serde_json::Value,
+    /// The run's state ([`RunState`]).
+    #[serde(rename = "extra")]
+    pub run: RunState,
 }
 
 impl Agent {
@@ -79,8 +107,8 @@ impl Agent {
     }
 
     /// Writes a checkpoint for the current state into `dir` (atomically, see the module docs).
-    pub fn save_checkpoint(&self, dir: &Path, extra: serde_json::Value) -> Result<PathBuf, CheckpointError> {
-        self.save_checkpoint_with(dir, extra, |_| Ok(()))
+    pub fn save_checkpoint(&self, dir: &Path, run: &RunState) -> Result<PathBuf, CheckpointError> {
+        self.save_checkpoint_with(dir, run, |_| Ok(()))
     }
 
     /// [`Agent::save_checkpoint`], letting `write_more` add files to the checkpoint directory before it is
@@ -88,7 +116,7 @@ impl Agent {
     pub fn save_checkpoint_with(
         &self,
         dir: &Path,
-        extra: serde_json::Value,
+        run: &RunState,
         write_more: impl FnOnce(&Path) -> std::io::Result<()>,
     ) -> Result<PathBuf, CheckpointError> {
         let final_dir = dir.join(format!("ckpt-{:010}", self.updates));
@@ -122,7 +150,7 @@ impl Agent {
             twin_opt_step: self.twin.as_ref().map_or(0, |twin| twin.opt.step),
             noise_rng: self.noise_rng.state(),
             agent: serde_json::to_value(&self.config).unwrap_or_default(),
-            extra,
+            run: run.clone(),
         };
         let state_path = tmp.join(STATE);
         let text = serde_json::to_string_pretty(&state).unwrap_or_default();

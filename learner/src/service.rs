@@ -24,8 +24,8 @@ use contract::Episode;
 use proto::v1::learner_server::{Learner, LearnerServer};
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{
-    self, CheckpointReply, CheckpointRequest, EvalResultsReply, EvalResultsRequest, InfoRequest, LearnerStatus,
-    PolicyRequest, SampleRequest, StatusRequest,
+    self, CheckpointReply, CheckpointRequest, EvalResultsReply, EvalResultsRequest, LearnerStatus, PolicyRequest,
+    SampleRequest, StatusRequest,
 };
 use serde::{Deserialize, Serialize};
 use tch::Device;
@@ -42,6 +42,7 @@ use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::eval::{self, EvalResult};
 
+use crate::checkpoint::RunState;
 use crate::metrics::Metrics;
 
 /// Sampled batches kept ready ahead of the update thread.
@@ -120,6 +121,8 @@ impl LearnerOptions {
 #[derive(Debug, Default, Clone)]
 struct Stats {
     updates: u64,
+    /// Environment steps replay had taken in when it drew the newest batch.
+    env_steps: u64,
     snapshot_version: u64,
     sampled_steps: u64,
     critic_loss: f64,
@@ -239,8 +242,9 @@ pub async fn run(
     let mut stats = Stats::default();
     if let Some(latest) = checkpoint::latest(&ckpt_dir) {
         let saved = agent.load_checkpoint(&latest)?;
-        stats.snapshot_version = saved.extra.get("snapshot_version").and_then(|v| v.as_u64()).unwrap_or(0);
-        stats.sampled_steps = saved.extra.get("sampled_steps").and_then(|v| v.as_u64()).unwrap_or(0);
+        stats.snapshot_version = saved.run.snapshot_version;
+        stats.sampled_steps = saved.run.sampled_steps;
+        stats.env_steps = saved.run.env_steps;
         stats.last_checkpoint_updates = agent.updates;
         tracing::info!(checkpoint = %latest.display(), updates = agent.updates, version = stats.snapshot_version, "resumed");
     }
@@ -252,7 +256,7 @@ pub async fn run(
     let (ckpt_tx, ckpt_rx) = std::sync::mpsc::channel::<CheckpointReq>();
 
     // Prefetch: sample from replay ahead of the update thread.
-    let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Vec<Arc<Episode>>>(PREFETCH);
+    let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Sampled>(PREFETCH);
     let prefetch = {
         let endpoint = net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
         let (stop, limit, n) = (Arc::clone(&stop), options.max_message_bytes, config.run.batch_episodes as u32);
@@ -267,10 +271,16 @@ pub async fn run(
         std::thread::spawn(move || -> Result<()> {
             let mut window = (Instant::now(), agent.updates);
             let save = |agent: &Agent, stats: &Arc<Mutex<Stats>>| -> Result<(String, u64)> {
-                let (version, sampled) =
-                    stats.lock().map(|s| (s.snapshot_version, s.sampled_steps)).unwrap_or_default();
-                let extra = serde_json::json!({"snapshot_version": version, "sampled_steps": sampled});
-                let path = agent.save_checkpoint(&ckpt_dir, extra)?;
+                let state = stats
+                    .lock()
+                    .map(|s| RunState {
+                        env_steps: s.env_steps,
+                        snapshot_version: s.snapshot_version,
+                        sampled_steps: s.sampled_steps,
+                        ..RunState::default()
+                    })
+                    .unwrap_or_default();
+                let path = agent.save_checkpoint(&ckpt_dir, &state)?;
                 checkpoint::prune(&ckpt_dir, run.keep_checkpoints)?;
                 if let Ok(mut s) = stats.lock() {
                     s.last_checkpoint_updates = agent.updates;
@@ -281,8 +291,8 @@ pub async fn run(
                 while let Ok(reply) = ckpt_rx.try_recv() {
                     let _ = reply.send(save(&agent, &stats).map_err(|e| e.to_string()));
                 }
-                let episodes = match batch_rx.recv_timeout(Duration::from_millis(200)) {
-                    Ok(e) => e,
+                let Sampled { episodes, inserted_steps } = match batch_rx.recv_timeout(Duration::from_millis(200)) {
+                    Ok(s) => s,
                     Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
                     Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
                 };
@@ -292,6 +302,7 @@ pub async fn run(
                 let mut version = 0;
                 if let Ok(mut st) = stats.lock() {
                     st.updates = agent.updates;
+                    st.env_steps = st.env_steps.max(inserted_steps);
                     st.sampled_steps += batch.steps as u64;
                     st.critic_loss = s.critic_loss;
                     st.actor_loss = s.actor_loss;
@@ -325,7 +336,6 @@ pub async fn run(
         let job = Evaluator {
             config: config.clone(),
             every: options.eval_every_updates,
-            replay: net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?,
             run_dir: options.run_dir.clone(),
             stats: Arc::clone(&stats),
             evals: Arc::clone(&evals),
@@ -370,7 +380,6 @@ pub async fn run(
 struct Evaluator {
     config: TrainConfig,
     every: u64,
-    replay: tonic::transport::Endpoint,
     run_dir: PathBuf,
     stats: Arc<Mutex<Stats>>,
     evals: Arc<Mutex<Vec<EvalResult>>>,
@@ -402,15 +411,8 @@ impl Evaluator {
 
     async fn evaluate_once(&self, metrics: &mut Metrics) -> Result<EvalResult> {
         let snapshot = Arc::new(contract::PolicySnapshot::try_from((**self.policy.borrow()).clone())?);
-        // Environment steps: what replay has taken in so far (the actors' steps that reached it).
-        let env_steps = match self.replay.connect().await {
-            Ok(ch) => ReplayClient::new(ch).info(InfoRequest::default()).await.map(|r| r.into_inner().inserted_steps),
-            Err(e) => Err(Status::unavailable(e.to_string())),
-        }
-        .unwrap_or_else(|e| {
-            tracing::warn!(status = %e, "replay info unavailable; recording 0 env steps");
-            0
-        });
+        // Environment steps: what replay had taken in when it drew the newest batch (as checkpoints record).
+        let env_steps = self.stats.lock().map(|s| s.env_steps).unwrap_or(0);
         let (task, episodes) = (self.config.task.clone(), self.config.run.eval_episodes);
         let result =
             tokio::task::spawn_blocking(move || eval::evaluate(&task, &snapshot, episodes, env_steps)).await??;
@@ -425,11 +427,17 @@ impl Evaluator {
     }
 }
 
+/// A batch from replay, with the environment steps replay had taken in when it drew it.
+struct Sampled {
+    episodes: Vec<Arc<Episode>>,
+    inserted_steps: u64,
+}
+
 async fn prefetch(
     endpoint: tonic::transport::Endpoint,
     batch: u32,
     limit: usize,
-    out: std::sync::mpsc::SyncSender<Vec<Arc<Episode>>>,
+    out: std::sync::mpsc::SyncSender<Sampled>,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
     let mut backoff = net::Backoff::default();
@@ -449,13 +457,14 @@ async fn prefetch(
         match c.sample(SampleRequest { batch, timeout_ms: 1000 }).await {
             Ok(r) => {
                 backoff.reset();
-                let episodes: Vec<Arc<Episode>> =
-                    r.into_inner().episodes.into_iter().map(|e| Arc::new(Episode::from(e))).collect();
+                let r = r.into_inner();
+                let inserted_steps = r.inserted_steps;
+                let episodes: Vec<Arc<Episode>> = r.episodes.into_iter().map(|e| Arc::new(Episode::from(e))).collect();
                 // The replay validated every episode it stored; an invalid one here would be a server bug.
                 if let Some(bad) = episodes.iter().find_map(|e| e.validate().err()) {
                     anyhow::bail!("replay sent an invalid episode: {bad}");
                 }
-                let mut pending = Some(episodes);
+                let mut pending = Some(Sampled { episodes, inserted_steps });
                 while let Some(batch) = pending.take() {
                     match out.try_send(batch) {
                         Ok(()) => {}

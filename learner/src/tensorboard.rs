@@ -81,34 +81,3 @@ fn masked_crc(data: &[u8]) -> u32 {
     let c = crc32c::crc32c(data);
     (c.rotate_right(15)).wrapping_add(0xA282_EAD8)
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn records_are_framed_and_checksummed() {
-        let dir = std::env::temp_dir().join(format!("hippo-tb-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let mut w = EventWriter::create(&dir).unwrap();
-        w.scalar("losses/critic", 7, 0.5).unwrap();
-        w.flush().unwrap();
-        let file = std::fs::read_dir(&dir).unwrap().next().unwrap().unwrap().path();
-        let bytes = std::fs::read(file).unwrap();
-        let mut pos = 0;
-        let mut records = 0;
-        while pos < bytes.len() {
-            let len = u64::from_le_bytes(bytes[pos..pos + 8].try_into().unwrap()) as usize;
-            let len_crc = u32::from_le_bytes(bytes[pos + 8..pos + 12].try_into().unwrap());
-            assert_eq!(len_crc, masked_crc(&bytes[pos..pos + 8]));
-            let data = &bytes[pos + 12..pos + 12 + len];
-            let data_crc = u32::from_le_bytes(bytes[pos + 12 + len..pos + 16 + len].try_into().unwrap());
-            assert_eq!(data_crc, masked_crc(data));
-            pos += 16 + len;
-            records += 1;
-        }
-        assert_eq!(records, 2);
-        assert!(bytes.windows(13).any(|w| w == b"losses/critic"));
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-}

@@ -470,6 +470,8 @@ pub struct Policy {
     head: Vec<Dense>,
     out: Dense,
     scratch: Scratch,
+    /// Run the portable kernels even where the CPU has AVX2 and FMA ([`Policy::set_portable`]).
+    portable: bool,
 }
 
 /// Per-row working buffers, grown to the largest batch seen (never shrunk, so a step allocates nothing
@@ -490,6 +492,17 @@ struct Scratch {
 }
 
 impl Policy {
+    /// Runs the portable kernels (plain loops, no fused multiply-add), which a CPU without AVX2 and FMA
+    /// runs, even on one that has them, so tests check both paths on any host. Off by default.
+    pub fn set_portable(&mut self, portable: bool) {
+        self.portable = portable;
+    }
+
+    /// Whether [`Policy::step_batch`] runs the AVX2 + FMA kernels on this CPU.
+    pub fn uses_avx2(&self) -> bool {
+        !self.portable && has_avx2_fma()
+    }
+
     /// Checks every tensor against the architecture and builds the forward pass.
     pub fn from_snapshot(snapshot: &PolicySnapshot) -> Result<Self, PolicyError> {
         let arch = snapshot.arch.clone();
@@ -539,6 +552,7 @@ impl Policy {
             head,
             out,
             scratch: Scratch::default(),
+            portable: false,
         };
         policy.grow_scratch(1);
         Ok(policy)
@@ -617,7 +631,7 @@ impl Policy {
         check("recurrent state", state.h.len() + state.c.len(), n * (h + c))?;
         self.grow_scratch(n);
         #[cfg(target_arch = "x86_64")]
-        if has_avx2_fma() {
+        if !self.portable && has_avx2_fma() {
             // SAFETY: the CPU supports AVX2 and FMA (detected at run time).
             unsafe { self.step_avx2(state, obs, prev_action, out) };
             return Ok(());

@@ -241,7 +241,8 @@ impl Runner {
                 truncated: false,
             })
             .collect();
-        let mut infos: Vec<EpisodeInfo> = seeds.iter().map(|&seed| EpisodeInfo { seed, ..Default::default() }).collect();
+        let mut infos: Vec<EpisodeInfo> =
+            seeds.iter().map(|&seed| EpisodeInfo { seed, ..Default::default() }).collect();
         let mut attempt_start = vec![0; n];
         let mut running = vec![true; n];
         for (k, task) in self.tasks.iter_mut().enumerate() {

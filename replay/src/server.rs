@@ -419,7 +419,9 @@ impl ReplayService {
     }
 
     /// Draws a batch if the rate limiter allows it now.
-    fn try_sample(&self, batch: usize) -> Result<Option<Vec<Arc<Episode>>>, Refusal> {
+    /// A batch of `batch` episodes and the steps inserted so far, or `None` while the rate limiter or the
+    /// minimum size holds sampling back.
+    fn try_sample(&self, batch: usize) -> Result<Option<(Vec<Arc<Episode>>, u64)>, Refusal> {
         let mut st = self.state.lock().map_err(|_| Refusal::Poisoned)?;
         if st.buffer.len() < self.config.min_episodes.max(1) {
             return Ok(None);
@@ -445,7 +447,7 @@ impl ReplayService {
         st.sampled_episodes += batch as u64;
         st.sampled_batches += 1;
         self.sampled.notify_all();
-        Ok(Some(episodes))
+        Ok(Some((episodes, st.buffer.inserted_steps())))
     }
 }
 
@@ -547,9 +549,9 @@ impl Replay for ReplayService {
         let deadline = tokio::time::Instant::now() + Duration::from_millis(timeout_ms);
         loop {
             let notified = self.inserted.notified();
-            if let Some(episodes) = self.try_sample(req.batch as usize)? {
+            if let Some((episodes, inserted_steps)) = self.try_sample(req.batch as usize)? {
                 let episodes = episodes.iter().map(|e| v1::Episode::from(e.as_ref())).collect();
-                return Ok(Response::new(SampleResponse { episodes }));
+                return Ok(Response::new(SampleResponse { episodes, inserted_steps }));
             }
             if tokio::time::timeout_at(deadline, notified).await.is_err() {
                 let st = self.state.lock().map_err(|_| Status::from(Refusal::Poisoned))?;

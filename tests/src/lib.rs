@@ -29,6 +29,30 @@ pub fn binary(package: &str, bin: &str) -> PathBuf {
     target.join("debug").join(bin)
 }
 
+/// A Python path holding `requirement` (a pip requirement, e.g. `tensorboard==2.20.0`) and what it
+/// depends on, installed from PyPI once into `target/test-python/` and reused by later runs; for tests
+/// that check the project's files with the reader their users read them with.
+pub fn python_package(requirement: &str) -> PathBuf {
+    static LOCK: Mutex<()> = Mutex::new(());
+    let _held = LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| root.join("target"));
+    let dir = target.join("test-python").join(requirement.replace(['=', '<', '>', ' '], "_"));
+    let stamp = dir.join(".installed");
+    if !stamp.exists() {
+        let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+        let status = Command::new(&python)
+            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--target"])
+            .arg(&dir)
+            .arg(requirement)
+            .status()
+            .unwrap_or_else(|e| panic!("{python} -m pip: {e}"));
+        assert!(status.success(), "pip could not install {requirement} into {}", dir.display());
+        std::fs::write(&stamp, requirement).expect("writing the install stamp");
+    }
+    dir
+}
+
 /// A child process that is killed (SIGKILL) when dropped, so a failing test leaves nothing behind. Its
 /// stderr passes through to the test's own; when a test fails, each of its processes says whether it was
 /// still running and repeats its last stderr lines in the test's captured output, beside the failure.

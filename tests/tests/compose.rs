@@ -212,7 +212,7 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
     stack.updates_rise("after the replay restart").await;
 
     // Query from the host: the project's CLI, and Prometheus.
-    let out = run(Command::new(binary("learner", "hippo")).args([
+    let out = run(Command::new(binary("cli", "hippo")).args([
         "status",
         "--json",
         "--learner",

@@ -21,8 +21,9 @@ fn random(rng: &mut SplitMix64, n: usize, scale: f64) -> Vec<f32> {
     (0..n).map(|_| (rng.uniform(-1.0, 1.0) * scale) as f32).collect()
 }
 
-/// Runs the tch actor over a whole sequence and the plain-Rust policy step by step; returns the largest
-/// absolute difference of the raw outputs.
+/// Runs the tch actor over a whole sequence and the plain-Rust policy step by step, with the kernels this
+/// CPU picks and with the portable ones forced; returns the largest absolute difference of the raw
+/// outputs over both.
 fn parity(net: &NetConfig, task: &TaskSpec, output: OutputKind, steps: usize) -> f32 {
     let arch = net.actor_arch(task, output);
     let _rng = learner::agent::torch_rng();
@@ -36,7 +37,6 @@ fn parity(net: &NetConfig, task: &TaskSpec, output: OutputKind, steps: usize) ->
         }
     });
     let snapshot = learner::nets::snapshot(&vs, &arch, 1, 0);
-    let mut policy = Policy::from_snapshot(&snapshot).expect("a snapshot of the learner's actor loads");
     let mut rng = SplitMix64::new(9);
     let obs = random(&mut rng, steps * task.obs_dim, 1.0);
     let prev = random(&mut rng, steps * task.act_dim, 1.0);
@@ -47,22 +47,27 @@ fn parity(net: &NetConfig, task: &TaskSpec, output: OutputKind, steps: usize) ->
     });
     let tch_out = Vec::<f32>::try_from(tch_out.flatten(0, -1)).unwrap();
     let out_dim = arch.out_dim();
-    let mut state = policy.initial_state();
-    let mut out = vec![0.0f32; out_dim];
-    let mut worst = 0.0f32;
     let scale = tch_out.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     assert!(scale > 0.1, "outputs of size {scale} would make the comparison meaningless");
-    for t in 0..steps {
-        policy
-            .step(
-                &mut state,
-                &obs[t * task.obs_dim..][..task.obs_dim],
-                &prev[t * task.act_dim..][..task.act_dim],
-                &mut out,
-            )
-            .unwrap();
-        for (a, b) in out.iter().zip(&tch_out[t * out_dim..][..out_dim]) {
-            worst = worst.max((a - b).abs());
+    let mut worst = 0.0f32;
+    for portable in [false, true] {
+        let mut policy = Policy::from_snapshot(&snapshot).expect("a snapshot of the learner's actor loads");
+        policy.set_portable(portable);
+        assert!(!(portable && policy.uses_avx2()));
+        let mut state = policy.initial_state();
+        let mut out = vec![0.0f32; out_dim];
+        for t in 0..steps {
+            policy
+                .step(
+                    &mut state,
+                    &obs[t * task.obs_dim..][..task.obs_dim],
+                    &prev[t * task.act_dim..][..task.act_dim],
+                    &mut out,
+                )
+                .unwrap();
+            for (a, b) in out.iter().zip(&tch_out[t * out_dim..][..out_dim]) {
+                worst = worst.max((a - b).abs());
+            }
         }
     }
     worst
@@ -322,6 +327,36 @@ fn twin_critics_take_the_smaller_target_and_leave_the_rest_of_the_seed_unchanged
     let after = twin.critic_losses(&batch);
     for (i, (b, a)) in before.iter().zip(&after).enumerate() {
         assert!(*a < 0.5 * b, "critic {}: loss {b} -> {a}", i + 1);
+    }
+}
+
+#[test]
+fn the_update_reports_the_losses_that_the_loss_functions_give() {
+    // Agent::critic_losses and Agent::actor_loss evaluate the formulas the update runs; the losses an
+    // update reports are those of the parameters before its step, so the two must agree, with the halves
+    // in turn and side by side, with one critic and with two (deterministic policies, no target noise).
+    let mut rng = SplitMix64::new(5);
+    let eps: Vec<_> = (0..3).map(|i| episode(i, 25, i == 1, &mut rng)).collect();
+    let batch = Batch::new(&eps, Device::Cpu);
+    for (twin_critics, threads) in [(false, 1), (false, 2), (true, 2)] {
+        let mut a = {
+            let mut config = agent(Algorithm::Rdpg).config.clone();
+            config.twin_critics = twin_critics;
+            config.action_reg = 0.01;
+            Agent::new(config, &spec(2, 1, None), 1, Device::Cpu).unwrap()
+        };
+        a.set_threads(threads).unwrap();
+        for _ in 0..3 {
+            let (critic, actor) = (a.critic_loss(&batch), a.actor_loss(&batch));
+            let stats = a.update(&batch);
+            let close = |x: f64, y: f64| (x - y).abs() <= 1e-5 * x.abs().max(1.0);
+            assert!(
+                close(stats.critic_loss, critic),
+                "twin {twin_critics}: critic {} against {critic}",
+                stats.critic_loss
+            );
+            assert!(close(stats.actor_loss, actor), "twin {twin_critics}: actor {} against {actor}", stats.actor_loss);
+        }
     }
 }
 

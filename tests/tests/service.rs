@@ -204,6 +204,12 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     })
     .await;
     learner_proc.kill9();
+    // Its checkpoints carry the run state the embedded trainer's do: the environment steps replay had
+    // taken in when the learner drew its batch, which `hippo eval` reads.
+    let newest = learner::checkpoint::latest(&dir.join("run").join("checkpoints")).expect("a learner checkpoint");
+    let state: learner::checkpoint::CheckpointState =
+        serde_json::from_str(&std::fs::read_to_string(newest.join("state.json")).unwrap()).unwrap();
+    assert!(state.run.env_steps >= 200 && state.run.snapshot_version > 1, "{:?}", state.run);
     let restarted = learner(&dir, &replay_url);
     let restarted_url = restarted.url();
     let resumed = eventually("the restarted learner", Duration::from_secs(60), || status(&restarted_url)).await;

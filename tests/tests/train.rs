@@ -6,7 +6,7 @@ use std::sync::Arc;
 use contract::Episode;
 use learner::agent::{Agent, AgentConfig, Algorithm};
 use learner::batch::Batch;
-use learner::checkpoint;
+use learner::checkpoint::{self, RunState};
 use learner::config::TrainConfig;
 use learner::nets::NetConfig;
 use tasks::rng::SplitMix64;
@@ -96,7 +96,8 @@ fn resume_matches_the_uninterrupted_run(twin: bool) {
     for batch in &b[..3] {
         original.update(batch);
     }
-    let ckpt = original.save_checkpoint(&dir, serde_json::json!({"note": "test"})).unwrap();
+    let run = RunState { env_steps: 1234, snapshot_version: 7, actor_seqs: vec![3, 4], ..RunState::default() };
+    let ckpt = original.save_checkpoint(&dir, &run).unwrap();
     let continued: Vec<(f64, f64)> =
         b[3..].iter().map(|batch| original.update(batch)).map(|s| (s.critic_loss, s.actor_loss)).collect();
 
@@ -105,7 +106,7 @@ fn resume_matches_the_uninterrupted_run(twin: bool) {
     let mut resumed = agent_with(99, 8, true, twin);
     let state = resumed.load_checkpoint(&ckpt).unwrap();
     assert_eq!((state.updates, resumed.updates), (3, 3));
-    assert_eq!(state.extra["note"], "test");
+    assert_eq!(state.run, run);
     let replayed: Vec<(f64, f64)> =
         b[3..].iter().map(|batch| resumed.update(batch)).map(|s| (s.critic_loss, s.actor_loss)).collect();
     assert_eq!(continued, replayed);
@@ -117,14 +118,14 @@ fn resume_matches_the_uninterrupted_run(twin: bool) {
 fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
     let dir = temp_dir("badckpt");
     let a = agent(1, 8);
-    let ckpt = a.save_checkpoint(&dir, serde_json::Value::Null).unwrap();
+    let ckpt = a.save_checkpoint(&dir, &RunState::default()).unwrap();
     // Another architecture.
     let mut other = agent(1, 6);
     let err = other.load_checkpoint(&ckpt).unwrap_err().to_string();
     assert!(err.contains("different agent config"), "{err}");
     assert!(err.contains("actor.hidden: saved 8, this run 6") && err.contains("critic.hidden"), "{err}");
     // A checkpoint written before a config field existed (here `skip`) resumes with its default.
-    let plain = agent_with(1, 8, false, false).save_checkpoint(&dir.join("plain"), serde_json::Value::Null).unwrap();
+    let plain = agent_with(1, 8, false, false).save_checkpoint(&dir.join("plain"), &RunState::default()).unwrap();
     let older = dir.join("ckpt-0000000041");
     std::fs::create_dir_all(&older).unwrap();
     std::fs::copy(plain.join("weights.safetensors"), older.join("weights.safetensors")).unwrap();
@@ -189,10 +190,7 @@ keep_checkpoints = 2
     for f in ["config.toml", "metrics.jsonl", "eval.csv", "learning_curve.png"] {
         assert!(dir.join(f).is_file(), "run folder lacks {f}");
     }
-    let events = std::fs::read_dir(&dir).unwrap().filter_map(Result::ok);
-    assert!(
-        events.map(|e| e.file_name().to_string_lossy().into_owned()).any(|n| n.starts_with("events.out.tfevents."))
-    );
+    tensorboard_reads_what_the_run_recorded(&dir);
     let png = std::fs::read(dir.join("learning_curve.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
@@ -235,7 +233,7 @@ keep_checkpoints = 2
 
     // `hippo eval --all-checkpoints --csv` evaluates each kept checkpoint into eval.csv's layout, which
     // `hippo plot` reads; an unknown checkpoint is refused by name.
-    let hippo = tests::binary("learner", "hippo");
+    let hippo = tests::binary("cli", "hippo");
     let csv = dir.join("all.csv");
     let out = std::process::Command::new(&hippo)
         .args(["eval", "--all-checkpoints", "--episodes", "2", "--csv"])
@@ -281,7 +279,7 @@ fn hippo_train_stopped_by_sigterm_evaluates_checkpoints_and_exits_cleanly() {
                eval_every_env_steps = 100000000\neval_episodes = 2\ncheckpoint_every_env_steps = 100000000\n";
     std::fs::write(&config, format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
     let run_dir = dir.join("run");
-    let mut child = std::process::Command::new(tests::binary("learner", "hippo"))
+    let mut child = std::process::Command::new(tests::binary("cli", "hippo"))
         .arg("train")
         .arg("--config")
         .arg(&config)
@@ -335,4 +333,49 @@ fn every_checked_in_preset_is_a_valid_config() {
         }
     }
     assert!(seen >= 8, "only {seen} presets found in {}", dir.display());
+}
+
+/// TensorBoard's own reader (the `tensorboard` package from PyPI, which checks every record's CRC32C)
+/// reads the run's event file: the scalar tags the trainer writes are there, and the evaluation returns
+/// are eval.csv's.
+fn tensorboard_reads_what_the_run_recorded(dir: &std::path::Path) {
+    let events: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("events.out.tfevents.")))
+        .collect();
+    assert_eq!(events.len(), 1, "one event file in {}: {events:?}", dir.display());
+    let script = r#"
+import json, sys
+from tensorboard.backend.event_processing import event_accumulator as ea
+acc = ea.EventAccumulator(sys.argv[1], size_guidance={ea.SCALARS: 0})
+acc.Reload()
+tags = acc.Tags()["scalars"]
+print(json.dumps({"tags": tags, "eval": [[s.step, s.value] for s in acc.Scalars("eval/return_mean")]}))
+"#;
+    let out = std::process::Command::new(std::env::var("PYTHON").unwrap_or_else(|_| "python3".into()))
+        .args(["-c", script])
+        .arg(&events[0])
+        .env("PYTHONPATH", tests::python_package("tensorboard==2.20.0"))
+        .output()
+        .expect("python3 runs");
+    assert!(out.status.success(), "tensorboard's reader failed: {}", String::from_utf8_lossy(&out.stderr));
+    let read: serde_json::Value = serde_json::from_slice(&out.stdout).expect("the reader prints JSON");
+    let tags: Vec<&str> = read["tags"].as_array().unwrap().iter().filter_map(|t| t.as_str()).collect();
+    for tag in ["losses/critic", "losses/actor", "losses/q_mean", "charts/episode_return", "eval/return_mean"] {
+        assert!(tags.contains(&tag), "tensorboard reads no {tag} in {tags:?}");
+    }
+    let csv = learner::eval::read_csv(&dir.join("eval.csv")).unwrap();
+    let evals = read["eval"].as_array().unwrap();
+    assert_eq!(evals.len(), csv.len(), "eval/return_mean {evals:?} against eval.csv's {} rows", csv.len());
+    for (e, row) in evals.iter().zip(&csv) {
+        assert_eq!(e[0].as_u64(), Some(row.env_steps));
+        let v = e[1].as_f64().unwrap();
+        assert!(
+            (v - row.return_mean).abs() <= 1e-4 * row.return_mean.abs().max(1.0),
+            "{v} against {}",
+            row.return_mean
+        );
+    }
 }

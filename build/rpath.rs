@@ -1,5 +1,7 @@
-//! Gives every binary of this crate (tests and benches included) an rpath to libtorch, the CUDA runtime
-//! libraries it loads, and MuJoCo, as `scripts/setup.sh` unpacked them: nothing needs `LD_LIBRARY_PATH`.
+//! The build script of every crate whose binaries (tests and benches included) load a native engine: it
+//! gives them an rpath to libtorch, the CUDA runtime libraries it loads, and MuJoCo, where
+//! `scripts/setup.sh` unpacked them (`.cargo/config.toml` names the folders), so nothing needs
+//! `LD_LIBRARY_PATH`. Each crate's `Cargo.toml` points at this one file (`build = "../build/rpath.rs"`).
 fn main() {
     for var in ["LIBTORCH", "HIPPO_CUDA_LIB_DIR", "MUJOCO_DYNAMIC_LINK_DIR"] {
         println!("cargo::rerun-if-env-changed={var}");
