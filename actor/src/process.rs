@@ -9,7 +9,7 @@
 //! the replay never holds part of an episode.
 
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -22,7 +22,7 @@ use tokio_stream::StreamExt;
 use tonic::Request;
 use tonic::transport::Channel;
 
-use net::Backoff;
+use net::{Backoff, CancellationToken};
 
 use contract::PolicySnapshot;
 use policy::rollout::{Mode, NoiseConfig, Runner, training_seed};
@@ -113,8 +113,10 @@ pub struct ActorStats {
     pub policy_version: AtomicU64,
 }
 
-/// Runs until `stop` is set (or `max_episodes` are acknowledged).
-pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Arc<ActorStats>> {
+/// Runs until `stop` is cancelled (or `max_episodes` are acknowledged).
+pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Result<Arc<ActorStats>> {
+    // The actor's own parts stop on this one: the caller's cancels it, and so does the uploader's end.
+    let stop = stop.child_token();
     if !(1..=4096).contains(&config.envs) {
         anyhow::bail!("envs must be between 1 and 4096, got {}", config.envs);
     }
@@ -130,17 +132,16 @@ pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Resu
     let latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>> = Arc::new(Mutex::new(None));
     if let Some(url) = config.learner.clone() {
         let endpoint = net::endpoint(&url, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
-        tokio::spawn(watch_policies(endpoint, Arc::clone(&latest), Arc::clone(&stop), config.max_message_bytes));
+        tokio::spawn(watch_policies(endpoint, Arc::clone(&latest), stop.clone(), config.max_message_bytes));
     }
     let (tx, rx) = mpsc::channel::<contract::Episode>(8);
     let stepper = {
-        let (latest, stop, stats, config) =
-            (Arc::clone(&latest), Arc::clone(&stop), Arc::clone(&stats), config.clone());
+        let (latest, stop, stats, config) = (Arc::clone(&latest), stop.clone(), Arc::clone(&stats), config.clone());
         std::thread::spawn(move || -> anyhow::Result<()> {
             let mut runner =
                 Runner::batched(instances, config.noise.clone(), actor_id, config.seed ^ actor_id.rotate_left(17))?;
             runner.set_seq(first_seq);
-            while !stop.load(Ordering::Relaxed) {
+            while !stop.is_cancelled() {
                 if config.max_episodes > 0 && runner.seq() - first_seq >= config.max_episodes {
                     break;
                 }
@@ -171,17 +172,23 @@ pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Resu
         })
     };
     let uploader = match config.transport {
-        Transport::Grpc => tokio::spawn(upload(config.clone(), rx, Arc::clone(&stats), Arc::clone(&stop))),
+        Transport::Grpc => tokio::spawn(upload(config.clone(), rx, Arc::clone(&stats), stop.clone())),
         Transport::Ipc => {
-            let (config, stats, stop) = (config.clone(), Arc::clone(&stats), Arc::clone(&stop));
+            let (config, stats, stop) = (config.clone(), Arc::clone(&stats), stop.clone());
             tokio::task::spawn_blocking(move || upload_ipc(config, rx, stats, stop))
         }
     };
     let start = Instant::now();
+    let mut uploader = uploader;
     let mut last = (Instant::now(), 0u64);
-    while !stop.load(Ordering::Relaxed) && !uploader.is_finished() {
-        tokio::time::sleep(Duration::from_millis(200)).await;
-        if last.0.elapsed() >= Duration::from_secs(10) {
+    let mut throughput = tokio::time::interval(Duration::from_secs(10));
+    throughput.tick().await;
+    let upload_result = loop {
+        tokio::select! {
+            r = &mut uploader => break r,
+            // The uploader sees the cancellation too, and returns.
+            () = stop.cancelled() => break uploader.await,
+            _ = throughput.tick() => {
             let steps = stats.steps.load(Ordering::Relaxed);
             tracing::info!(
                 actor_id,
@@ -193,10 +200,10 @@ pub async fn run(mut config: ActorConfig, stop: Arc<AtomicBool>) -> anyhow::Resu
                 "throughput"
             );
             last = (Instant::now(), steps);
+            }
         }
-    }
-    let upload_result = uploader.await;
-    stop.store(true, Ordering::Relaxed);
+    };
+    stop.cancel();
     match stepper.join() {
         Ok(r) => r?,
         Err(_) => anyhow::bail!("the stepping thread panicked"),
@@ -221,7 +228,7 @@ fn random_actor_id() -> u64 {
 
 /// Where a fixed actor id's numbering continues: replay's `next_seq` for it. Retries with backoff until
 /// replay answers (nothing can be delivered before that anyway).
-async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> anyhow::Result<u64> {
+async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &CancellationToken) -> anyhow::Result<u64> {
     let mut backoff = Backoff::default();
     loop {
         let answer = async {
@@ -231,7 +238,7 @@ async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &AtomicBool) -> any
         };
         match answer.await {
             Ok(seq) => return Ok(seq),
-            Err(e) if !stop.load(Ordering::Relaxed) => {
+            Err(e) if !stop.is_cancelled() => {
                 let wait = backoff.next_delay();
                 tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "asking replay where actor {actor_id} stopped");
                 tokio::time::sleep(wait).await;
@@ -249,7 +256,7 @@ fn upload_ipc(
     config: ActorConfig,
     mut episodes: mpsc::Receiver<contract::Episode>,
     stats: Arc<ActorStats>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
 ) -> anyhow::Result<()> {
     use net::ipc::{Answer, IpcClient, WINDOW};
     let token = config.token.clone().unwrap_or_default();
@@ -264,7 +271,7 @@ fn upload_ipc(
             unanswered.push(e);
         }
         while !unanswered.is_empty() {
-            if stop.load(Ordering::Relaxed) {
+            if stop.is_cancelled() {
                 return Ok(());
             }
             let c = match &client {
@@ -321,13 +328,13 @@ async fn upload(
     config: ActorConfig,
     mut episodes: mpsc::Receiver<contract::Episode>,
     stats: Arc<ActorStats>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
 ) -> anyhow::Result<()> {
     let mut unacked: VecDeque<v1::Episode> = VecDeque::new();
     let mut backoff = Backoff::default();
     let mut closed = false;
     loop {
-        if stop.load(Ordering::Relaxed) || (closed && unacked.is_empty()) {
+        if stop.is_cancelled() || (closed && unacked.is_empty()) {
             return Ok(());
         }
         let client = match connect(&config).await {
@@ -413,7 +420,7 @@ async fn upload(
                     }
                 },
                 _ = tokio::time::sleep(Duration::from_millis(200)) => {
-                    if stop.load(Ordering::Relaxed) { return Ok(()); }
+                    if stop.is_cancelled() { return Ok(()); }
                     // Replay answers within its insert timeout (or within seconds while it compacts); a
                     // stream silent for longer than that with episodes outstanding is broken.
                     if !unacked.is_empty() && last_ack.elapsed() > ACK_STALL {
@@ -437,11 +444,11 @@ async fn connect(config: &ActorConfig) -> anyhow::Result<ReplayClient<Channel>> 
 async fn watch_policies(
     endpoint: tonic::transport::Endpoint,
     latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
     limit: usize,
 ) {
     let mut backoff = Backoff::default();
-    while !stop.load(Ordering::Relaxed) {
+    while !stop.is_cancelled() {
         let result: anyhow::Result<()> = async {
             let channel = endpoint.connect().await?;
             let mut client = LearnerClient::new(channel).max_decoding_message_size(limit);
@@ -453,7 +460,7 @@ async fn watch_policies(
                 if let Ok(mut l) = latest.lock() {
                     *l = Some(Arc::new(snapshot));
                 }
-                if stop.load(Ordering::Relaxed) {
+                if stop.is_cancelled() {
                     break;
                 }
             }
@@ -463,6 +470,9 @@ async fn watch_policies(
         if let Err(e) = result {
             tracing::debug!(error = %e, "policy stream ended; reconnecting");
         }
-        tokio::time::sleep(backoff.next_delay()).await;
+        tokio::select! {
+            () = stop.cancelled() => {}
+            _ = tokio::time::sleep(backoff.next_delay()) => {}
+        }
     }
 }

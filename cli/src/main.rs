@@ -439,22 +439,22 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-/// A flag that a background thread sets on the first Ctrl-C or SIGTERM (what `docker stop` and a
+/// A token that a background thread cancels on the first Ctrl-C or SIGTERM (what `docker stop` and a
 /// scheduler's kill send), so training can checkpoint and stop; a second one exits at once.
-fn stop_requested() -> Arc<std::sync::atomic::AtomicBool> {
-    let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let set = Arc::clone(&flag);
+fn stop_requested() -> net::CancellationToken {
+    let token = net::CancellationToken::new();
+    let cancel = token.clone();
     std::thread::spawn(move || {
         let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
         runtime.block_on(async {
             net::stop_signal().await;
-            set.store(true, std::sync::atomic::Ordering::Relaxed);
+            cancel.cancel();
             eprintln!("hippo: stopping after the next episode (evaluation and checkpoint); again to quit now");
             net::stop_signal().await;
             std::process::exit(130);
         });
     });
-    flag
+    token
 }
 
 fn print_eval(e: &eval::EvalResult) {

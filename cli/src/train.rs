@@ -16,7 +16,7 @@
 use std::fs;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{RecvTimeoutError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use contract::Episode;
 use contract::PolicySnapshot;
+use net::CancellationToken;
 use policy::rollout::{EpisodeInfo, Mode, Runner, training_seed};
 use replay::EpisodeBuffer;
 use tasks::rng::SplitMix64;
@@ -56,10 +57,10 @@ type Board = Arc<Mutex<Arc<PolicySnapshot>>>;
 
 /// Runs one training run in `run_dir` (created if needed). See the module docs.
 pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, device: Device) -> Result<Summary> {
-    train_until(config, run_dir, resume, device, &AtomicBool::new(false))
+    train_until(config, run_dir, resume, device, &CancellationToken::new())
 }
 
-/// [`train`], which also stops early once `interrupt` is set (by `hippo train` on Ctrl-C or SIGTERM):
+/// [`train`], which also stops early once `interrupt` is cancelled (by `hippo train` on Ctrl-C or SIGTERM):
 /// after the next episode it evaluates, writes a checkpoint and returns, so `--resume` continues from
 /// there and nothing collected is lost.
 pub fn train_until(
@@ -67,7 +68,7 @@ pub fn train_until(
     run_dir: &Path,
     resume: bool,
     device: Device,
-    interrupt: &AtomicBool,
+    interrupt: &CancellationToken,
 ) -> Result<Summary> {
     let start = Instant::now();
     let ckpt_dir = run_dir.join("checkpoints");
@@ -114,7 +115,8 @@ pub fn train_until(
     let mut metrics = Metrics::open(run_dir, resume)?;
     state.snapshot_version += 1;
     let board: Board = Arc::new(Mutex::new(Arc::new(agent.snapshot(state.snapshot_version))));
-    let stop = Arc::new(AtomicBool::new(false));
+    // The actor threads stop on this one, after the learner's loop ends.
+    let stop = CancellationToken::new();
     let started = Arc::new(AtomicU64::new(state.episodes));
     // A rendezvous channel: an actor holds at most its one finished episode, so episodes are never more
     // than one episode stale beyond the snapshot they were started with.
@@ -128,7 +130,7 @@ pub fn train_until(
 
     std::thread::scope(|scope| -> Result<()> {
         for actor_id in 0..run.actors {
-            let (tx, board, stop, started) = (tx.clone(), Arc::clone(&board), Arc::clone(&stop), Arc::clone(&started));
+            let (tx, board, stop, started) = (tx.clone(), Arc::clone(&board), stop.clone(), Arc::clone(&started));
             let task = tasks::make(&config.task)?;
             let seq0 = state.actor_seqs[actor_id];
             let noise = config.noise.clone();
@@ -136,7 +138,7 @@ pub fn train_until(
             scope.spawn(move || {
                 let mut runner = Runner::new(task, noise, actor_id as u64, seed ^ (actor_id as u64) << 40 ^ seq0);
                 runner.set_seq(seq0);
-                while !stop.load(Ordering::Relaxed) {
+                while !stop.is_cancelled() {
                     let snapshot = board.lock().map(|s| Arc::clone(&s)).ok();
                     let result = (|| {
                         if let Some(s) = &snapshot {
@@ -205,7 +207,7 @@ pub fn train_until(
                 last_log = Instant::now();
                 (recent_return, recent_n) = (0.0, 0);
             }
-            let interrupted = interrupt.load(Ordering::Relaxed);
+            let interrupted = interrupt.is_cancelled();
             let finished = state.env_steps >= run.env_steps || interrupted;
             if state.env_steps >= state.next_eval || finished {
                 let snap = Arc::new(agent.snapshot(state.snapshot_version));
@@ -248,7 +250,7 @@ pub fn train_until(
                 break;
             }
         }
-        stop.store(true, Ordering::Relaxed);
+        stop.cancel();
         drop(rx); // unblocks actors waiting to send
         Ok(())
     })?;

@@ -15,12 +15,12 @@
 
 use std::path::PathBuf;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use contract::Episode;
+use net::CancellationToken;
 use proto::v1::learner_server::{Learner, LearnerServer};
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{
@@ -29,7 +29,6 @@ use proto::v1::{
 };
 use serde::{Deserialize, Serialize};
 use tch::Device;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
 use tokio::sync::{oneshot, watch};
 use tokio_stream::{Stream, StreamExt};
@@ -39,10 +38,9 @@ use tonic::{Request, Response, Status};
 use crate::agent::Agent;
 use crate::batch::Batch;
 use crate::checkpoint;
+use crate::checkpoint::RunState;
 use crate::config::TrainConfig;
 use crate::eval::{self, EvalResult};
-
-use crate::checkpoint::RunState;
 use crate::metrics::Metrics;
 
 /// Sampled batches kept ready ahead of the update thread.
@@ -221,15 +219,18 @@ fn wire_eval(r: &EvalResult) -> v1::EvalResult {
     }
 }
 
-/// Runs the learner until `stop` is set or `max_updates` are done.
+/// Runs the learner until `stop` is cancelled or `max_updates` are done. Shutdown, in order: the update
+/// thread writes its last checkpoint, then gRPC, the metrics server, the evaluator and the prefetch stop.
 pub async fn run(
     config: TrainConfig,
     options: LearnerOptions,
     grpc: TcpListener,
     metrics: TcpListener,
     device: Device,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
 ) -> Result<()> {
+    // The learner's own parts stop on this one: the caller's cancels it, and so does the update thread's end.
+    let stop = stop.child_token();
     let ckpt_dir = options.run_dir.join("checkpoints");
     std::fs::create_dir_all(&ckpt_dir).with_context(|| format!("creating {}", ckpt_dir.display()))?;
     std::fs::write(options.run_dir.join("config.toml"), config.to_toml())?;
@@ -259,13 +260,13 @@ pub async fn run(
     let (batch_tx, batch_rx) = std::sync::mpsc::sync_channel::<Sampled>(PREFETCH);
     let prefetch = {
         let endpoint = net::endpoint(&options.replay, options.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
-        let (stop, limit, n) = (Arc::clone(&stop), options.max_message_bytes, config.run.batch_episodes as u32);
+        let (stop, limit, n) = (stop.clone(), options.max_message_bytes, config.run.batch_episodes as u32);
         tokio::spawn(async move { prefetch(endpoint, n, limit, batch_tx, stop).await })
     };
 
     // The update thread.
     let updater = {
-        let (stats, stop, run) = (Arc::clone(&stats), Arc::clone(&stop), config.run.clone());
+        let (stats, stop, run) = (Arc::clone(&stats), stop.clone(), config.run.clone());
         let (ckpt_dir, every_ckpt, max_updates) =
             (ckpt_dir.clone(), options.checkpoint_every_updates.max(1), options.max_updates);
         std::thread::spawn(move || -> Result<()> {
@@ -287,7 +288,7 @@ pub async fn run(
                 }
                 Ok((path.display().to_string(), agent.updates))
             };
-            while !stop.load(Ordering::Relaxed) && (max_updates == 0 || agent.updates < max_updates) {
+            while !stop.is_cancelled() && (max_updates == 0 || agent.updates < max_updates) {
                 while let Ok(reply) = ckpt_rx.try_recv() {
                     let _ = reply.send(save(&agent, &stats).map_err(|e| e.to_string()));
                 }
@@ -323,7 +324,7 @@ pub async fn run(
                 }
             }
             save(&agent, &stats)?;
-            stop.store(true, Ordering::Relaxed);
+            stop.cancel();
             Ok(())
         })
     };
@@ -341,7 +342,7 @@ pub async fn run(
             evals: Arc::clone(&evals),
             policy: policy_rx.clone(),
         };
-        tokio::spawn(job.run(metrics, Arc::clone(&stop)));
+        tokio::spawn(job.run(metrics, stop.clone()));
     }
     let service = LearnerService {
         evals: Arc::clone(&evals),
@@ -352,23 +353,18 @@ pub async fn run(
         algorithm: format!("{:?}", config.agent.algorithm).to_lowercase(),
         task: config.task.name.clone(),
     };
-    tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), evals, Arc::clone(&stop)));
+    tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), evals, stop.clone()));
     let tls = net::tls_pair(options.tls_cert.as_deref(), options.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
     let mut builder = net::server(tls).map_err(anyhow::Error::msg)?;
     let router = net::with_health_and_reflection::<LearnerServer<LearnerService>>(&mut builder)
         .await
         .map_err(anyhow::Error::msg)?;
     let limit = options.max_message_bytes;
-    let stop_serving = Arc::clone(&stop);
     router
         .add_service(LearnerServer::new(service).max_encoding_message_size(limit).max_decoding_message_size(limit))
-        .serve_with_incoming_shutdown(net::nodelay(grpc), async move {
-            while !stop_serving.load(Ordering::Relaxed) {
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            }
-        })
+        .serve_with_incoming_shutdown(net::nodelay(grpc), stop.clone().cancelled_owned())
         .await?;
-    stop.store(true, Ordering::Relaxed);
+    stop.cancel();
     prefetch.await??;
     match updater.join() {
         Ok(r) => r,
@@ -387,11 +383,15 @@ struct Evaluator {
 }
 
 impl Evaluator {
-    async fn run(self, mut metrics: Metrics, stop: Arc<AtomicBool>) {
+    async fn run(self, mut metrics: Metrics, stop: CancellationToken) {
         let updates = || self.stats.lock().map(|s| s.updates).unwrap_or(0);
         let mut next = (updates() / self.every + 1) * self.every;
-        while !stop.load(Ordering::Relaxed) {
-            tokio::time::sleep(Duration::from_millis(250)).await;
+        let mut poll = tokio::time::interval(Duration::from_millis(250));
+        loop {
+            tokio::select! {
+                () = stop.cancelled() => return,
+                _ = poll.tick() => {}
+            }
             if updates() < next {
                 continue;
             }
@@ -438,11 +438,11 @@ async fn prefetch(
     batch: u32,
     limit: usize,
     out: std::sync::mpsc::SyncSender<Sampled>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
 ) -> Result<()> {
     let mut backoff = net::Backoff::default();
     let mut client: Option<ReplayClient<Channel>> = None;
-    while !stop.load(Ordering::Relaxed) {
+    while !stop.is_cancelled() {
         let c = match &mut client {
             Some(c) => c,
             None => match endpoint.connect().await {
@@ -469,7 +469,7 @@ async fn prefetch(
                     match out.try_send(batch) {
                         Ok(()) => {}
                         Err(std::sync::mpsc::TrySendError::Full(b)) => {
-                            if stop.load(Ordering::Relaxed) {
+                            if stop.is_cancelled() {
                                 return Ok(());
                             }
                             tokio::time::sleep(Duration::from_millis(2)).await;
@@ -490,75 +490,73 @@ async fn prefetch(
     Ok(())
 }
 
-/// Prometheus text exposition at `GET /metrics` (anything else: 404).
+/// Prometheus metrics at `GET /metrics` (OpenMetrics text from `prometheus-client`), served by axum
+/// until `stop`; other paths are 404, other methods 405.
 async fn serve_metrics(
     listener: TcpListener,
     stats: Arc<Mutex<Stats>>,
     evals: Arc<Mutex<Vec<EvalResult>>>,
-    stop: Arc<AtomicBool>,
+    stop: CancellationToken,
 ) {
-    while !stop.load(Ordering::Relaxed) {
-        let Ok(Ok((mut sock, _))) = tokio::time::timeout(Duration::from_millis(200), listener.accept()).await else {
-            continue;
-        };
-        let (stats, evals) = (Arc::clone(&stats), Arc::clone(&evals));
-        tokio::spawn(async move {
-            let head = tokio::time::timeout(Duration::from_secs(5), read_request_head(&mut sock)).await;
-            let Ok(Ok(head)) = head else {
-                let _ =
-                    sock.write_all(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\nConnection: close\r\n\r\n").await;
-                return;
-            };
-            let mut words = head.split_ascii_whitespace();
-            let (method, target) = (words.next().unwrap_or(""), words.next().unwrap_or(""));
-            let path = target.split('?').next().unwrap_or("");
-            let reply = if method != "GET" {
-                "HTTP/1.1 405 Method Not Allowed\r\nAllow: GET\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
-                    .to_owned()
-            } else if path == "/metrics" {
-                let s = stats.lock().map(|s| s.clone()).unwrap_or_default();
-                // NaN until the first evaluation (a restarted learner reports its run folder's last one).
-                let last_eval = evals.lock().ok().and_then(|e| e.last().map(|r| r.return_mean)).unwrap_or(f64::NAN);
-                let body = format!(
-                    "# HELP hippo_learner_updates_total Learner updates done.\n# TYPE hippo_learner_updates_total counter\nhippo_learner_updates_total {}\n\
-                     # HELP hippo_learner_snapshot_version Newest published policy snapshot.\n# TYPE hippo_learner_snapshot_version gauge\nhippo_learner_snapshot_version {}\n\
-                     # HELP hippo_learner_sampled_steps_total Environment steps in sampled batches.\n# TYPE hippo_learner_sampled_steps_total counter\nhippo_learner_sampled_steps_total {}\n\
-                     # HELP hippo_learner_critic_loss Critic loss of the last update.\n# TYPE hippo_learner_critic_loss gauge\nhippo_learner_critic_loss {}\n\
-                     # HELP hippo_learner_actor_loss Actor loss of the last update.\n# TYPE hippo_learner_actor_loss gauge\nhippo_learner_actor_loss {}\n\
-                     # HELP hippo_learner_updates_per_second Recent update rate.\n# TYPE hippo_learner_updates_per_second gauge\nhippo_learner_updates_per_second {}\n\
-                     # HELP hippo_learner_eval_return_mean Mean return of the newest evaluation.\n# TYPE hippo_learner_eval_return_mean gauge\nhippo_learner_eval_return_mean {}\n",
-                    s.updates,
-                    s.snapshot_version,
-                    s.sampled_steps,
-                    s.critic_loss,
-                    s.actor_loss,
-                    s.updates_per_second,
-                    last_eval
-                );
-                format!(
-                    "HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-                    body.len()
-                )
-            } else {
-                "HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\nConnection: close\r\n\r\n".to_owned()
-            };
-            let _ = sock.write_all(reply.as_bytes()).await;
-        });
+    use axum::http::{StatusCode, header};
+    use axum::response::IntoResponse;
+    let mut registry = prometheus_client::registry::Registry::with_prefix("hippo_learner");
+    registry.register_collector(Box::new(LearnerMetrics { stats, evals }));
+    let registry = Arc::new(registry);
+    let scrape = move || {
+        let registry = Arc::clone(&registry);
+        async move {
+            let mut body = String::new();
+            match prometheus_client::encoding::text::encode(&mut body, &registry) {
+                Ok(()) => {
+                    ([(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")], body)
+                        .into_response()
+                }
+                Err(_) => StatusCode::INTERNAL_SERVER_ERROR.into_response(),
+            }
+        }
+    };
+    let app = axum::Router::new().route("/metrics", axum::routing::get(scrape));
+    if let Err(e) = axum::serve(listener, app).with_graceful_shutdown(stop.cancelled_owned()).await {
+        tracing::warn!(error = %e, "the metrics server stopped");
     }
 }
 
-/// Reads an HTTP request up to the blank line that ends its headers (a client may send it in several
-/// segments; a proxy in between certainly may) and returns it; refuses more than 16 KiB of headers.
-async fn read_request_head(sock: &mut tokio::net::TcpStream) -> std::io::Result<String> {
-    const LIMIT: usize = 16 * 1024;
-    let mut head = Vec::with_capacity(512);
-    let mut buf = [0u8; 1024];
-    while !head.windows(4).any(|w| w == b"\r\n\r\n") {
-        let n = sock.read(&mut buf).await?;
-        if n == 0 || head.len() + n > LIMIT {
-            return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "incomplete or oversized request"));
+/// The learner's figures as Prometheus reads them, taken from the shared stats at each scrape.
+#[derive(Debug)]
+struct LearnerMetrics {
+    stats: Arc<Mutex<Stats>>,
+    evals: Arc<Mutex<Vec<EvalResult>>>,
+}
+
+impl prometheus_client::collector::Collector for LearnerMetrics {
+    fn encode(&self, mut encoder: prometheus_client::encoding::DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        use prometheus_client::encoding::EncodeMetric;
+        use prometheus_client::metrics::counter::ConstCounter;
+        use prometheus_client::metrics::gauge::ConstGauge;
+        let s = self.stats.lock().map(|s| s.clone()).unwrap_or_default();
+        // NaN until the first evaluation (a restarted learner reports its run folder's last one).
+        let last_eval = self.evals.lock().ok().and_then(|e| e.last().map(|r| r.return_mean)).unwrap_or(f64::NAN);
+        let counters = [
+            ("updates", "Learner updates done.", s.updates),
+            ("sampled_steps", "Environment steps in sampled batches.", s.sampled_steps),
+        ];
+        for (name, help, value) in counters {
+            let c = ConstCounter::new(value);
+            c.encode(encoder.encode_descriptor(name, help, None, c.metric_type())?)?;
         }
-        head.extend_from_slice(&buf[..n]);
+        let gauges = [
+            ("snapshot_version", "Newest published policy snapshot.", s.snapshot_version as f64),
+            ("env_steps", "Environment steps replay had taken in at the newest batch.", s.env_steps as f64),
+            ("critic_loss", "Critic loss of the last update.", s.critic_loss),
+            ("actor_loss", "Actor loss of the last update.", s.actor_loss),
+            ("updates_per_second", "Recent update rate.", s.updates_per_second),
+            ("eval_return_mean", "Mean return of the newest evaluation.", last_eval),
+        ];
+        for (name, help, value) in gauges {
+            let g = ConstGauge::new(value);
+            g.encode(encoder.encode_descriptor(name, help, None, g.metric_type())?)?;
+        }
+        Ok(())
     }
-    Ok(String::from_utf8_lossy(&head).into_owned())
 }

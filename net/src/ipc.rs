@@ -191,12 +191,12 @@ fn node_builder() -> NodeBuilder {
 /// Requests answered together at most (one group commit in the replay server).
 const MAX_GROUP: usize = 64;
 
-/// The server's side: answers requests until `stop` is set. Every request waiting when the server looks
+/// The server's side: answers requests until `stop` is cancelled. Every request waiting when the server looks
 /// (up to 64) goes to `handle` at once as `(token, episode_bytes)` pairs; it answers them in order, all
 /// or a first part (at least one), and the rest is offered to it again after those answers are sent.
 pub fn serve(
     service: &str,
-    stop: &std::sync::atomic::AtomicBool,
+    stop: &tokio_util::sync::CancellationToken,
     mut handle: impl FnMut(&[(&[u8], &[u8])]) -> Vec<(Answer, u64, u64)>,
 ) -> Result<(), String> {
     let node = node_builder().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
@@ -209,7 +209,7 @@ pub fn serve(
         .map_err(|e| format!("iceoryx2 server: {e:?}"))?;
     let mut last_request = Instant::now();
     let mut group = Vec::with_capacity(MAX_GROUP);
-    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+    while !stop.is_cancelled() {
         while group.len() < MAX_GROUP
             && let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))?
         {
@@ -250,14 +250,12 @@ pub fn serve(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicBool, Ordering};
 
     #[test]
     fn a_request_gets_its_answer() {
         let name = format!("hippo/test/ipc-unit-{}", std::process::id());
-        let stop = Arc::new(AtomicBool::new(false));
-        let (n2, s2) = (name.clone(), Arc::clone(&stop));
+        let stop = tokio_util::sync::CancellationToken::new();
+        let (n2, s2) = (name.clone(), stop.clone());
         let server = std::thread::spawn(move || {
             serve(&n2, &s2, |requests| {
                 requests
@@ -293,7 +291,7 @@ mod tests {
         assert_eq!(answer, Some(Answer::Stored));
         let wrong = IpcClient::connect(&name, "nope").unwrap();
         assert_eq!(wrong.insert(&e, Duration::from_secs(2)).unwrap(), Some(Answer::Refused("token".into())));
-        stop.store(true, Ordering::Relaxed);
+        stop.cancel();
         server.join().unwrap().unwrap();
     }
 }

@@ -2,12 +2,15 @@
 //! TCP_NODELAY on accepted connections, and TLS — a server given a certificate and key (PEM) serves
 //! `https`, and a client reaching an `https://` URL checks the server against a CA certificate (PEM; the
 //! system bundle for a certificate from a public CA, the self-signed certificate itself for a private one);
-//! [`Backoff`] for reconnecting clients and [`stop_signal`] for the processes' shutdown.
+//! [`Backoff`] for reconnecting clients; shutdown by one [`CancellationToken`] per process, which
+//! [`cancel_on_signal`] cancels on Ctrl-C or SIGTERM and every loop selects on.
 //!
 //! [`ipc`] is the same-host path: the iceoryx2 insert protocol that actors speak and the replay server
 //! answers, and its client.
 
 pub mod ipc;
+
+pub use tokio_util::sync::CancellationToken;
 
 use std::path::Path;
 use std::time::Duration;
@@ -148,4 +151,14 @@ mod backoff_tests {
         b.reset();
         assert_eq!(b.next_delay(), Backoff::FIRST);
     }
+}
+
+/// Cancels `token` on the first Ctrl-C or SIGTERM ([`stop_signal`]); a task on the current runtime.
+pub fn cancel_on_signal(token: &CancellationToken, what: &'static str) {
+    let token = token.clone();
+    tokio::spawn(async move {
+        stop_signal().await;
+        tracing::info!("stopping: {what}");
+        token.cancel();
+    });
 }

@@ -367,7 +367,7 @@ impl ReplayService {
 
     /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]). The
     /// requests waiting together are stored as one group commit.
-    pub fn serve_ipc(&self, stop: &std::sync::atomic::AtomicBool) -> Result<(), String> {
+    pub fn serve_ipc(&self, stop: &net::CancellationToken) -> Result<(), String> {
         use net::ipc::Answer;
         net::ipc::serve(&self.config.ipc_service, stop, |requests| {
             let expected = self.config.token.as_deref().filter(|t| !t.is_empty());
@@ -603,9 +603,9 @@ pub async fn run(
     let tls = net::tls_pair(service.config.tls_cert.as_deref(), service.config.tls_key.as_deref())?;
     let mut builder = net::server(tls)?;
     let router = net::with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stop = net::CancellationToken::new();
     let ipc = service.config.ipc.then(|| {
-        let (svc, stop) = (service.clone(), Arc::clone(&stop));
+        let (svc, stop) = (service.clone(), stop.clone());
         std::thread::spawn(move || {
             if let Err(e) = svc.serve_ipc(&stop) {
                 tracing::error!(error = %e, "iceoryx2 ingest stopped");
@@ -627,7 +627,7 @@ pub async fn run(
         }
     };
     tracing::info!("gRPC stopped; stopping the iceoryx2 ingest");
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    stop.cancel();
     if let Some(t) = ipc {
         let _ = t.join();
     }

@@ -149,12 +149,15 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
             out
         }
     };
-    let body = http(&[b"GET ", b"/metrics", b" HTTP/1.1\r\nHost: x\r\n", b"\r\n"]).await;
+    let body = http(&[b"GET ", b"/metrics", b" HTTP/1.1\r\nHost: x\r\n", b"Connection: close\r\n\r\n"]).await;
     assert!(body.starts_with("HTTP/1.1 200") && body.contains("hippo_learner_updates_total "), "{body}");
-    assert!(body.contains("hippo_learner_eval_return_mean "), "{body}");
-    let other = http(&[b"GET /other HTTP/1.1\r\n\r\n"]).await;
+    for family in ["# TYPE hippo_learner_updates counter", "hippo_learner_eval_return_mean ", "hippo_learner_env_steps "] {
+        assert!(body.contains(family), "no {family:?} in {body}");
+    }
+    assert!(body.trim_end().ends_with("# EOF"), "an OpenMetrics exposition ends with # EOF: {body}");
+    let other = http(&[b"GET /other HTTP/1.1\r\nConnection: close\r\n\r\n"]).await;
     assert!(other.starts_with("HTTP/1.1 404"), "{other}");
-    let post = http(&[b"POST /metrics HTTP/1.1\r\nContent-Length: 0\r\n\r\n"]).await;
+    let post = http(&[b"POST /metrics HTTP/1.1\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"]).await;
     assert!(post.starts_with("HTTP/1.1 405"), "{post}");
     // The learner evaluates its newest policy, serves the history and writes the run folder's curve.
     let evals = eventually("an evaluation", Duration::from_secs(120), || async {

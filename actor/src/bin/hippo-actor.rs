@@ -183,12 +183,8 @@ fn main() -> Result<()> {
             over_opt!(actor_id, learner, token, tls_ca);
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {
-                let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-                let flag = std::sync::Arc::clone(&stop);
-                tokio::spawn(async move {
-                    net::stop_signal().await;
-                    flag.store(true, std::sync::atomic::Ordering::Relaxed);
-                });
+                let stop = net::CancellationToken::new();
+                net::cancel_on_signal(&stop, "the actor sends what it has, then exits");
                 actor::process::run(cfg, stop).await.map(|_| ())
             })?;
         }

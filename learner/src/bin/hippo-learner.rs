@@ -4,8 +4,6 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use clap::Parser;
@@ -116,12 +114,7 @@ async fn main() -> Result<()> {
     // The first two stdout lines are the bound addresses (scripts and tests read them).
     println!("listening on {}", grpc.local_addr()?);
     println!("metrics on {}", metrics.local_addr()?);
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
-    tokio::spawn(async move {
-        net::stop_signal().await;
-        tracing::info!("stopping: final checkpoint, then exit");
-        flag.store(true, Ordering::Relaxed);
-    });
+    let stop = net::CancellationToken::new();
+    net::cancel_on_signal(&stop, "final checkpoint, then exit");
     service::run(config, options, grpc, metrics, device, stop).await
 }

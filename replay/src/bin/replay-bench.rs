@@ -1,8 +1,6 @@
 //! `replay-bench`: replay ingest over gRPC and over iceoryx2, and `Sample` latency, against a real replay
 //! server in this process (loopback gRPC, iceoryx2 shared memory). Prints its figures and the machine.
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -72,13 +70,8 @@ async fn main() -> Result<()> {
             let service = ReplayService::open(config).map_err(anyhow::Error::msg)?;
             let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
             let url = format!("http://{}", listener.local_addr()?);
-            let stop = Arc::new(AtomicBool::new(false));
-            let flag = Arc::clone(&stop);
-            let server = tokio::spawn(replay::server::run(listener, service, async move {
-                while !flag.load(Ordering::Relaxed) {
-                    tokio::time::sleep(Duration::from_millis(20)).await;
-                }
-            }));
+            let stop = net::CancellationToken::new();
+            let server = tokio::spawn(replay::server::run(listener, service, stop.clone().cancelled_owned()));
             let episodes: Vec<Episode> = (0..cli.episodes).map(|s| episode(1, s, steps, obs)).collect();
             let bytes: usize =
                 episodes.iter().map(|e| 4 * (e.observations.len() + e.actions.len() + e.rewards.len())).sum();
@@ -143,7 +136,7 @@ async fn main() -> Result<()> {
                     pct(0.99)
                 );
             }
-            stop.store(true, Ordering::Relaxed);
+            stop.cancel();
             server.await?.map_err(anyhow::Error::msg)?;
             std::fs::remove_dir_all(&dir).with_context(|| format!("removing {}", dir.display()))?;
         }
