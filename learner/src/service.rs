@@ -99,14 +99,6 @@ impl Default for LearnerOptions {
 }
 
 impl LearnerOptions {
-    /// Reads a TOML file of options; unknown fields and bad values are refused with the file named.
-    pub fn load(path: &std::path::Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let options: LearnerOptions = toml::from_str(&text).with_context(|| format!("in {}", path.display()))?;
-        options.validate().with_context(|| format!("in {}", path.display()))?;
-        Ok(options)
-    }
-
     pub fn validate(&self) -> Result<()> {
         if self.max_message_bytes < 1024 {
             anyhow::bail!("max_message_bytes must be at least 1024, got {}", self.max_message_bytes);

@@ -5,10 +5,13 @@
 //! [`Backoff`] for reconnecting clients; shutdown by one [`CancellationToken`] per process, which
 //! [`cancel_on_signal`] cancels on Ctrl-C or SIGTERM and every loop selects on.
 //!
+//! [`settings`] is how every binary layers its settings: defaults, a TOML file, the environment, flags.
+//!
 //! [`ipc`] is the same-host path: the iceoryx2 insert protocol that actors speak and the replay server
 //! answers, and its client.
 
 pub mod ipc;
+pub mod settings;
 
 pub use tokio_util::sync::CancellationToken;
 

@@ -151,7 +151,9 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
     };
     let body = http(&[b"GET ", b"/metrics", b" HTTP/1.1\r\nHost: x\r\n", b"Connection: close\r\n\r\n"]).await;
     assert!(body.starts_with("HTTP/1.1 200") && body.contains("hippo_learner_updates_total "), "{body}");
-    for family in ["# TYPE hippo_learner_updates counter", "hippo_learner_eval_return_mean ", "hippo_learner_env_steps "] {
+    for family in
+        ["# TYPE hippo_learner_updates counter", "hippo_learner_eval_return_mean ", "hippo_learner_env_steps "]
+    {
         assert!(body.contains(family), "no {family:?} in {body}");
     }
     assert!(body.trim_end().ends_with("# EOF"), "an OpenMetrics exposition ends with # EOF: {body}");

@@ -31,51 +31,7 @@ enum Command {
     },
     /// Run as a distributed actor: step the task with the learner's newest snapshot and stream every
     /// finished episode to the replay server (resending unacknowledged ones after reconnecting).
-    Run {
-        /// A TOML actor config (task, actor_id, replay, learner, token, noise, seed, ...).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Task name when no config file is given (HIPPO_TASK).
-        #[arg(long, env = "HIPPO_TASK")]
-        task: Option<String>,
-        /// Use the full oracle variant (HIPPO_FULL).
-        #[arg(long, env = "HIPPO_FULL")]
-        full: bool,
-        /// This actor's id (HIPPO_ACTOR_ID). Without one, a random id per process start; with one, the
-        /// actor asks replay where that id's numbering stopped.
-        #[arg(long, env = "HIPPO_ACTOR_ID")]
-        actor_id: Option<u64>,
-        /// Replay server URL (HIPPO_REPLAY_URL).
-        #[arg(long, env = "HIPPO_REPLAY_URL")]
-        replay: Option<String>,
-        /// Episode transport: grpc (any host) or ipc (iceoryx2, same host as replay).
-        #[arg(long, value_enum, env = "HIPPO_TRANSPORT")]
-        transport: Option<actor::process::Transport>,
-        /// The iceoryx2 service name for --transport ipc (HIPPO_IPC_SERVICE).
-        #[arg(long, env = "HIPPO_IPC_SERVICE")]
-        ipc_service: Option<String>,
-        /// Learner URL for policy snapshots (HIPPO_LEARNER_URL).
-        #[arg(long, env = "HIPPO_LEARNER_URL")]
-        learner: Option<String>,
-        /// The shared write token (HIPPO_TOKEN).
-        #[arg(long, env = "HIPPO_TOKEN", hide_env_values = true)]
-        token: Option<String>,
-        /// Seed of the episodes and the noise.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Random-action episodes before the policy acts.
-        #[arg(long)]
-        warmup_episodes: Option<u64>,
-        /// Stop after this many episodes (0: run until stopped; with --envs, rounded up to whole batches).
-        #[arg(long)]
-        max_episodes: Option<u64>,
-        /// CA certificate (PEM) for https:// replay and learner URLs (HIPPO_TLS_CA).
-        #[arg(long, env = "HIPPO_TLS_CA")]
-        tls_ca: Option<PathBuf>,
-        /// Task instances stepped side by side with one batched policy forward pass (HIPPO_ENVS).
-        #[arg(long, env = "HIPPO_ENVS")]
-        envs: Option<usize>,
-    },
+    Run(RunFlags),
     /// Steps per second of one actor thread — task steps plus the LSTM-64 policy step — with 1 and with
     /// many task instances batched, next to the bare task step rate, on one core.
     BenchActor {
@@ -134,6 +90,68 @@ impl Select {
     }
 }
 
+/// The flags of `hippo-actor run`; with their `HIPPO_*` variables they override the --config file.
+#[derive(Debug, clap::Args, serde::Serialize)]
+struct RunFlags {
+    /// A TOML actor config (task, actor_id, replay, learner, token, noise, seed, ...).
+    #[arg(long)]
+    #[serde(skip)]
+    config: Option<PathBuf>,
+    /// Task name when no config file is given (HIPPO_TASK).
+    #[arg(long, env = "HIPPO_TASK")]
+    #[serde(skip)]
+    task: Option<String>,
+    /// Use the full oracle variant (HIPPO_FULL).
+    #[arg(long, env = "HIPPO_FULL")]
+    #[serde(skip)]
+    full: bool,
+    /// This actor's id (HIPPO_ACTOR_ID). Without one, a random id per process start; with one, the
+    /// actor asks replay where that id's numbering stopped.
+    #[arg(long, env = "HIPPO_ACTOR_ID")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    actor_id: Option<u64>,
+    /// Replay server URL (HIPPO_REPLAY_URL).
+    #[arg(long, env = "HIPPO_REPLAY_URL")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    replay: Option<String>,
+    /// Episode transport: grpc (any host) or ipc (iceoryx2, same host as replay).
+    #[arg(long, value_enum, env = "HIPPO_TRANSPORT")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    transport: Option<actor::process::Transport>,
+    /// The iceoryx2 service name for --transport ipc (HIPPO_IPC_SERVICE).
+    #[arg(long, env = "HIPPO_IPC_SERVICE")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ipc_service: Option<String>,
+    /// Learner URL for policy snapshots (HIPPO_LEARNER_URL).
+    #[arg(long, env = "HIPPO_LEARNER_URL")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    learner: Option<String>,
+    /// The shared write token (HIPPO_TOKEN).
+    #[arg(long, env = "HIPPO_TOKEN", hide_env_values = true)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    token: Option<String>,
+    /// Seed of the episodes and the noise.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    seed: Option<u64>,
+    /// Random-action episodes before the policy acts.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    warmup_episodes: Option<u64>,
+    /// Stop after this many episodes (0: run until stopped; with --envs, rounded up to whole batches).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_episodes: Option<u64>,
+    /// CA certificate (PEM) for https:// replay and learner URLs (HIPPO_TLS_CA).
+    #[arg(long, env = "HIPPO_TLS_CA")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tls_ca: Option<PathBuf>,
+    /// Task instances stepped side by side with one batched policy forward pass (HIPPO_ENVS).
+    #[arg(long, env = "HIPPO_ENVS")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    envs: Option<usize>,
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -145,42 +163,21 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Run {
-            config,
-            task,
-            full,
-            actor_id,
-            replay,
-            transport,
-            ipc_service,
-            learner,
-            token,
-            seed,
-            warmup_episodes,
-            max_episodes,
-            envs,
-            tls_ca,
-        } => {
-            let mut cfg: actor::process::ActorConfig = match &config {
-                Some(path) => {
-                    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-                    toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
-                }
-                None => {
-                    let name: TaskName = task.as_deref().context("give --task or --config")?.parse()?;
-                    toml::from_str(&format!("[task]\nname = \"{name}\"\nfull = {full}\n"))?
-                }
-            };
+        Command::Run(flags) => {
+            if flags.config.is_none() && flags.task.is_none() {
+                anyhow::bail!("give --task or --config");
+            }
+            let mut layer = toml::Table::try_from(&flags).context("reading the flags")?;
+            if let Some(name) = &flags.task {
+                let name: TaskName = name.parse()?;
+                layer.insert("task".into(), toml::toml! { name = (name.to_string()) full = (flags.full) }.into());
+            } else if flags.full {
+                layer.insert("task".into(), toml::toml! { full = true }.into());
+            }
+            let cfg: actor::process::ActorConfig =
+                net::settings::layered(toml::Table::new(), flags.config.as_deref(), &layer)
+                    .map_err(anyhow::Error::msg)?;
             cfg.task.validate()?;
-            // Flags and HIPPO_* variables over the file.
-            macro_rules! over {
-                ($($field:ident),*) => { $( if let Some(v) = $field { cfg.$field = v; } )* };
-            }
-            macro_rules! over_opt {
-                ($($field:ident),*) => { $( if $field.is_some() { cfg.$field = $field; } )* };
-            }
-            over!(replay, transport, ipc_service, seed, warmup_episodes, max_episodes, envs);
-            over_opt!(actor_id, learner, token, tls_ca);
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {
                 let stop = net::CancellationToken::new();

@@ -12,7 +12,7 @@ use learner::device::{self, DeviceChoice};
 use learner::service::{self, LearnerOptions};
 use tracing_subscriber::EnvFilter;
 
-#[derive(Debug, Parser)]
+#[derive(Debug, Parser, serde::Serialize)]
 #[command(
     name = "hippo-learner",
     version,
@@ -25,71 +25,75 @@ struct Cli {
     /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses
     /// (HIPPO_CONFIG).
     #[arg(long, env = "HIPPO_CONFIG", default_value = "configs/pendulum-rdpg.toml")]
+    #[serde(skip)]
     config: PathBuf,
     /// Override a training config value, e.g. --set run.batch_episodes=8.
     #[arg(long = "set", value_name = "KEY=VALUE")]
+    #[serde(skip)]
     overrides: Vec<String>,
     /// A TOML file with the learner process's own settings (HIPPO_LEARNER_OPTIONS).
     #[arg(long, env = "HIPPO_LEARNER_OPTIONS")]
+    #[serde(skip)]
     options: Option<PathBuf>,
     /// Replay server URL (default http://127.0.0.1:50051) (HIPPO_REPLAY_URL).
     #[arg(long, env = "HIPPO_REPLAY_URL")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     replay: Option<String>,
     /// gRPC address (default 127.0.0.1:50052; port 0 picks one) (HIPPO_LEARNER_LISTEN).
     #[arg(long, env = "HIPPO_LEARNER_LISTEN")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     listen: Option<SocketAddr>,
     /// Prometheus metrics address, HTTP /metrics (default 127.0.0.1:9090) (HIPPO_METRICS_LISTEN).
     #[arg(long, env = "HIPPO_METRICS_LISTEN")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     metrics_listen: Option<SocketAddr>,
     /// Run folder for checkpoints; an existing one is resumed (default runs/learner) (HIPPO_RUN_DIR).
     #[arg(long, env = "HIPPO_RUN_DIR")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     run_dir: Option<PathBuf>,
     /// Updates between checkpoints (default 1000) (HIPPO_CHECKPOINT_EVERY_UPDATES).
     #[arg(long, env = "HIPPO_CHECKPOINT_EVERY_UPDATES")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     checkpoint_every_updates: Option<u64>,
     /// Updates between evaluations of the newest policy (run.eval_episodes episodes on held-out seeds,
     /// written to the run folder's eval.csv and learning_curve.png); 0: never (default 2000)
     /// (HIPPO_EVAL_EVERY_UPDATES).
     #[arg(long, env = "HIPPO_EVAL_EVERY_UPDATES")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     eval_every_updates: Option<u64>,
     /// Stop after this many updates (default 0: run until stopped).
     #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
     max_updates: Option<u64>,
     /// The shared token for admin RPCs (HIPPO_TOKEN).
     #[arg(long, env = "HIPPO_TOKEN", hide_env_values = true)]
+    #[serde(skip_serializing_if = "Option::is_none")]
     token: Option<String>,
     /// Largest gRPC message, bytes (default 64 MiB).
     #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
     max_message_bytes: Option<usize>,
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+    #[serde(skip)]
     device: DeviceChoice,
     /// CA certificate (PEM) for an https:// replay URL (HIPPO_TLS_CA).
     #[arg(long, env = "HIPPO_TLS_CA")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     tls_ca: Option<PathBuf>,
     /// Serve gRPC over TLS with this certificate (PEM; with --tls-key) (HIPPO_TLS_CERT).
     #[arg(long, env = "HIPPO_TLS_CERT")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     tls_cert: Option<PathBuf>,
     /// The TLS certificate's private key (PEM) (HIPPO_TLS_KEY).
     #[arg(long, env = "HIPPO_TLS_KEY")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     tls_key: Option<PathBuf>,
 }
 
 impl Cli {
-    /// Defaults, then the options file, then environment and flags.
     fn options(&self) -> Result<LearnerOptions> {
-        let mut o = match &self.options {
-            Some(path) => LearnerOptions::load(path)?,
-            None => LearnerOptions::default(),
-        };
-        macro_rules! over {
-            ($($field:ident),*) => { $( if let Some(v) = self.$field.clone() { o.$field = v; } )* };
-        }
-        over!(replay, listen, metrics_listen, run_dir, checkpoint_every_updates, eval_every_updates, max_updates);
-        over!(max_message_bytes);
-        macro_rules! over_opt {
-            ($($field:ident),*) => { $( if self.$field.is_some() { o.$field = self.$field.clone(); } )* };
-        }
-        over_opt!(token, tls_ca, tls_cert, tls_key);
+        let o: LearnerOptions =
+            net::settings::layered(toml::Table::new(), self.options.as_deref(), self).map_err(anyhow::Error::msg)?;
         o.validate()?;
         Ok(o)
     }
