@@ -24,8 +24,8 @@ use tonic::transport::Channel;
 
 use net::{Backoff, CancellationToken};
 
-use contract::PolicySnapshot;
-use policy::rollout::{Mode, NoiseConfig, Runner, training_seed};
+use contract::{PolicyError, PolicySnapshot};
+use policy::rollout::{EpisodeInfo, NoiseConfig, Runner, Wiring, act};
 use tasks::{self, TaskConfig};
 
 /// One actor process's config (TOML file, flags and `HIPPO_*` environment).
@@ -141,34 +141,9 @@ pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Re
             let mut runner =
                 Runner::batched(instances, config.noise.clone(), actor_id, config.seed ^ actor_id.rotate_left(17))?;
             runner.set_seq(first_seq);
-            while !stop.is_cancelled() {
-                if config.max_episodes > 0 && runner.seq() - first_seq >= config.max_episodes {
-                    break;
-                }
-                let snapshot = latest.lock().ok().and_then(|s| s.clone());
-                if let Some(s) = &snapshot {
-                    match runner.update_policy(s) {
-                        Ok(true) => stats.policy_version.store(s.version, Ordering::Relaxed),
-                        Ok(false) => {}
-                        Err(e) => tracing::warn!(error = %e, "refusing a policy snapshot"),
-                    }
-                }
-                let mode = if runner.seq() - first_seq < config.warmup_episodes || runner.policy_version() == 0 {
-                    Mode::Random
-                } else {
-                    Mode::Explore
-                };
-                let seqs = runner.seq()..runner.seq() + runner.instances() as u64;
-                let seeds: Vec<u64> = seqs.map(|seq| training_seed(config.seed, actor_id, seq)).collect();
-                for (episode, _) in runner.run_episodes(&seeds, mode)? {
-                    stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
-                    stats.episodes.fetch_add(1, Ordering::Relaxed);
-                    if tx.blocking_send(episode).is_err() {
-                        return Ok(());
-                    }
-                }
-            }
-            Ok(())
+            let (seed, warmup, max_episodes) = (config.seed, config.warmup_episodes, config.max_episodes);
+            let mut wiring = ProcessWiring { latest, stop, stats, tx, first_seq, warmup, max_episodes };
+            Ok(act(&mut runner, seed, &mut wiring)?)
         })
     };
     let uploader = match config.transport {
@@ -211,6 +186,46 @@ pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Re
     upload_result??;
     tracing::info!(seconds = start.elapsed().as_secs_f64(), "actor stopped");
     Ok(stats)
+}
+
+/// The actor process's [`Wiring`]: the newest snapshot the learner streamed, warm-up counted over this
+/// process's own episodes (and random actions until a first snapshot arrives), each finished episode
+/// handed to the uploader.
+struct ProcessWiring {
+    latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>>,
+    stop: CancellationToken,
+    stats: Arc<ActorStats>,
+    tx: mpsc::Sender<contract::Episode>,
+    first_seq: u64,
+    warmup: u64,
+    /// 0: no limit.
+    max_episodes: u64,
+}
+
+impl Wiring for ProcessWiring {
+    fn running(&mut self, runner: &Runner) -> bool {
+        !self.stop.is_cancelled() && (self.max_episodes == 0 || runner.seq() - self.first_seq < self.max_episodes)
+    }
+
+    fn newest(&mut self) -> Option<Arc<PolicySnapshot>> {
+        self.latest.lock().ok().and_then(|s| s.clone())
+    }
+
+    fn refused(&mut self, error: PolicyError) -> Result<(), PolicyError> {
+        tracing::warn!(error = %error, "refusing a policy snapshot");
+        Ok(())
+    }
+
+    fn warming_up(&mut self, runner: &Runner) -> bool {
+        runner.seq() - self.first_seq < self.warmup || runner.policy_version() == 0
+    }
+
+    fn send(&mut self, episode: contract::Episode, _: EpisodeInfo) -> bool {
+        self.stats.steps.fetch_add(episode.len() as u64, Ordering::Relaxed);
+        self.stats.episodes.fetch_add(1, Ordering::Relaxed);
+        self.stats.policy_version.store(episode.policy_version, Ordering::Relaxed);
+        self.tx.blocking_send(episode).is_ok()
+    }
 }
 
 /// A random actor id from the OS's entropy (time and pid mixed in should `/dev/urandom` be missing).

@@ -17,15 +17,14 @@ use std::fs;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{RecvTimeoutError, sync_channel};
+use std::sync::mpsc::{RecvTimeoutError, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use contract::Episode;
-use contract::PolicySnapshot;
+use contract::{Episode, PolicyError, PolicySnapshot};
 use net::CancellationToken;
-use policy::rollout::{EpisodeInfo, Mode, Runner, training_seed};
+use policy::rollout::{EpisodeInfo, Runner, Wiring, act};
 use replay::EpisodeBuffer;
 use tasks::rng::SplitMix64;
 use tasks::{self};
@@ -138,20 +137,9 @@ pub fn train_until(
             scope.spawn(move || {
                 let mut runner = Runner::new(task, noise, actor_id as u64, seed ^ (actor_id as u64) << 40 ^ seq0);
                 runner.set_seq(seq0);
-                while !stop.is_cancelled() {
-                    let snapshot = board.lock().map(|s| Arc::clone(&s)).ok();
-                    let result = (|| {
-                        if let Some(s) = &snapshot {
-                            runner.update_policy(s)?;
-                        }
-                        let mode =
-                            if started.fetch_add(1, Ordering::Relaxed) < warmup { Mode::Random } else { Mode::Explore };
-                        let seq = runner.seq();
-                        Ok(runner.run_episode(training_seed(seed, actor_id as u64, seq), mode)?)
-                    })();
-                    if tx.send(result).is_err() {
-                        return;
-                    }
+                let mut wiring = ThreadWiring { board, started, warmup, stop, tx: tx.clone() };
+                if let Err(e) = act(&mut runner, seed, &mut wiring) {
+                    let _ = tx.send(Err(e.into()));
                 }
             });
         }
@@ -264,6 +252,40 @@ pub fn train_until(
         final_eval: state.evals.last().cloned(),
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// The embedded actor thread's [`Wiring`]: the newest snapshot from the shared slot, warm-up counted over
+/// every actor's episodes, each finished episode handed to the learner's thread over the rendezvous channel.
+struct ThreadWiring {
+    board: Board,
+    /// Episodes started by all actor threads together.
+    started: Arc<AtomicU64>,
+    warmup: u64,
+    stop: CancellationToken,
+    tx: SyncSender<Result<(Episode, EpisodeInfo)>>,
+}
+
+impl Wiring for ThreadWiring {
+    fn running(&mut self, _: &Runner) -> bool {
+        !self.stop.is_cancelled()
+    }
+
+    fn newest(&mut self) -> Option<Arc<PolicySnapshot>> {
+        self.board.lock().map(|s| Arc::clone(&s)).ok()
+    }
+
+    fn refused(&mut self, error: PolicyError) -> Result<(), PolicyError> {
+        // The learner's own snapshot: refusing it is a bug, reported to the learner's thread.
+        Err(error)
+    }
+
+    fn warming_up(&mut self, _: &Runner) -> bool {
+        self.started.fetch_add(1, Ordering::Relaxed) < self.warmup
+    }
+
+    fn send(&mut self, episode: Episode, info: EpisodeInfo) -> bool {
+        self.tx.send(Ok((episode, info))).is_ok()
+    }
 }
 
 /// A progress bar on a terminal; nothing otherwise (the tracing logs carry progress then).

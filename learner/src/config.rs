@@ -109,28 +109,12 @@ impl TrainConfig {
         Ok(config)
     }
 
-    /// Applies `key=value` overrides with TOML values, e.g. `run.env_steps=2000` or `agent.actor.core="gru"`.
+    /// Applies `key=value` overrides with TOML values, e.g. `run.env_steps=2000` or `agent.actor.core="gru"`
+    /// (`net::settings::set`, as every binary's settings), then validates the result.
     pub fn with_overrides(&self, overrides: &[String]) -> Result<Self, ConfigError> {
-        let mut doc = toml::Value::try_from(self).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        let mut doc = toml::Table::try_from(self).map_err(|e| ConfigError::Invalid(e.to_string()))?;
         for o in overrides {
-            let (key, value) =
-                o.split_once('=').ok_or_else(|| ConfigError::Invalid(format!("override {o:?} is not key=value")))?;
-            let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
-                .ok()
-                .and_then(|mut t| t.remove("v"))
-                .unwrap_or_else(|| toml::Value::String(value.to_owned()));
-            let mut slot = &mut doc;
-            let parts: Vec<&str> = key.split('.').collect();
-            for (i, part) in parts.iter().enumerate() {
-                let table = slot
-                    .as_table_mut()
-                    .ok_or_else(|| ConfigError::Invalid(format!("override {key}: {part} is not a table")))?;
-                if i + 1 == parts.len() {
-                    table.insert((*part).to_owned(), value.clone());
-                    break;
-                }
-                slot = table.entry((*part).to_owned()).or_insert_with(|| toml::Value::Table(Default::default()));
-            }
+            net::settings::set(&mut doc, o).map_err(ConfigError::Invalid)?;
         }
         let text = toml::to_string(&doc).map_err(|e| ConfigError::Invalid(e.to_string()))?;
         Self::parse(&text).map_err(|e| match e {

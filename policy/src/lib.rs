@@ -6,7 +6,9 @@
 //!   learner's tch network (`learner::nets::Actor`) computes exactly the same function; a parity test
 //!   holds them to 1e-5.
 //! - [`rollout`]: [`rollout::Runner`] steps whole episodes of a task with a policy and exploration
-//!   noise, and records them as [`contract::Episode`]s; the seeds of training and evaluation episodes.
+//!   noise, and records them as [`contract::Episode`]s; [`rollout::act`], the acting loop that the
+//!   embedded actor threads and the actor process both run, wired by [`rollout::Wiring`]; the seeds of
+//!   training, evaluation and test episodes.
 //! - [`bench`]: random snapshots and the machine description the benchmarks print.
 //!
 //! The network, step by step, with `x` the observation and `p` the previous action:

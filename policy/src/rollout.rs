@@ -176,6 +176,11 @@ impl Runner {
     }
 
     /// How many episodes [`Runner::run_episodes`] runs at once.
+    /// The actor id its episodes are keyed with.
+    pub fn actor_id(&self) -> u64 {
+        self.actor_id
+    }
+
     pub fn instances(&self) -> usize {
         self.tasks.len()
     }
@@ -312,6 +317,47 @@ impl Runner {
         self.seq += n as u64;
         Ok(episodes.into_iter().zip(infos).collect())
     }
+}
+
+/// What an acting loop is wired to: where its policy comes from and where its episodes go. The embedded
+/// mode wires it to a shared "newest snapshot" slot and a channel to the learner's thread; the actor
+/// process to the learner's snapshot stream and the uploader to replay. [`act`] is the loop itself.
+pub trait Wiring {
+    /// Whether to run another round of episodes.
+    fn running(&mut self, runner: &Runner) -> bool;
+    /// The newest snapshot, read between episodes only (`None`: keep acting with the current one).
+    fn newest(&mut self) -> Option<Arc<PolicySnapshot>>;
+    /// A snapshot [`Runner::update_policy`] refused; the runner keeps its current policy unless this
+    /// returns the error, which ends the loop.
+    fn refused(&mut self, error: PolicyError) -> Result<(), PolicyError>;
+    /// Whether the next round is warm-up: random actions instead of the policy.
+    fn warming_up(&mut self, runner: &Runner) -> bool;
+    /// Takes a finished episode; `false` ends the loop (the other side has gone).
+    fn send(&mut self, episode: Episode, info: EpisodeInfo) -> bool;
+}
+
+/// The acting loop of both modes: while `wiring` is running, take its newest snapshot (only here, between
+/// episodes), run one episode on every instance of `runner` from the training seeds of `run_seed` —
+/// random actions while warming up, else the policy with its exploration noise — and send each on.
+pub fn act(runner: &mut Runner, run_seed: u64, wiring: &mut impl Wiring) -> Result<(), RolloutError> {
+    while wiring.running(runner) {
+        if let Some(snapshot) = wiring.newest()
+            && let Err(e) = runner.update_policy(&snapshot)
+        {
+            wiring.refused(e)?;
+        }
+        let mode = if wiring.warming_up(runner) { Mode::Random } else { Mode::Explore };
+        let first = runner.seq();
+        let seeds: Vec<u64> = (first..first + runner.instances() as u64)
+            .map(|seq| training_seed(run_seed, runner.actor_id(), seq))
+            .collect();
+        for (episode, info) in runner.run_episodes(&seeds, mode)? {
+            if !wiring.send(episode, info) {
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
