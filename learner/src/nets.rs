@@ -15,7 +15,7 @@ use tasks::TaskSpec;
 use tch::{Kind, Tensor, nn};
 
 /// Sizes of one network. Defaults are the recipe that works for recurrent off-policy agents on these tasks
-/// (BRIEF.md §6): embeddings 32 (observation) and 8 (action), a 64-unit LSTM, heads of 128×128.
+/// (pomdp-baselines, Ni et al. 2022): embeddings 32 (observation) and 8 (action), a 64-unit LSTM, heads of 128×128.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NetConfig {

@@ -115,7 +115,7 @@ pub fn episode_return(
     }
 }
 
-/// A yardstick for the water maze's attempt statistics (BRIEF.md §3), not an agent: from the partial
+/// A yardstick for the water maze's attempt statistics (the paper's figure 3b), not an agent: from the partial
 /// observation `[x, y, vx, vy, on_platform]` it sweeps an outward spiral (radius 0.1 to 0.85, 0.3 between
 /// turns) until it stands on the platform. With `remember` it then heads back to the place where it first
 /// stood on it after every relocation; without, it starts the spiral again. What an agent's attempt
