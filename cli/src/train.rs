@@ -17,7 +17,7 @@ use std::fs;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{RecvTimeoutError, SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -31,10 +31,10 @@ use tasks::{self};
 use tch::Device;
 
 use learner::agent::{Agent, UpdateStats};
-use learner::batch::Batch;
 use learner::checkpoint::{self, RunState};
 use learner::config::TrainConfig;
 use learner::eval::{self, EvalResult};
+use learner::learn::{BatchSource, Learner, SnapshotSink, learn};
 use learner::metrics::{Metrics, record_eval};
 
 /// The replay buffer's contents inside a checkpoint (when `run.checkpoint_replay`).
@@ -111,7 +111,7 @@ pub fn train_until(
         }
     }
 
-    let mut metrics = Metrics::open(run_dir, resume)?;
+    let metrics = Metrics::open(run_dir, resume)?;
     state.snapshot_version += 1;
     let board: Board = Arc::new(Mutex::new(Arc::new(agent.snapshot(state.snapshot_version))));
     // The actor threads stop on this one, after the learner's loop ends.
@@ -120,18 +120,31 @@ pub fn train_until(
     // A rendezvous channel: an actor holds at most its one finished episode, so episodes are never more
     // than one episode stale beyond the snapshot they were started with.
     let (tx, rx) = sync_channel::<Result<(Episode, EpisodeInfo)>>(0);
-    let mut sampler = SplitMix64::new(state.sampler_rng);
+    let sampler = SplitMix64::new(state.sampler_rng);
     let progress = Progress::new(run.env_steps, state.env_steps);
-    let resumed_at = state.env_steps;
-    let mut last: Option<UpdateStats> = None;
-    let mut last_log = Instant::now();
-    let (mut recent_return, mut recent_n) = (0.0, 0u32);
+    let mut learner = Learner { agent, state, publish_every: run.publish_every_updates };
+    let mut source = EmbeddedReplay {
+        config,
+        run_dir,
+        ckpt_dir: &ckpt_dir,
+        interrupt,
+        buffer,
+        sampler,
+        episodes: rx,
+        metrics,
+        progress,
+        start,
+        resumed_at: learner.state.env_steps,
+        last: None,
+        last_log: Instant::now(),
+        recent: (0.0, 0),
+    };
 
     std::thread::scope(|scope| -> Result<()> {
         for actor_id in 0..run.actors {
             let (tx, board, stop, started) = (tx.clone(), Arc::clone(&board), stop.clone(), Arc::clone(&started));
             let task = tasks::make(&config.task)?;
-            let seq0 = state.actor_seqs[actor_id];
+            let seq0 = learner.state.actor_seqs[actor_id];
             let noise = config.noise.clone();
             let (seed, warmup) = (run.seed, run.warmup_episodes);
             scope.spawn(move || {
@@ -144,28 +157,73 @@ pub fn train_until(
             });
         }
         drop(tx);
+        let result = learn(&mut learner, &mut source, &mut Slot(Arc::clone(&board)));
+        stop.cancel();
+        // Unblocks actors waiting to send.
+        source.episodes = sync_channel(0).1;
+        result
+    })?;
+    source.metrics.flush()?;
+    source.progress.finish();
+    Ok(Summary {
+        run_dir: run_dir.to_owned(),
+        env_steps: learner.state.env_steps,
+        updates: learner.agent.updates,
+        episodes: learner.state.episodes,
+        final_eval: learner.state.evals.last().cloned(),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
 
-        while state.env_steps < run.env_steps {
-            let ready = buffer.len() as u64 >= run.warmup_episodes.max(1);
-            let due = run.updates_per_env_step * state.env_steps as f64;
-            if ready && (agent.updates as f64) < due {
-                let episodes = buffer.sample(run.batch_episodes, run.sampling, |k| sampler.next_u64() % k);
-                let t = Instant::now();
-                let batch = Batch::new(&episodes, device);
-                let sample_s = t.elapsed().as_secs_f64();
-                let stats = agent.update(&batch);
-                metrics.update(agent.updates, state.env_steps, &stats, sample_s)?;
-                last = Some(stats);
-                if agent.updates % run.publish_every_updates == 0 {
-                    state.snapshot_version += 1;
-                    let snap = Arc::new(agent.snapshot(state.snapshot_version));
-                    if let Ok(mut b) = board.lock() {
-                        *b = snap;
-                    }
-                }
-                continue;
+/// The embedded mode's [`SnapshotSink`]: the slot the actor threads read between episodes.
+struct Slot(Board);
+
+impl SnapshotSink for Slot {
+    fn publish(&mut self, snapshot: PolicySnapshot) {
+        if let Ok(mut b) = self.0.lock() {
+            *b = Arc::new(snapshot);
+        }
+    }
+}
+
+/// The embedded mode's [`BatchSource`]: the in-process replay buffer. While the learner is at its
+/// `run.updates_per_env_step` it hands out batches; otherwise it takes in the actor threads' next episode,
+/// and evaluates and checkpoints when that episode's steps make one due. It ends the run after the
+/// episode that reaches `run.env_steps`, or after the next one once `interrupt` is cancelled.
+struct EmbeddedReplay<'a> {
+    config: &'a TrainConfig,
+    run_dir: &'a Path,
+    ckpt_dir: &'a Path,
+    interrupt: &'a CancellationToken,
+    buffer: EpisodeBuffer,
+    sampler: SplitMix64,
+    episodes: Receiver<Result<(Episode, EpisodeInfo)>>,
+    metrics: Metrics,
+    progress: Progress,
+    start: Instant,
+    /// Environment steps when this process started (a resumed run's earlier steps were not collected now).
+    resumed_at: u64,
+    last: Option<UpdateStats>,
+    last_log: Instant,
+    /// Returns and count of the episodes since the last progress line.
+    recent: (f64, u32),
+}
+
+impl BatchSource for EmbeddedReplay<'_> {
+    fn next_batch(&mut self, learner: &mut Learner) -> Result<Option<Vec<Arc<Episode>>>> {
+        let run = &self.config.run;
+        loop {
+            let state = &mut learner.state;
+            if state.env_steps >= run.env_steps {
+                return Ok(None);
             }
-            let (episode, info) = match rx.recv_timeout(Duration::from_secs(60)) {
+            let ready = self.buffer.len() as u64 >= run.warmup_episodes.max(1);
+            let due = run.updates_per_env_step * state.env_steps as f64;
+            if ready && (learner.agent.updates as f64) < due {
+                let sampler = &mut self.sampler;
+                return Ok(Some(self.buffer.sample(run.batch_episodes, run.sampling, |k| sampler.next_u64() % k)));
+            }
+            let (episode, info) = match self.episodes.recv_timeout(Duration::from_secs(60)) {
                 Ok(result) => result?,
                 Err(RecvTimeoutError::Timeout) => bail!("no episode from any actor for 60 s"),
                 Err(RecvTimeoutError::Disconnected) => bail!("every actor thread stopped"),
@@ -174,32 +232,33 @@ pub fn train_until(
             state.episodes += 1;
             let aid = episode.actor_id as usize;
             state.actor_seqs[aid] = state.actor_seqs[aid].max(episode.seq + 1);
-            recent_return += episode.total_reward();
-            recent_n += 1;
-            metrics.episode(state.env_steps, &episode, &info)?;
-            buffer.insert(episode).context("inserting an actor's episode")?;
-            progress.set(state.env_steps, recent_return / f64::from(recent_n.max(1)), agent.updates);
-            if last_log.elapsed() > Duration::from_secs(10) {
-                // The rate of this process: a resumed run's earlier steps were not collected now.
-                let steps_per_s = (state.env_steps - resumed_at) as f64 / start.elapsed().as_secs_f64();
+            self.recent.0 += episode.total_reward();
+            self.recent.1 += 1;
+            self.metrics.episode(state.env_steps, &episode, &info)?;
+            self.buffer.insert(episode).context("inserting an actor's episode")?;
+            let recent_return = self.recent.0 / f64::from(self.recent.1.max(1));
+            self.progress.set(state.env_steps, recent_return, learner.agent.updates);
+            if self.last_log.elapsed() > Duration::from_secs(10) {
+                let steps_per_s = (state.env_steps - self.resumed_at) as f64 / self.start.elapsed().as_secs_f64();
                 tracing::info!(
                     env_steps = state.env_steps,
-                    updates = agent.updates,
+                    updates = learner.agent.updates,
                     episodes = state.episodes,
-                    recent_return = format!("{:.1}", recent_return / f64::from(recent_n.max(1))),
-                    critic_loss = last.as_ref().map(|s| format!("{:.4}", s.critic_loss)).unwrap_or_default(),
+                    recent_return = format!("{recent_return:.1}"),
+                    critic_loss = self.last.as_ref().map(|s| format!("{:.4}", s.critic_loss)).unwrap_or_default(),
                     steps_per_s = format!("{steps_per_s:.0}"),
                     "progress"
                 );
-                metrics.scalar("charts/steps_per_second", state.env_steps, steps_per_s)?;
-                last_log = Instant::now();
-                (recent_return, recent_n) = (0.0, 0);
+                self.metrics.scalar("charts/steps_per_second", state.env_steps, steps_per_s)?;
+                self.last_log = Instant::now();
+                self.recent = (0.0, 0);
             }
-            let interrupted = interrupt.is_cancelled();
+            let interrupted = self.interrupt.is_cancelled();
             let finished = state.env_steps >= run.env_steps || interrupted;
             if state.env_steps >= state.next_eval || finished {
-                let snap = Arc::new(agent.snapshot(state.snapshot_version));
-                let result = eval::evaluate(&config.task, &snap, run.eval_episodes, state.env_steps)?;
+                let snap = Arc::new(learner.snapshot());
+                let state = &mut learner.state;
+                let result = eval::evaluate(&self.config.task, &snap, run.eval_episodes, state.env_steps)?;
                 tracing::info!(
                     env_steps = state.env_steps,
                     return_mean = format!("{:.1}", result.return_mean),
@@ -208,14 +267,16 @@ pub fn train_until(
                     "evaluation"
                 );
                 state.evals.push(result);
-                record_eval(run_dir, config, &mut metrics, &state.evals)?;
+                record_eval(self.run_dir, self.config, &mut self.metrics, &state.evals)?;
                 while state.next_eval <= state.env_steps {
                     state.next_eval += run.eval_every_env_steps;
                 }
             }
+            let state = &mut learner.state;
             if state.env_steps >= state.next_checkpoint || finished {
-                state.sampler_rng = sampler.state();
-                let path = agent.save_checkpoint_with(&ckpt_dir, &state, |dir| {
+                state.sampler_rng = self.sampler.state();
+                let buffer = &self.buffer;
+                let path = learner.agent.save_checkpoint_with(self.ckpt_dir, state, |dir| {
                     if !run.checkpoint_replay {
                         return Ok(());
                     }
@@ -224,7 +285,7 @@ pub fn train_until(
                     buffer.write_to(&mut f)?;
                     f.into_inner().map_err(|e| e.into_error())?.sync_all()
                 })?;
-                checkpoint::prune(&ckpt_dir, run.keep_checkpoints)?;
+                checkpoint::prune(self.ckpt_dir, run.keep_checkpoints)?;
                 tracing::info!(path = %path.display(), "checkpoint");
                 while state.next_checkpoint <= state.env_steps {
                     state.next_checkpoint += run.checkpoint_every_env_steps;
@@ -235,23 +296,16 @@ pub fn train_until(
                     env_steps = state.env_steps,
                     "interrupted: evaluated and checkpointed; --resume continues"
                 );
-                break;
+                return Ok(None);
             }
         }
-        stop.cancel();
-        drop(rx); // unblocks actors waiting to send
+    }
+
+    fn updated(&mut self, learner: &Learner, stats: &UpdateStats, sample_s: f64) -> Result<()> {
+        self.metrics.update(learner.agent.updates, learner.state.env_steps, stats, sample_s)?;
+        self.last = Some(stats.clone());
         Ok(())
-    })?;
-    metrics.flush()?;
-    progress.finish();
-    Ok(Summary {
-        run_dir: run_dir.to_owned(),
-        env_steps: state.env_steps,
-        updates: agent.updates,
-        episodes: state.episodes,
-        final_eval: state.evals.last().cloned(),
-        seconds: start.elapsed().as_secs_f64(),
-    })
+    }
 }
 
 /// The embedded actor thread's [`Wiring`]: the newest snapshot from the shared slot, warm-up counted over

@@ -7,6 +7,7 @@
 //! - [`batch`]: whole episodes to padded, masked tensors;
 //! - [`checkpoint`]: atomic safetensors + JSON checkpoints;
 //! - [`eval`]: the evaluation protocol (deterministic policy, disjoint seeds, attempt statistics);
+//! - [`learn`]: the learner's loop, the same in both modes, between a batch source and a snapshot sink;
 //! - [`probe`]: the water maze's memory probe (how precisely each network's state holds the platform);
 //! - [`metrics`]: a run folder's metric files (metrics.jsonl, eval.csv, TensorBoard, the learning curve);
 //! - [`service`]: the learner process: samples from the replay server, updates, publishes snapshots,
@@ -20,6 +21,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod device;
 pub mod eval;
+pub mod learn;
 pub mod metrics;
 pub mod nets;
 pub mod plot;

@@ -19,9 +19,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use contract::Episode;
+use contract::{Episode, PolicySnapshot};
 use net::CancellationToken;
-use proto::v1::learner_server::{Learner, LearnerServer};
+use proto::v1::learner_server::{self, LearnerServer};
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{
     self, CheckpointReply, CheckpointRequest, EvalResultsReply, EvalResultsRequest, LearnerStatus, PolicyRequest,
@@ -35,12 +35,12 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
 
-use crate::agent::Agent;
-use crate::batch::Batch;
+use crate::agent::{Agent, UpdateStats};
 use crate::checkpoint;
 use crate::checkpoint::RunState;
 use crate::config::TrainConfig;
 use crate::eval::{self, EvalResult};
+use crate::learn::{BatchSource, Learner, SnapshotSink, learn};
 use crate::metrics::Metrics;
 
 /// Sampled batches kept ready ahead of the update thread.
@@ -135,7 +135,7 @@ struct LearnerService {
 }
 
 #[tonic::async_trait]
-impl Learner for LearnerService {
+impl learner_server::Learner for LearnerService {
     type WatchPolicyStream = Pin<Box<dyn Stream<Item = Result<v1::PolicySnapshot, Status>> + Send>>;
 
     async fn status(&self, _r: Request<StatusRequest>) -> Result<Response<LearnerStatus>, Status> {
@@ -232,18 +232,22 @@ pub async fn run(
     let spec = tasks::make(&config.task)?.spec().clone();
     let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, device).map_err(anyhow::Error::msg)?;
     agent.set_threads(tch::get_num_threads().max(1) as usize).map_err(anyhow::Error::msg)?;
-    let mut stats = Stats::default();
+    let mut state = RunState::default();
     if let Some(latest) = checkpoint::latest(&ckpt_dir) {
-        let saved = agent.load_checkpoint(&latest)?;
-        stats.snapshot_version = saved.run.snapshot_version;
-        stats.sampled_steps = saved.run.sampled_steps;
-        stats.env_steps = saved.run.env_steps;
-        stats.last_checkpoint_updates = agent.updates;
-        tracing::info!(checkpoint = %latest.display(), updates = agent.updates, version = stats.snapshot_version, "resumed");
+        state = agent.load_checkpoint(&latest)?.run;
+        tracing::info!(checkpoint = %latest.display(), updates = agent.updates, version = state.snapshot_version, "resumed");
     }
-    stats.updates = agent.updates;
-    stats.snapshot_version += 1;
-    let first = Arc::new(v1::PolicySnapshot::from(&agent.snapshot(stats.snapshot_version)));
+    state.snapshot_version += 1;
+    let stats = Stats {
+        updates: agent.updates,
+        env_steps: state.env_steps,
+        snapshot_version: state.snapshot_version,
+        sampled_steps: state.sampled_steps,
+        last_checkpoint_updates: agent.updates,
+        ..Stats::default()
+    };
+    let mut learner = Learner { agent, state, publish_every: config.run.publish_every_updates };
+    let first = Arc::new(v1::PolicySnapshot::from(&learner.snapshot()));
     let (policy_tx, policy_rx) = watch::channel(first);
     let stats = Arc::new(Mutex::new(stats));
     let (ckpt_tx, ckpt_rx) = std::sync::mpsc::channel::<CheckpointReq>();
@@ -256,68 +260,27 @@ pub async fn run(
         tokio::spawn(async move { prefetch(endpoint, n, limit, batch_tx, stop).await })
     };
 
-    // The update thread.
+    // The update thread: the learner's loop between the prefetched batches and the WatchPolicy stream.
     let updater = {
-        let (stats, stop, run) = (Arc::clone(&stats), stop.clone(), config.run.clone());
-        let (ckpt_dir, every_ckpt, max_updates) =
-            (ckpt_dir.clone(), options.checkpoint_every_updates.max(1), options.max_updates);
+        let mut source = PrefetchedReplay {
+            batches: batch_rx,
+            checkpoint_requests: ckpt_rx,
+            stats: Arc::clone(&stats),
+            stop: stop.clone(),
+            ckpt_dir: ckpt_dir.clone(),
+            keep_checkpoints: config.run.keep_checkpoints,
+            checkpoint_every: options.checkpoint_every_updates.max(1),
+            max_updates: options.max_updates,
+            window: (Instant::now(), learner.agent.updates),
+        };
+        let mut sink = Watchers { tx: policy_tx, stats: Arc::clone(&stats) };
+        let stop = stop.clone();
         std::thread::spawn(move || -> Result<()> {
-            let mut window = (Instant::now(), agent.updates);
-            let save = |agent: &Agent, stats: &Arc<Mutex<Stats>>| -> Result<(String, u64)> {
-                let state = stats
-                    .lock()
-                    .map(|s| RunState {
-                        env_steps: s.env_steps,
-                        snapshot_version: s.snapshot_version,
-                        sampled_steps: s.sampled_steps,
-                        ..RunState::default()
-                    })
-                    .unwrap_or_default();
-                let path = agent.save_checkpoint(&ckpt_dir, &state)?;
-                checkpoint::prune(&ckpt_dir, run.keep_checkpoints)?;
-                if let Ok(mut s) = stats.lock() {
-                    s.last_checkpoint_updates = agent.updates;
-                }
-                Ok((path.display().to_string(), agent.updates))
-            };
-            while !stop.is_cancelled() && (max_updates == 0 || agent.updates < max_updates) {
-                while let Ok(reply) = ckpt_rx.try_recv() {
-                    let _ = reply.send(save(&agent, &stats).map_err(|e| e.to_string()));
-                }
-                let Sampled { episodes, inserted_steps } = match batch_rx.recv_timeout(Duration::from_millis(200)) {
-                    Ok(s) => s,
-                    Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
-                    Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-                };
-                let batch = Batch::new(&episodes, device);
-                let s = agent.update(&batch);
-                let publish = agent.updates % run.publish_every_updates == 0;
-                let mut version = 0;
-                if let Ok(mut st) = stats.lock() {
-                    st.updates = agent.updates;
-                    st.env_steps = st.env_steps.max(inserted_steps);
-                    st.sampled_steps += batch.steps as u64;
-                    st.critic_loss = s.critic_loss;
-                    st.actor_loss = s.actor_loss;
-                    if window.0.elapsed() >= Duration::from_secs(2) {
-                        st.updates_per_second = (agent.updates - window.1) as f64 / window.0.elapsed().as_secs_f64();
-                        window = (Instant::now(), agent.updates);
-                    }
-                    if publish {
-                        st.snapshot_version += 1;
-                        version = st.snapshot_version;
-                    }
-                }
-                if publish {
-                    let _ = policy_tx.send(Arc::new(v1::PolicySnapshot::from(&agent.snapshot(version))));
-                }
-                if agent.updates % every_ckpt == 0 {
-                    save(&agent, &stats)?;
-                }
-            }
-            save(&agent, &stats)?;
+            let result = learn(&mut learner, &mut source, &mut sink);
+            // The last checkpoint, whatever ended the loop.
+            source.save(&learner)?;
             stop.cancel();
-            Ok(())
+            result
         })
     };
 
@@ -361,6 +324,94 @@ pub async fn run(
     match updater.join() {
         Ok(r) => r,
         Err(_) => anyhow::bail!("the update thread panicked"),
+    }
+}
+
+/// The learner service's [`BatchSource`]: the batches the prefetch task drew from replay. Between them
+/// it answers checkpoint requests and checkpoints every `checkpoint_every` updates; it ends the loop at
+/// `max_updates` or when the service stops.
+struct PrefetchedReplay {
+    batches: std::sync::mpsc::Receiver<Sampled>,
+    checkpoint_requests: std::sync::mpsc::Receiver<CheckpointReq>,
+    /// What `Status` and `/metrics` report.
+    stats: Arc<Mutex<Stats>>,
+    stop: CancellationToken,
+    ckpt_dir: PathBuf,
+    keep_checkpoints: usize,
+    checkpoint_every: u64,
+    /// 0: no limit.
+    max_updates: u64,
+    /// Start and update count of the window the update rate is measured over.
+    window: (Instant, u64),
+}
+
+impl PrefetchedReplay {
+    fn save(&self, learner: &Learner) -> Result<(String, u64)> {
+        let path = learner.agent.save_checkpoint(&self.ckpt_dir, &learner.state)?;
+        checkpoint::prune(&self.ckpt_dir, self.keep_checkpoints)?;
+        if let Ok(mut s) = self.stats.lock() {
+            s.last_checkpoint_updates = learner.agent.updates;
+        }
+        Ok((path.display().to_string(), learner.agent.updates))
+    }
+}
+
+impl BatchSource for PrefetchedReplay {
+    fn next_batch(&mut self, learner: &mut Learner) -> Result<Option<Vec<Arc<Episode>>>> {
+        let updates = learner.agent.updates;
+        if updates > 0 && updates % self.checkpoint_every == 0 {
+            let saved = self.stats.lock().map(|s| s.last_checkpoint_updates).unwrap_or(0);
+            if saved != updates {
+                self.save(learner)?;
+            }
+        }
+        loop {
+            if self.stop.is_cancelled() || (self.max_updates != 0 && learner.agent.updates >= self.max_updates) {
+                return Ok(None);
+            }
+            while let Ok(reply) = self.checkpoint_requests.try_recv() {
+                let _ = reply.send(self.save(learner).map_err(|e| e.to_string()));
+            }
+            match self.batches.recv_timeout(Duration::from_millis(200)) {
+                Ok(Sampled { episodes, inserted_steps }) => {
+                    learner.state.env_steps = learner.state.env_steps.max(inserted_steps);
+                    return Ok(Some(episodes));
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(None),
+            }
+        }
+    }
+
+    fn updated(&mut self, learner: &Learner, stats: &UpdateStats, _sample_s: f64) -> Result<()> {
+        let updates = learner.agent.updates;
+        if let Ok(mut st) = self.stats.lock() {
+            st.updates = updates;
+            st.env_steps = learner.state.env_steps;
+            st.sampled_steps = learner.state.sampled_steps;
+            st.critic_loss = stats.critic_loss;
+            st.actor_loss = stats.actor_loss;
+            if self.window.0.elapsed() >= Duration::from_secs(2) {
+                st.updates_per_second = (updates - self.window.1) as f64 / self.window.0.elapsed().as_secs_f64();
+                self.window = (Instant::now(), updates);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The learner service's [`SnapshotSink`]: the `WatchPolicy` streams (and what `Status` reports).
+struct Watchers {
+    tx: watch::Sender<Arc<v1::PolicySnapshot>>,
+    stats: Arc<Mutex<Stats>>,
+}
+
+impl SnapshotSink for Watchers {
+    fn publish(&mut self, snapshot: PolicySnapshot) {
+        if let Ok(mut st) = self.stats.lock() {
+            st.snapshot_version = snapshot.version;
+        }
+        let _ = self.tx.send(Arc::new(v1::PolicySnapshot::from(&snapshot)));
     }
 }
 
