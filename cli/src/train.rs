@@ -1,12 +1,13 @@
 //! The embedded mode: actors (threads), an in-memory episode replay and the learner in one process, wired
-//! with channels instead of sockets. The parts are the ones the distributed service uses: actors are
-//! `policy::rollout::Runner`s driven by policy snapshots, replay is `contract::EpisodeBuffer`, the learner is
-//! `agent::Agent`.
+//! with channels instead of sockets. The parts and the loops are the ones the distributed service runs:
+//! each actor thread runs `policy::rollout::act` with a [`ThreadWiring`], replay is `replay::EpisodeBuffer`,
+//! and the learner's loop `learner::learn::learn` takes its batches from [`EmbeddedReplay`].
 //!
 //! Data path: actor threads run whole episodes with the newest published snapshot (swapped only between
-//! episodes) and send them over a bounded channel; the learner thread inserts them into the buffer and
-//! runs updates while `updates < updates_per_env_step * env_steps`; when it has caught up it waits for the
-//! next episode. The bounded channel holds actors back when the learner is behind, so the ratio holds.
+//! episodes) and send them over a rendezvous channel; the learner's source inserts them into the buffer
+//! and hands out batches while `updates < updates_per_env_step * env_steps`; when the learner has caught
+//! up it waits for the next episode. The channel holds actors back when the learner is behind, so the
+//! ratio holds.
 //!
 //! A run folder holds `config.toml` (resolved), `metrics.jsonl`, `eval.csv`, TensorBoard event files,
 //! `learning_curve.png` and `checkpoints/`. With `resume`, the newest checkpoint restores the agent (its
