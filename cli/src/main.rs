@@ -134,8 +134,8 @@ enum Command {
     /// Plot several runs' evaluation curves on one chart.
     ///
     /// Runs given the same LABEL are one curve: the mean over runs of their metric (default: the mean
-    /// evaluation return), with a band of +-1 std across runs (a single run's return band is its std over
-    /// evaluation episodes).
+    /// evaluation return), with a band of +-1 std across runs or, with --band range, from the lowest run
+    /// to the highest (a single run's return band is its std over evaluation episodes).
     Plot {
         /// Run folders (each with eval.csv) or CSV files in its layout (`hippo eval --csv`); a label can be
         /// given as LABEL=DIR or LABEL=FILE.csv.
@@ -155,7 +155,22 @@ enum Command {
         /// they share a value of it.
         #[arg(long, value_enum, default_value_t = XAxis::EnvSteps)]
         x: XAxis,
+        /// The band of a curve of several runs: +-1 std across them, or their range (min to max).
+        #[arg(long, value_enum, default_value_t = Band::Std)]
+        band: Band,
+        /// Draw the curve of this label dashed (an oracle, say); may be given more than once.
+        #[arg(long, value_name = "LABEL")]
+        dashed: Vec<String>,
     },
+}
+
+/// The band around a curve of several runs in `hippo plot`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum Band {
+    /// +-1 standard deviation across the runs.
+    Std,
+    /// From the lowest run to the highest.
+    Range,
 }
 
 /// The horizontal axis of `hippo plot`.
@@ -373,7 +388,7 @@ fn main() -> Result<()> {
             let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
             runtime.block_on(status(&learner, &replay, json, tls_ca.as_deref()))?;
         }
-        Command::Plot { runs, out, title, metric, x } => {
+        Command::Plot { runs, out, title, metric, x, band, dashed } => {
             if runs.is_empty() {
                 bail!("give at least one run folder");
             }
@@ -406,11 +421,17 @@ fn main() -> Result<()> {
                     None => groups.push((label, vec![points])),
                 }
             }
+            if let Some(missing) = dashed.iter().find(|d| !groups.iter().any(|(l, _)| l == *d)) {
+                bail!("--dashed {missing}: no run has that label");
+            }
             let series: Vec<plot::Series> = groups
                 .into_iter()
                 .map(|(label, runs)| {
+                    let dashed = dashed.contains(&label);
                     if runs.len() == 1 {
-                        return plot::Series { label, points: runs.into_iter().next().unwrap_or_default() };
+                        let points = runs.into_iter().next().unwrap_or_default();
+                        let points = points.into_iter().map(|(x, m, sd)| (x, m, m - sd, m + sd)).collect();
+                        return plot::Series { label, points, dashed };
                     }
                     // The evaluations every run of the group has (a metric can be undefined in some).
                     let points = runs[0]
@@ -420,11 +441,20 @@ fn main() -> Result<()> {
                                 runs.iter().map(|r| r.iter().find(|p| p.0 == step).map(|p| p.1)).collect();
                             let xs = xs?;
                             let m = xs.iter().sum::<f64>() / xs.len() as f64;
-                            let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
-                            Some((step, m, sd))
+                            let (lo, hi) = match band {
+                                Band::Std => {
+                                    let sd = (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+                                    (m - sd, m + sd)
+                                }
+                                Band::Range => (
+                                    xs.iter().copied().fold(f64::MAX, f64::min),
+                                    xs.iter().copied().fold(f64::MIN, f64::max),
+                                ),
+                            };
+                            Some((step, m, lo, hi))
                         })
                         .collect();
-                    plot::Series { label: format!("{label} ({} seeds)", runs.len()), points }
+                    plot::Series { label: format!("{label} ({} seeds)", runs.len()), points, dashed }
                 })
                 .collect();
             let title = title.unwrap_or_else(|| format!("evaluation {}", metric.axis()));

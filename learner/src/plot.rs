@@ -1,5 +1,5 @@
-//! Learning curves as PNG: mean evaluation return against environment steps, with a ±1 std band, one
-//! colour per series; and water-maze trajectories. Drawn with a tiny built-in rasteriser and 5×7 bitmap
+//! Learning curves as PNG: mean evaluation return against environment steps with a band (±1 std, or the
+//! range over seeds), one colour per series, dashed where asked (an oracle); and water-maze trajectories. Drawn with a tiny built-in rasteriser and 5×7 bitmap
 //! font, so plotting needs no system fonts or GUI libraries (it runs the same in a container).
 
 use std::path::Path;
@@ -8,11 +8,12 @@ use anyhow::{Context, Result};
 
 use crate::eval::EvalResult;
 
-/// One curve: `(x, mean, std)` points.
+/// One curve: `(x, y, band low, band high)` points; drawn dashed with `dashed`.
 #[derive(Debug, Clone)]
 pub struct Series {
     pub label: String,
-    pub points: Vec<(f64, f64, f64)>,
+    pub points: Vec<(f64, f64, f64, f64)>,
+    pub dashed: bool,
 }
 
 const W: usize = 900;
@@ -28,7 +29,11 @@ const COLOURS: [[u8; 3]; 6] =
 pub fn learning_curve(path: &Path, task: &str, algorithm: &str, evals: &[EvalResult]) -> Result<()> {
     let series = Series {
         label: algorithm.to_uppercase(),
-        points: evals.iter().map(|e| (e.env_steps as f64, e.return_mean, e.return_std)).collect(),
+        points: evals
+            .iter()
+            .map(|e| (e.env_steps as f64, e.return_mean, e.return_mean - e.return_std, e.return_mean + e.return_std))
+            .collect(),
+        dashed: false,
     };
     curves(path, &format!("{task}: evaluation return (mean +- std)"), "environment steps", "return", &[series])
 }
@@ -38,11 +43,10 @@ pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Se
     let mut c = Canvas::new();
     let pts = series.iter().flat_map(|s| s.points.iter()).filter(|p| p.1.is_finite());
     let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 1.0f64, f64::MAX, f64::MIN);
-    for &(x, m, s) in pts {
+    for &(x, m, lo, hi) in pts {
         x1 = x1.max(x);
-        let s = if s.is_finite() { s } else { 0.0 };
-        y0 = y0.min(m - s);
-        y1 = y1.max(m + s);
+        y0 = y0.min(if lo.is_finite() { lo } else { m });
+        y1 = y1.max(if hi.is_finite() { hi } else { m });
     }
     if y0 > y1 {
         (y0, y1) = (0.0, 1.0);
@@ -71,20 +75,41 @@ pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Se
         let col = COLOURS[k % COLOURS.len()];
 
         let pts: Vec<_> = s.points.iter().filter(|p| p.1.is_finite()).collect();
+        let edges = |p: &(f64, f64, f64, f64)| {
+            (if p.3.is_finite() { p.3 } else { p.1 }, if p.2.is_finite() { p.2 } else { p.1 })
+        };
         for w in pts.windows(2) {
             let (a, b) = (w[0], w[1]);
-            let sa = if a.2.is_finite() { a.2 } else { 0.0 };
-            let sb = if b.2.is_finite() { b.2 } else { 0.0 };
-            c.band(px(a.0), py(a.1 + sa), py(a.1 - sa), px(b.0), py(b.1 + sb), py(b.1 - sb), col);
+            let ((ha, la), (hb, lb)) = (edges(a), edges(b));
+            c.band(px(a.0), py(ha), py(la), px(b.0), py(hb), py(lb), col);
         }
         for w in pts.windows(2) {
-            c.line(px(w[0].0), py(w[0].1), px(w[1].0), py(w[1].1), col, 2.5);
+            let (ax, ay, bx, by) = (px(w[0].0), py(w[0].1), px(w[1].0), py(w[1].1));
+            if s.dashed {
+                // Dashes of 8 px with gaps of 6, along the segment.
+                let len = (bx - ax).hypot(by - ay).max(1e-9);
+                let mut d = 0.0;
+                while d < len {
+                    let e = (d + 8.0).min(len);
+                    let at = |t: f64| (ax + (bx - ax) * t / len, ay + (by - ay) * t / len);
+                    let ((x0, y0), (x1, y1)) = (at(d), at(e));
+                    c.line(x0, y0, x1, y1, col, 2.5);
+                    d += 14.0;
+                }
+            } else {
+                c.line(ax, ay, bx, by, col, 2.5);
+            }
         }
         for p in &pts {
             c.disc(px(p.0), py(p.1), 3.5, col);
         }
         let ly = TOP as f64 + 12.0 + 22.0 * k as f64;
-        c.line((LEFT + 15) as f64, ly + 7.0, (LEFT + 45) as f64, ly + 7.0, col, 3.0);
+        if s.dashed {
+            c.line((LEFT + 15) as f64, ly + 7.0, (LEFT + 25) as f64, ly + 7.0, col, 3.0);
+            c.line((LEFT + 35) as f64, ly + 7.0, (LEFT + 45) as f64, ly + 7.0, col, 3.0);
+        } else {
+            c.line((LEFT + 15) as f64, ly + 7.0, (LEFT + 45) as f64, ly + 7.0, col, 3.0);
+        }
         c.text((LEFT + 55) as f64, ly, &s.label, 2, [0; 3]);
     }
     c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 16.0, title, 2, [0; 3]);
