@@ -56,7 +56,7 @@ pub fn learn(learner: &mut Learner, source: &mut impl BatchSource, sink: &mut im
         let stats = learner.agent.update(&batch);
         learner.state.sampled_steps += batch.steps as u64;
         source.updated(learner, &stats, sample_s)?;
-        if learner.agent.updates % learner.publish_every == 0 {
+        if learner.agent.updates.is_multiple_of(learner.publish_every) {
             learner.state.snapshot_version += 1;
             sink.publish(learner.snapshot());
         }

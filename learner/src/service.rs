@@ -359,7 +359,7 @@ impl PrefetchedReplay {
 impl BatchSource for PrefetchedReplay {
     fn next_batch(&mut self, learner: &mut Learner) -> Result<Option<Vec<Arc<Episode>>>> {
         let updates = learner.agent.updates;
-        if updates > 0 && updates % self.checkpoint_every == 0 {
+        if updates > 0 && updates.is_multiple_of(self.checkpoint_every) {
             let saved = self.stats.lock().map(|s| s.last_checkpoint_updates).unwrap_or(0);
             if saved != updates {
                 self.save(learner)?;

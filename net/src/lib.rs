@@ -142,6 +142,16 @@ pub async fn stop_signal() {
     }
 }
 
+/// Cancels `token` on the first Ctrl-C or SIGTERM ([`stop_signal`]); a task on the current runtime.
+pub fn cancel_on_signal(token: &CancellationToken, what: &'static str) {
+    let token = token.clone();
+    tokio::spawn(async move {
+        stop_signal().await;
+        tracing::info!("stopping: {what}");
+        token.cancel();
+    });
+}
+
 #[cfg(test)]
 mod backoff_tests {
     use super::*;
@@ -154,14 +164,4 @@ mod backoff_tests {
         b.reset();
         assert_eq!(b.next_delay(), Backoff::FIRST);
     }
-}
-
-/// Cancels `token` on the first Ctrl-C or SIGTERM ([`stop_signal`]); a task on the current runtime.
-pub fn cancel_on_signal(token: &CancellationToken, what: &'static str) {
-    let token = token.clone();
-    tokio::spawn(async move {
-        stop_signal().await;
-        tracing::info!("stopping: {what}");
-        token.cancel();
-    });
 }

@@ -421,7 +421,7 @@ impl ReplayService {
     /// Draws a batch if the rate limiter allows it now.
     /// A batch of `batch` episodes and the steps inserted so far, or `None` while the rate limiter or the
     /// minimum size holds sampling back.
-    fn try_sample(&self, batch: usize) -> Result<Option<(Vec<Arc<Episode>>, u64)>, Refusal> {
+    fn try_sample(&self, batch: usize) -> Result<Option<Drawn>, Refusal> {
         let mut st = self.state.lock().map_err(|_| Refusal::Poisoned)?;
         if st.buffer.len() < self.config.min_episodes.max(1) {
             return Ok(None);
@@ -450,6 +450,9 @@ impl ReplayService {
         Ok(Some((episodes, st.buffer.inserted_steps())))
     }
 }
+
+/// A sampled batch and the steps replay had taken in when it was drawn.
+type Drawn = (Vec<Arc<Episode>>, u64);
 
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
