@@ -18,10 +18,11 @@ plot DDPG=$P/pendulum-ddpg-seed0.eval.csv "DDPG, full state (oracle)=$P/pendulum
   --title "pendulum (angle only): evaluation return, 100 episodes" --out "$out/pendulum.png"
 
 C=results/cartpole
-plot RDPG-LSTM=$C/cartpole-lstm-seed1.eval.csv \
-  --title "cartpole from x, cos and sin: evaluation return" --out "$out/cartpole/return.png"
-plot RDPG-LSTM=$C/cartpole-lstm-seed1.eval.csv --metric success \
-  --title "cartpole: success rate" --out "$out/cartpole/success.png"
+cartpole=(RDPG-LSTM=$C/cartpole-lstm-seed1.eval.csv DDPG=$C/cartpole-ddpg-seed1.eval.csv)
+plot "${cartpole[@]}" --band range --title "cartpole from x, cos and sin: evaluation return" \
+  --out "$out/cartpole/return.png"
+plot "${cartpole[@]}" --band range --metric success --title "cartpole: success rate" \
+  --out "$out/cartpole/success.png"
 
 W=results/watermaze
 o=$out/watermaze
