@@ -18,11 +18,12 @@ plot DDPG=$P/pendulum-ddpg-seed0.eval.csv "DDPG, full state (oracle)=$P/pendulum
   --title "pendulum (angle only): evaluation return, 100 episodes" --out "$out/pendulum.png"
 
 C=results/cartpole
-cartpole=(RDPG-LSTM=$C/cartpole-lstm-seed1.eval.csv DDPG=$C/cartpole-ddpg-seed1.eval.csv)
-plot "${cartpole[@]}" --band range --title "cartpole from x, cos and sin: evaluation return" \
-  --out "$out/cartpole/return.png"
-plot "${cartpole[@]}" --band range --metric success --title "cartpole: success rate" \
-  --out "$out/cartpole/success.png"
+cartpole=(RDPG-LSTM=$C/cartpole-lstm-seed1.eval.csv DDPG=$C/cartpole-ddpg-seed1.eval.csv
+  "DDPG, full state (oracle)=$C/cartpole-full-ddpg-seed1.eval.csv")
+plot "${cartpole[@]}" --band range --dashed "DDPG, full state (oracle)" \
+  --title "cartpole from x, cos and sin: evaluation return" --out "$out/cartpole/return.png"
+plot "${cartpole[@]}" --band range --dashed "DDPG, full state (oracle)" --metric success \
+  --title "cartpole: success rate" --out "$out/cartpole/success.png"
 
 W=results/watermaze
 o=$out/watermaze
