@@ -141,7 +141,7 @@ pub fn train_until(
         recent: (0.0, 0),
     };
 
-    std::thread::scope(|scope| -> Result<()> {
+    let (mut metrics, progress) = std::thread::scope(|scope| -> Result<(Metrics, Progress)> {
         for actor_id in 0..run.actors {
             let (tx, board, stop, started) = (tx.clone(), Arc::clone(&board), stop.clone(), Arc::clone(&started));
             let task = tasks::make(&config.task)?;
@@ -160,12 +160,12 @@ pub fn train_until(
         drop(tx);
         let result = learn(&mut learner, &mut source, &mut Slot(Arc::clone(&board)));
         stop.cancel();
-        // Unblocks actors waiting to send.
-        source.episodes = sync_channel(0).1;
-        result
+        // The source's end of the episode channel goes with it, which unblocks actors waiting to send.
+        let EmbeddedReplay { metrics, progress, .. } = source;
+        result.map(|()| (metrics, progress))
     })?;
-    source.metrics.flush()?;
-    source.progress.finish();
+    metrics.flush()?;
+    progress.finish();
     Ok(Summary {
         run_dir: run_dir.to_owned(),
         env_steps: learner.state.env_steps,

@@ -11,14 +11,10 @@ use std::path::Path;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-/// `T` from `base` (a table of settings that have no default, e.g. the actor's task), the TOML `file`,
-/// and the given `flags` (fields that are `None` were not given and are skipped).
-pub fn layered<T: DeserializeOwned>(
-    base: toml::Table,
-    file: Option<&Path>,
-    flags: &impl Serialize,
-) -> Result<T, String> {
-    let mut doc = base;
+/// `T` from its defaults, the TOML `file`, and the given `flags` (fields that are `None` were not
+/// given and are skipped).
+pub fn layered<T: DeserializeOwned>(file: Option<&Path>, flags: &impl Serialize) -> Result<T, String> {
+    let mut doc = toml::Table::new();
     let mut sources = Vec::new();
     if let Some(path) = file {
         let text = std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
@@ -109,15 +105,15 @@ mod tests {
         let file = dir.join("s.toml");
         std::fs::write(&file, "limit = 9\n[inner]\na = 3\n").unwrap();
         let none = Flags { listen: None, limit: None };
-        let s: Settings = layered(toml::Table::new(), None, &none).unwrap();
+        let s: Settings = layered(None, &none).unwrap();
         assert_eq!(s, Settings::default());
-        let s: Settings = layered(toml::Table::new(), Some(&file), &none).unwrap();
+        let s: Settings = layered(Some(&file), &none).unwrap();
         assert_eq!((s.limit, s.inner.a, s.listen.as_str()), (9, 3, "127.0.0.1:1"));
         let flags = Flags { listen: Some("0.0.0.0:2".into()), limit: Some(11) };
-        let s: Settings = layered(toml::Table::new(), Some(&file), &flags).unwrap();
+        let s: Settings = layered(Some(&file), &flags).unwrap();
         assert_eq!((s.limit, s.inner.a, s.listen.as_str()), (11, 3, "0.0.0.0:2"));
         std::fs::write(&file, "limitt = 9\n").unwrap();
-        let err = layered::<Settings>(toml::Table::new(), Some(&file), &none).unwrap_err();
+        let err = layered::<Settings>(Some(&file), &none).unwrap_err();
         assert!(err.contains("limitt") && err.contains("s.toml"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

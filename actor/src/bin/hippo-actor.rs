@@ -175,8 +175,7 @@ fn main() -> Result<()> {
                 layer.insert("task".into(), toml::toml! { full = true }.into());
             }
             let cfg: actor::process::ActorConfig =
-                net::settings::layered(toml::Table::new(), flags.config.as_deref(), &layer)
-                    .map_err(anyhow::Error::msg)?;
+                net::settings::layered(flags.config.as_deref(), &layer).map_err(anyhow::Error::msg)?;
             cfg.task.validate()?;
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {

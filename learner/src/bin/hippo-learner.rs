@@ -92,8 +92,7 @@ struct Cli {
 
 impl Cli {
     fn options(&self) -> Result<LearnerOptions> {
-        let o: LearnerOptions =
-            net::settings::layered(toml::Table::new(), self.options.as_deref(), self).map_err(anyhow::Error::msg)?;
+        let o: LearnerOptions = net::settings::layered(self.options.as_deref(), self).map_err(anyhow::Error::msg)?;
         o.validate()?;
         Ok(o)
     }

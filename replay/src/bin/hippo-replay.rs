@@ -84,8 +84,7 @@ async fn main() -> Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
-    let mut config: ReplayConfig =
-        net::settings::layered(toml::Table::new(), cli.config.as_deref(), &cli).map_err(anyhow::Error::msg)?;
+    let mut config: ReplayConfig = net::settings::layered(cli.config.as_deref(), &cli).map_err(anyhow::Error::msg)?;
     // A flag that turns something off: it only ever overrides.
     config.ipc &= !cli.no_ipc;
     let service = ReplayService::open(config.clone()).map_err(anyhow::Error::msg)?;
