@@ -86,6 +86,15 @@ enum Command {
         /// the newest checkpoint.
         #[arg(long)]
         probe: bool,
+        /// Reacher and gripper: also draw --frame-count pictures of the first evaluation episode, evenly
+        /// spaced from the start to the last step, side by side into this PNG (the paper's figure 2c-d):
+        /// the arm, the goal as a disc of the success radius (pale while the agent cannot see it), the
+        /// payload. With --all-checkpoints: the newest checkpoint's episode.
+        #[arg(long)]
+        frames: Option<PathBuf>,
+        /// Pictures in the --frames strip (2 to 16).
+        #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u8).range(2..=16))]
+        frame_count: u8,
         /// Evaluate on the held-out test seeds (2^63 + 2^62 + i) instead of the seeds of the evaluations
         /// during training (2^63 + i). No training-time evaluation, and so no choice of recipe, ever saw
         /// these episodes: the figures held to a bar come from them.
@@ -274,6 +283,8 @@ fn main() -> Result<()> {
             trajectories,
             attempts_csv,
             probe,
+            frames,
+            frame_count,
             test,
         } => {
             let seed_base = if test { eval::TEST_SEED_BASE } else { eval::EVAL_SEED_BASE };
@@ -291,7 +302,12 @@ fn main() -> Result<()> {
             if ckpts.is_empty() {
                 bail!("no checkpoint in {}", ckpt_dir.display());
             }
-            let spec = tasks::make(&config.task)?.spec().clone();
+            let mut sample = tasks::make(&config.task)?;
+            let spec = sample.spec().clone();
+            sample.reset_vec(0)?;
+            if frames.is_some() && sample.scene().is_none() {
+                bail!("--frames draws the reacher's and the gripper's scenes; this run's task is {}", spec.name);
+            }
             if spec.name != tasks::TaskName::Watermaze {
                 if trajectories.is_some() {
                     bail!("--trajectories draws water-maze episodes; this run's task is {}", spec.name);
@@ -358,6 +374,25 @@ fn main() -> Result<()> {
                     plot::maze_trajectories(&png, &title, &paths[..6.min(paths.len())])?;
                     println!("trajectories {}", png.display());
                 }
+            }
+            if let (Some(png), Some((env_steps, runs))) = (&frames, last.as_ref()) {
+                let (episode, info) = runs.first().context("--frames needs at least one --episodes")?;
+                let len = episode.rewards.len();
+                let n = usize::from(frame_count);
+                let steps: Vec<usize> = (0..n).map(|k| (k * len + (n - 1) / 2) / (n - 1)).collect();
+                let scenes = eval::episode_scenes(&config.task, episode, info.seed, &steps)?;
+                let labels = steps.iter().map(|t| format!("t = {t}"));
+                let outcome = match info.success {
+                    Some(true) => "success, ",
+                    Some(false) => "no success, ",
+                    None => "",
+                };
+                let ret: f32 = episode.rewards.iter().sum();
+                let title =
+                    format!("{}: greedy episode at {env_steps} env steps ({outcome}return {ret:.1})", spec.name);
+                let per_row = if n <= 8 { n } else { n.div_ceil(2) };
+                plot::frame_strip(png, &title, &labels.zip(scenes).collect::<Vec<_>>(), per_row)?;
+                println!("frames {}", png.display());
             }
             // Last, so a probe that finds too few relocations costs none of the files above.
             if let Some((_, runs)) = last.as_ref().filter(|_| probe) {

@@ -186,6 +186,44 @@ pub fn greedy_episodes(
     (0..episodes).map(|i| runner.run_episode(seed_base + i as u64, Mode::Greedy)).collect()
 }
 
+/// The task's scenes at steps `at` (0: after reset, `t`: after the `t`-th action) of a recorded episode,
+/// found by replaying its actions from its seed on a fresh instance of `task`. Every replayed observation
+/// is checked against the recorded one, so a picture never shows another episode than the one evaluated.
+pub fn episode_scenes(
+    task: &TaskConfig,
+    episode: &Episode,
+    seed: u64,
+    at: &[usize],
+) -> Result<Vec<tasks::scene::Scene>, RolloutError> {
+    let mut env = tasks::make(task)?;
+    let fail = |msg: String| RolloutError::Task(tasks::TaskError::Config(msg));
+    let (od, ad) = (episode.obs_dim, episode.act_dim);
+    if env.spec().obs_dim != od || env.spec().act_dim != ad {
+        return Err(fail(format!("the episode's shapes ({od} observations, {ad} actions) are not {}'s", task.name)));
+    }
+    let len = episode.actions.len() / ad.max(1);
+    if let Some(&t) = at.iter().find(|&&t| t > len) {
+        return Err(fail(format!("step {t} is past the episode's end ({len} steps)")));
+    }
+    let mut obs = vec![0.0; od];
+    env.reset(seed, &mut obs)?;
+    let mut out = Vec::with_capacity(at.len());
+    for t in 0..=at.iter().copied().max().unwrap_or(0) {
+        if t > 0 {
+            env.step(&episode.actions[(t - 1) * ad..t * ad], &mut obs)?;
+        }
+        if obs[..] != episode.observations[t * od..(t + 1) * od] {
+            return Err(fail(format!("replaying seed {seed} diverged from the recorded episode at step {t}")));
+        }
+        if at.contains(&t) {
+            let scene = env.scene().ok_or_else(|| fail(format!("{} draws no scene", task.name)))?;
+            // Repeated steps in `at` get one picture each.
+            out.extend(std::iter::repeat_n(scene, at.iter().filter(|&&a| a == t).count()));
+        }
+    }
+    Ok(out)
+}
+
 /// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].
 pub const ATTEMPTS_CSV_HEADER: &str = "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,straight_steps,steps,after_x,after_y,\
      heading_error";
@@ -366,6 +404,33 @@ mod tests {
         let pendulum = TaskConfig::new(tasks::TaskName::Pendulum);
         let err = watermaze_trajectories(&pendulum, &runs).unwrap_err().to_string();
         assert!(err.contains("water maze only"), "{err}");
+    }
+
+    #[test]
+    fn scenes_replay_the_recorded_episode_and_refuse_another() {
+        let task = TaskConfig::new(tasks::TaskName::Reacher);
+        let arch = crate::nets::NetConfig::default()
+            .actor_arch(tasks::make(&task).unwrap().spec(), contract::OutputKind::Deterministic);
+        let snap = Arc::new(policy::bench::random_snapshot(arch, 5));
+        let runs = greedy_episodes(tasks::make(&task).unwrap(), &snap, 1, TEST_SEED_BASE).unwrap();
+        let (episode, info) = &runs[0];
+        let scenes = episode_scenes(&task, episode, info.seed, &[0, 40, 80]).unwrap();
+        assert_eq!(scenes.len(), 3);
+        // The arm moved, and the target is seen only in the first picture.
+        assert_ne!(scenes[0].shapes, scenes[2].shapes);
+        let roles: Vec<_> = scenes.iter().map(|s| s.shapes[0].role).collect();
+        assert_eq!(roles, [tasks::scene::Role::Goal, tasks::scene::Role::GoalUnseen, tasks::scene::Role::GoalUnseen]);
+        let png = std::env::temp_dir().join(format!("hippo-frames-{}.png", std::process::id()));
+        let frames: Vec<_> = ["t = 0", "t = 40", "t = 80"].map(String::from).into_iter().zip(scenes).collect();
+        crate::plot::frame_strip(&png, "reacher", &frames, 3).unwrap();
+        assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+        std::fs::remove_file(&png).unwrap();
+        let err = episode_scenes(&task, episode, info.seed + 1, &[5]).unwrap_err().to_string();
+        assert!(err.contains("diverged from the recorded episode at step 0"), "{err}");
+        let err = episode_scenes(&task, episode, info.seed, &[81]).unwrap_err().to_string();
+        assert!(err.contains("past the episode's end"), "{err}");
+        let maze = TaskConfig::new(tasks::TaskName::Watermaze);
+        assert!(episode_scenes(&maze, episode, info.seed, &[0]).unwrap_err().to_string().contains("shapes"));
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Learning curves as PNG: mean evaluation return against environment steps with a band (±1 std, or the
-//! range over seeds), one colour per series, dashed where asked (an oracle); and water-maze trajectories. Drawn with a tiny built-in rasteriser and 5×7 bitmap
-//! font, so plotting needs no system fonts or GUI libraries (it runs the same in a container).
+//! range over seeds), one colour per series, dashed where asked (an oracle); water-maze trajectories; and
+//! strips of frames of one episode from the tasks' scenes. Drawn with a tiny built-in rasteriser and 5×7
+//! bitmap font, so plotting needs no system fonts or GUI libraries (it runs the same in a container).
 
 use std::path::Path;
 
@@ -175,6 +176,62 @@ pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::eval::Maze
     c.save(path)
 }
 
+/// Colours of a scene's parts ([`tasks::scene::Role`]).
+fn role_colour(role: tasks::scene::Role) -> [u8; 3] {
+    use tasks::scene::Role;
+    match role {
+        Role::Body => [70; 3],
+        Role::Effector => [31, 119, 180],
+        Role::Goal => [214, 39, 40],
+        Role::GoalUnseen => [245, 185, 185],
+        Role::Object => [255, 127, 14],
+    }
+}
+
+/// Frames of one episode side by side (the paper's figure 2c-d), `per_row` to a row, each titled by its
+/// label: the task's [`tasks::scene::Scene`] at that step, with a legend of the parts below the title.
+pub fn frame_strip(path: &Path, title: &str, frames: &[(String, tasks::scene::Scene)], per_row: usize) -> Result<()> {
+    use tasks::scene::Role;
+    anyhow::ensure!(!frames.is_empty() && per_row > 0, "no frames to draw");
+    let (size, gap, top, label_h) = (200usize, 10usize, 64usize, 26usize);
+    let cols = per_row.min(frames.len());
+    let rows = frames.len().div_ceil(cols);
+    let (w, h) = (gap + cols * (size + gap), top + rows * (size + label_h + gap));
+    let mut c = Canvas::sized(w.max(text_width(title, 2) + 20), h);
+    for (k, (label, scene)) in frames.iter().enumerate() {
+        let (x0, y0) = ((gap + (k % cols) * (size + gap)) as f64, (top + (k / cols) * (size + label_h + gap)) as f64);
+        let scale = size as f64 / (2.0 * scene.extent);
+        let to_px =
+            |p: [f64; 2]| (x0 + (p[0] + scene.extent) * scale, y0 + label_h as f64 + (scene.extent - p[1]) * scale);
+        let (right, bottom) = (x0 as usize + size, y0 as usize + label_h + size);
+        c.rect_outline(x0 as usize, y0 as usize + label_h, right, bottom, [150; 3]);
+        for s in &scene.shapes {
+            let ((ax, ay), (bx, by)) = (to_px(s.a), to_px(s.b));
+            c.line(ax, ay, bx, by, role_colour(s.role), (2.0 * s.radius * scale).max(1.5));
+        }
+        c.text(x0 + (size as f64 - text_width(label, 2) as f64) / 2.0, y0 + 4.0, label, 2, [0; 3]);
+    }
+    c.text((c.w as f64 - text_width(title, 2) as f64) / 2.0, 10.0, title, 2, [0; 3]);
+    let present: Vec<Role> = [Role::Body, Role::Effector, Role::Object, Role::Goal, Role::GoalUnseen]
+        .into_iter()
+        .filter(|r| frames.iter().any(|(_, s)| s.shapes.iter().any(|sh| sh.role == *r)))
+        .collect();
+    let name = |r: Role| match r {
+        Role::Body => "arm",
+        Role::Effector => "hand",
+        Role::Object => "payload",
+        Role::Goal => "goal, seen",
+        Role::GoalUnseen => "goal, unseen",
+    };
+    let mut x = 10.0;
+    for r in present {
+        c.line(x, 40.0, x + 24.0, 40.0, role_colour(r), 6.0);
+        c.text(x + 30.0, 34.0, name(r), 2, [0; 3]);
+        x += 42.0 + text_width(name(r), 2) as f64;
+    }
+    c.save(path)
+}
+
 /// About five round tick values covering `[lo, hi]`.
 fn ticks(lo: f64, hi: f64) -> Vec<f64> {
     let raw = (hi - lo) / 5.0;
@@ -202,18 +259,25 @@ fn number(v: f64) -> String {
 
 struct Canvas {
     rgb: Vec<u8>,
+    w: usize,
+    h: usize,
 }
 
 impl Canvas {
+    /// A white chart of the standard size.
     fn new() -> Self {
-        Canvas { rgb: vec![255; W * H * 3] }
+        Canvas::sized(W, H)
+    }
+
+    fn sized(w: usize, h: usize) -> Self {
+        Canvas { rgb: vec![255; w * h * 3], w, h }
     }
 
     fn blend(&mut self, x: i64, y: i64, col: [u8; 3], alpha: f64) {
-        if x < 0 || y < 0 || x >= W as i64 || y >= H as i64 || alpha <= 0.0 {
+        if x < 0 || y < 0 || x >= self.w as i64 || y >= self.h as i64 || alpha <= 0.0 {
             return;
         }
-        let i = (y as usize * W + x as usize) * 3;
+        let i = (y as usize * self.w + x as usize) * 3;
         let a = alpha.min(1.0);
         for k in 0..3 {
             let old = f64::from(self.rgb[i + k]);
@@ -295,7 +359,7 @@ impl Canvas {
     fn save(&self, path: &Path) -> Result<()> {
         let tmp = path.with_extension("png.tmp");
         let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), W as u32, H as u32);
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.w as u32, self.h as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         let mut writer = enc.write_header()?;

@@ -28,6 +28,7 @@ use mujoco_rs::prelude::*;
 
 use super::mj::Sim;
 use super::rng::SplitMix64;
+use super::scene::{Role, Scene, Shape};
 use super::{Clock, StepOutcome, Task, TaskError, TaskName, TaskSpec};
 
 const MJCF: &str = r#"
@@ -257,11 +258,61 @@ impl Task for Gripper {
         let (p, h) = (self.payload(), self.home);
         Some((p[0] - h[0]).hypot(p[1] - h[1]) < SUCCESS_DISTANCE)
     }
+
+    /// The home as a disc of the success radius (unseen unless `full`), the payload, the links, and the
+    /// palm and fingers at their present opening.
+    fn scene(&self) -> Option<Scene> {
+        let pt = |i: usize| {
+            let s = self.sim.site(i);
+            [s[0], s[1]]
+        };
+        let q = self.sim.qpos();
+        let psi = q[0] + q[1] + q[2];
+        let (u, n) = ([psi.cos(), psi.sin()], [-psi.sin(), psi.cos()]);
+        let palm = pt(PALM);
+        // A point of the hand's frame: `along` its axis and `across` it from the palm site.
+        let at =
+            |along: f64, across: f64| [palm[0] + along * u[0] + across * n[0], palm[1] + along * u[1] + across * n[1]];
+        let home = if self.clock.spec().full { Role::Goal } else { Role::GoalUnseen };
+        let mut shapes = vec![
+            Shape::disc(self.home, SUCCESS_DISTANCE, home),
+            Shape::disc(self.payload(), 0.015, Role::Object),
+            Shape::disc([0.0, 0.0], 0.016, Role::Body),
+        ];
+        let joints = [[0.0, 0.0], pt(ELBOW), pt(WRIST), palm];
+        shapes.extend(joints.windows(2).map(|w| Shape::capsule(w[0], w[1], 0.01, Role::Body)));
+        shapes.push(Shape::capsule(at(0.005, -0.035), at(0.005, 0.035), 0.005, Role::Effector));
+        // The fingers' boxes (0.04 by 0.008 m) as capsules, at 0.0135 m plus their joints' openings.
+        for side in [(1.0, q[3]), (-1.0, q[4])] {
+            let across = side.0 * (0.0135 + side.1);
+            shapes.push(Shape::capsule(at(0.014, across), at(0.046, across), 0.004, Role::Effector));
+        }
+        Some(Scene { extent: 0.34, shapes })
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_scene_puts_the_open_fingers_either_side_of_the_grip_point() {
+        let mut g = Gripper::new(false).unwrap();
+        let mut obs = [0.0f32; OBS_DIM];
+        g.reset(7, &mut obs).unwrap();
+        let scene = g.scene().unwrap();
+        assert_eq!((scene.shapes[0].a, scene.shapes[0].role), (g.home(), Role::GoalUnseen));
+        assert_eq!((scene.shapes[1].a, scene.shapes[1].role), (g.payload(), Role::Object));
+        let fingers: Vec<_> = scene.shapes.iter().filter(|s| s.role == Role::Effector).skip(1).collect();
+        assert_eq!(fingers.len(), 2);
+        let centre = |s: &Shape| [(s.a[0] + s.b[0]) / 2.0, (s.a[1] + s.b[1]) / 2.0];
+        let (l, r) = (centre(fingers[0]), centre(fingers[1]));
+        let grip = g.grip();
+        assert!(((l[0] + r[0]) / 2.0 - grip[0]).abs() < 1e-9 && ((l[1] + r[1]) / 2.0 - grip[1]).abs() < 1e-9);
+        let open = (l[0] - r[0]).hypot(l[1] - r[1]);
+        assert!((open - 2.0 * (0.0135 + FINGER_RANGE)).abs() < 1e-9, "{open}");
+        assert!(scene.shapes.iter().all(|s| [s.a, s.b].iter().all(|p| p[0].abs().max(p[1].abs()) < scene.extent)));
+    }
 
     #[test]
     fn start_is_clear_and_home_is_the_first_grip_point() {

@@ -22,6 +22,7 @@ pub mod pixel_reacher;
 pub mod raster;
 pub mod reacher;
 pub mod rng;
+pub mod scene;
 pub mod scripted;
 pub mod watermaze;
 
@@ -254,6 +255,12 @@ pub trait Task: Send + std::fmt::Debug {
     /// Whether the episode so far meets the task's success criterion (read it at the episode's end);
     /// `None` for tasks judged by return alone.
     fn success(&self) -> Option<bool>;
+
+    /// The present state as plane geometry, for pictures of episodes; `None` for tasks that have none
+    /// (the pixel tasks show their frames, the water maze its trajectories).
+    fn scene(&self) -> Option<scene::Scene> {
+        None
+    }
 
     /// [`Task::reset`] returning an owned observation.
     fn reset_vec(&mut self, seed: u64) -> Result<Vec<f32>, TaskError> {

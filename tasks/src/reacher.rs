@@ -18,6 +18,7 @@ use std::f64::consts::PI;
 
 use super::mj::Sim;
 use super::rng::SplitMix64;
+use super::scene::{Role, Scene, Shape, chain};
 use super::{Clock, StepOutcome, Task, TaskError, TaskName, TaskSpec};
 
 const MJCF: &str = r#"
@@ -142,6 +143,22 @@ impl Task for Reacher {
     fn success(&self) -> Option<bool> {
         Some(self.distance() < SUCCESS_DISTANCE)
     }
+
+    /// The target as a disc of the success radius (unseen after the first observation), the links, and
+    /// the fingertip.
+    fn scene(&self) -> Option<Scene> {
+        let seen = self.clock.spec().full || self.clock.t() == 0;
+        let target = Shape::disc(self.target, SUCCESS_DISTANCE, if seen { Role::Goal } else { Role::GoalUnseen });
+        let joints = chain(&LINKS, &self.sim.qpos()[..3]);
+        let links = joints.windows(2).map(|w| Shape::capsule(w[0], w[1], 0.01, Role::Body));
+        let tip = Shape::disc(joints[3], 0.012, Role::Effector);
+        let shapes = std::iter::once(target)
+            .chain([Shape::disc([0.0, 0.0], 0.016, Role::Body)])
+            .chain(links)
+            .chain([tip])
+            .collect();
+        Some(Scene { extent: REACH + 0.03, shapes })
+    }
 }
 
 #[cfg(test)]
@@ -176,6 +193,25 @@ mod tests {
         let d = (tip[0] - t[0]).hypot(tip[1] - t[1]);
         assert!((f64::from(out.reward) + d).abs() < 1e-6);
         assert_eq!([obs[9], obs[10]], [tip[0] as f32, tip[1] as f32]);
+    }
+
+    #[test]
+    fn the_scene_draws_the_arm_to_the_fingertip_and_hides_the_target_after_the_first_step() {
+        let mut r = Reacher::new(false).unwrap();
+        let mut obs = [0.0f32; OBS_DIM];
+        r.reset(3, &mut obs).unwrap();
+        let scene = r.scene().unwrap();
+        let target = scene.shapes[0];
+        assert_eq!((target.a, target.role), (r.target(), Role::Goal));
+        let last_link = scene.shapes.iter().filter(|s| s.role == Role::Body).last().unwrap();
+        let tip = r.fingertip();
+        assert!((last_link.b[0] - tip[0]).abs() < 1e-9 && (last_link.b[1] - tip[1]).abs() < 1e-9);
+        r.step(&[0.0; 3], &mut obs).unwrap();
+        assert_eq!(r.scene().unwrap().shapes[0].role, Role::GoalUnseen);
+        let mut full = Reacher::new(true).unwrap();
+        full.reset(3, &mut obs).unwrap();
+        full.step(&[0.0; 3], &mut obs).unwrap();
+        assert_eq!(full.scene().unwrap().shapes[0].role, Role::Goal);
     }
 
     #[test]
