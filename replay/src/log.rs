@@ -9,7 +9,8 @@
 //! **Fsync policy.** An episode is appended and the file fsynced *before* its acknowledgement is sent:
 //! what was acknowledged survives `kill -9` and power loss (to the extent the disk honours fsync).
 //! **Recovery.** On start the log is read front to back; a torn or corrupt tail (a crash mid-append, never
-//! acknowledged) is cut off at the last good record. Every actor's next sequence number is recovered
+//! acknowledged) is cut off at the last good record, and a header cut short (a crash while the log was
+//! created) starts an empty log. The tests cut a log at every byte and a compaction's copy at every byte. Every actor's next sequence number is recovered
 //! from all the episodes read and the marks, also for actors whose episodes were all evicted since.
 //! **Compaction.** Evicted episodes stay in the log until it is more than twice the live data (plus 1
 //! MiB); then the sequence marks and the live episodes are written to a new file, fsynced, and renamed
@@ -70,7 +71,11 @@ impl EpisodeLog {
         let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path)?;
         let mut bytes = Vec::new();
         file.read_to_end(&mut bytes)?;
-        if bytes.is_empty() {
+        // Empty, or a header that a crash cut short while the log was being created: no record was ever
+        // written, so the log starts afresh.
+        if bytes.len() < HEADER as usize && header(VERSION).starts_with(&bytes) {
+            file.set_len(0)?;
+            file.seek(SeekFrom::Start(0))?;
             file.write_all(&header(VERSION))?;
             file.sync_all()?;
             sync_dir(dir)?;
@@ -412,6 +417,102 @@ mod tests {
         );
         assert_eq!(fs::read(d.join(FILE)).unwrap(), bytes, "the file is left as it was");
         fs::remove_dir_all(&d).unwrap();
+    }
+
+    /// The episodes `buffer` holds, in order, as `(actor_id, seq)`.
+    fn keys(buffer: &EpisodeBuffer) -> Vec<(u64, u64)> {
+        buffer.iter().map(|e| (e.actor_id, e.seq)).collect()
+    }
+
+    #[test]
+    fn a_log_cut_at_every_byte_keeps_exactly_the_whole_records_before_the_cut() {
+        // Two group commits: what a crash at any byte leaves, opened again.
+        let d = dir("every-byte");
+        let mut b = EpisodeBuffer::new(10_000);
+        let (mut log, _) = EpisodeLog::open(&d, &mut b).unwrap();
+        let first: Vec<Episode> = (0..2).map(|seq| episode(3, seq, 4)).collect();
+        let last: Vec<Episode> = (2..5).map(|seq| episode(3, seq, 4 + seq as usize)).collect();
+        log.append_all(&first.iter().collect::<Vec<_>>(), true).unwrap();
+        let acked = log.len_bytes();
+        log.append_all(&last.iter().collect::<Vec<_>>(), true).unwrap();
+        drop(log);
+        let bytes = fs::read(d.join(FILE)).unwrap();
+        // Where each record ends, so the whole records before any cut are known.
+        let mut ends = vec![HEADER as usize];
+        for e in first.iter().chain(&last) {
+            ends.push(ends.last().unwrap() + 9 + encoded_len(e) as usize);
+        }
+        assert_eq!((ends[2], *ends.last().unwrap()), (acked as usize, bytes.len()));
+        let all: Vec<(u64, u64)> = first.iter().chain(&last).map(|e| (e.actor_id, e.seq)).collect();
+        let cut_dir = dir("every-byte-cut");
+        for cut in 0..=bytes.len() {
+            fs::create_dir_all(&cut_dir).unwrap();
+            fs::write(cut_dir.join(FILE), &bytes[..cut]).unwrap();
+            let mut b = EpisodeBuffer::new(10_000);
+            let (mut log, rec) = EpisodeLog::open(&cut_dir, &mut b).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+            let whole = ends.iter().filter(|&&end| end <= cut).count().saturating_sub(1);
+            assert_eq!(keys(&b), all[..whole], "cut at {cut}");
+            let kept = if cut < HEADER as usize { HEADER as usize } else { ends[whole] };
+            assert_eq!((rec.records, log.len_bytes()), (whole, kept as u64), "cut at {cut}");
+            if cut >= acked as usize {
+                assert!(whole >= 2, "cut at {cut} lost an acknowledged episode");
+            }
+            for (got, want) in b.iter().zip(first.iter().chain(&last)) {
+                assert_eq!(**got, *want, "cut at {cut}: an episode came back changed");
+            }
+            // The next insert works, and survives the next restart with everything before it.
+            let next = episode(3, 100, 6);
+            log.append(&next, true).unwrap();
+            drop(log);
+            let mut again = EpisodeBuffer::new(10_000);
+            EpisodeLog::open(&cut_dir, &mut again).unwrap();
+            let mut want = all[..whole].to_vec();
+            want.push((3, 100));
+            assert_eq!(keys(&again), want, "cut at {cut}, then an insert");
+            fs::remove_dir_all(&cut_dir).unwrap();
+        }
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_compaction_cut_at_every_byte_leaves_the_log_it_would_have_replaced() {
+        let d = dir("compact-every-byte");
+        let mut b = EpisodeBuffer::new(40);
+        let (mut log, _) = EpisodeLog::open(&d, &mut b).unwrap();
+        let mut next_seq = BTreeMap::new();
+        for seq in 0..12 {
+            let e = episode(6, seq, 9);
+            log.append(&e, true).unwrap();
+            b.insert(e).unwrap();
+            mark(&mut next_seq, 6, seq + 1);
+        }
+        drop(log);
+        let old = fs::read(d.join(FILE)).unwrap();
+        // The copy a finished compaction writes, from a second directory.
+        let full = dir("compact-every-byte-full");
+        fs::create_dir_all(&full).unwrap();
+        fs::write(full.join(FILE), &old).unwrap();
+        let (mut log, _) = EpisodeLog::open(&full, &mut EpisodeBuffer::new(40)).unwrap();
+        log.rewrite(&b, &next_seq).unwrap();
+        drop(log);
+        let copy = fs::read(full.join(FILE)).unwrap();
+        assert!(copy.len() < old.len());
+        let live = keys(&b);
+        for cut in 0..=copy.len() {
+            // A crash while the copy was written (before the rename): the old log is whole beside it.
+            fs::write(d.join(FILE), &old).unwrap();
+            fs::write(d.join(format!("{FILE}.compact")), &copy[..cut]).unwrap();
+            let mut again = EpisodeBuffer::new(40);
+            let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+            assert_eq!((keys(&again), rec.next_seq.get(&6)), (live.clone(), Some(&12)), "cut at {cut}");
+            assert!(!d.join(format!("{FILE}.compact")).exists());
+        }
+        // After the rename: the copy alone gives the same episodes and marks.
+        let mut again = EpisodeBuffer::new(40);
+        let (_, rec) = EpisodeLog::open(&full, &mut again).unwrap();
+        assert_eq!((keys(&again), rec.next_seq.get(&6)), (live, Some(&12)));
+        fs::remove_dir_all(&d).unwrap();
+        fs::remove_dir_all(&full).unwrap();
     }
 
     #[test]
