@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Redraws every learning-curve figure of docs/results.md and docs/experiments/watermaze.md from the
-# committed CSVs in results/ (`./hippo figures` runs it). The water-maze trajectory figures need the
-# runs' checkpoints (`hippo eval RUN --trajectories FILE.png`) and are not redrawn here.
+# committed CSVs in results/ (`./hippo figures` runs it). The water-maze trajectory figures and the
+# frame strips need the runs' checkpoints (`hippo eval RUN --trajectories FILE.png`, `--frames FILE.png`)
+# and are not redrawn here.
 # Usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]   (OUT_DIR defaults to results/, in place)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 hippo=${1:?usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]}
 out=${2:-results}
-mkdir -p "$out/watermaze" "$out/cartpole"
+mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher"
 plot() { "$hippo" plot "$@" | sed 's/^/  /'; }
 
 P=results/pendulum
@@ -25,6 +26,15 @@ plot "${cartpole[@]}" --band range --dashed "DDPG, full state (oracle)" \
   --title "cartpole from x, cos and sin: evaluation return" --out "$out/cartpole/return.png"
 plot "${cartpole[@]}" --band range --dashed "DDPG, full state (oracle)" --metric success \
   --title "cartpole: success rate" --out "$out/cartpole/success.png"
+
+R=results/reacher
+reacher=("RDPG-LSTM, 0.1 updates per step=$R/reacher-a-lstm-seed1.eval.csv"
+  "RDPG-LSTM, 0.025 updates per step=$R/reacher-b-lstm-seed1.eval.csv"
+  "DDPG, full state (oracle), 0.1=$R/reacher-a-full-ddpg-seed1.eval.csv")
+plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" \
+  --title "reacher (target seen once): evaluation return, seed 1" --out "$out/reacher/return-search.png"
+plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" --metric success \
+  --title "reacher: success rate, seed 1" --out "$out/reacher/success-search.png"
 
 W=results/watermaze
 o=$out/watermaze

@@ -308,19 +308,31 @@ fn upload_ipc(
                     vec![None; unanswered.len()]
                 }
             };
-            let mut kept = Vec::new();
+            let (mut kept, mut later, mut silent) = (Vec::new(), None, 0);
             for (episode, answer) in unanswered.drain(..).zip(answers) {
                 match answer {
                     Some(Answer::Stored | Answer::Duplicate) => {
                         stats.acked.fetch_add(1, Ordering::Relaxed);
                     }
                     Some(Answer::Refused(msg)) => anyhow::bail!("replay refused episode {}: {msg}", episode.seq),
-                    None => kept.push(episode),
+                    Some(Answer::Retry(msg)) => {
+                        later = Some(msg);
+                        kept.push(episode);
+                    }
+                    None => {
+                        silent += 1;
+                        kept.push(episode);
+                    }
                 }
             }
             unanswered = kept;
             if unanswered.is_empty() {
                 backoff.reset();
+            } else if let Some(msg) = later.filter(|_| silent == 0) {
+                // Replay is there but cannot store now (a full disk, say): the same episodes again later.
+                let wait = backoff.next_delay();
+                tracing::warn!(unstored = unanswered.len(), retry_in_ms = wait.as_millis() as u64, reason = %msg, "replay asked to send again later");
+                std::thread::sleep(wait);
             } else {
                 tracing::warn!(unanswered = unanswered.len(), "no answer over iceoryx2; reconnecting and resending");
                 client = None;
@@ -394,7 +406,6 @@ async fn upload(
                 continue;
             }
         };
-        backoff.reset();
         let sender = stream_tx;
         let mut last_ack = Instant::now();
         loop {
@@ -417,6 +428,7 @@ async fn upload(
                 ack = acks.message() => match ack {
                     Ok(Some(ack)) => {
                         last_ack = Instant::now();
+                        backoff.reset();
                         if let Some(pos) = unacked.iter().position(|e| e.actor_id == ack.actor_id && e.seq == ack.seq) {
                             unacked.remove(pos);
                         }
@@ -430,7 +442,12 @@ async fn upload(
                         anyhow::bail!("replay refused an episode: {}", status.message());
                     }
                     Err(status) => {
-                        tracing::warn!(%status, unacked = unacked.len(), "insert stream broke; reconnecting");
+                        // A full disk (RESOURCE_EXHAUSTED), a restarting server, a failing write: the
+                        // unacknowledged episodes go again on a new stream, after a backoff that only
+                        // an acknowledgement resets.
+                        let wait = backoff.next_delay();
+                        tracing::warn!(%status, unacked = unacked.len(), retry_in_ms = wait.as_millis() as u64, "insert stream broke; resending on a new one");
+                        tokio::time::sleep(wait).await;
                         break;
                     }
                 },

@@ -67,7 +67,10 @@ pub fn decode_request(bytes: &[u8]) -> Option<(&[u8], &[u8])> {
 pub enum Answer {
     Stored,
     Duplicate,
+    /// Never to be stored (bad token, invalid episode): the sender gives up.
     Refused(String),
+    /// Not stored now (a full disk, a failing write, the rate limiter): keep it and send it again later.
+    Retry(String),
 }
 
 pub fn encode_answer(answer: &Answer, actor_id: u64, seq: u64) -> Vec<u8> {
@@ -75,6 +78,7 @@ pub fn encode_answer(answer: &Answer, actor_id: u64, seq: u64) -> Vec<u8> {
         Answer::Stored => (0u8, ""),
         Answer::Duplicate => (1, ""),
         Answer::Refused(m) => (2, m.as_str()),
+        Answer::Retry(m) => (3, m.as_str()),
     };
     let mut out = vec![status];
     out.extend_from_slice(&actor_id.to_le_bytes());
@@ -91,6 +95,7 @@ pub fn decode_answer(bytes: &[u8]) -> Option<(Answer, u64, u64)> {
     let answer = match status {
         0 => Answer::Stored,
         1 => Answer::Duplicate,
+        3 => Answer::Retry(msg),
         _ => Answer::Refused(msg),
     };
     Some((answer, actor_id, seq))
@@ -250,6 +255,17 @@ pub fn serve(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_answer_survives_its_encoding() {
+        for answer in [Answer::Stored, Answer::Duplicate, Answer::Refused("bad".into()), Answer::Retry("full".into())] {
+            assert_eq!(decode_answer(&encode_answer(&answer, 7, 9)), Some((answer, 7, 9)));
+        }
+        // A status byte this side does not know is a refusal, never a success.
+        let mut unknown = encode_answer(&Answer::Stored, 1, 2);
+        unknown[0] = 200;
+        assert!(matches!(decode_answer(&unknown), Some((Answer::Refused(_), 1, 2))));
+    }
 
     #[test]
     fn a_request_gets_its_answer() {

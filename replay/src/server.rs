@@ -133,6 +133,8 @@ pub enum Refusal {
     Invalid { actor_id: u64, seq: u64, source: EpisodeError },
     #[error("episode log: {0}")]
     Storage(#[from] std::io::Error),
+    #[error("replay's disk is full ({0}); nothing of this write was stored: send it again later")]
+    DiskFull(std::io::Error),
     #[error("rate limited: {0}")]
     RateLimited(String),
     #[error("batch must be between 1 and {max}, got {got}")]
@@ -151,8 +153,23 @@ impl From<Refusal> for Status {
             }
             Refusal::Invalid { .. } | Refusal::BadBatch { .. } => Status::invalid_argument(msg),
             Refusal::Storage(_) | Refusal::Poisoned => Status::internal(msg),
+            Refusal::DiskFull(_) => Status::resource_exhausted(msg),
             Refusal::RateLimited(_) => Status::deadline_exceeded(msg),
         }
+    }
+}
+
+impl Refusal {
+    /// A storage error as the refusal it is: a full disk (or quota) apart from every other failure.
+    fn storage(e: std::io::Error) -> Refusal {
+        use std::io::ErrorKind::{QuotaExceeded, StorageFull};
+        if matches!(e.kind(), StorageFull | QuotaExceeded) { Refusal::DiskFull(e) } else { Refusal::Storage(e) }
+    }
+
+    /// The same episode may be accepted later, unchanged (a full disk, a failing write, the rate
+    /// limiter): the sender should keep it and send it again.
+    pub fn is_transient(&self) -> bool {
+        matches!(self, Refusal::Storage(_) | Refusal::DiskFull(_) | Refusal::RateLimited(_))
     }
 }
 
@@ -170,6 +187,35 @@ struct State {
     /// Per actor id: one past the highest seq stored.
     next_seq: BTreeMap<u64, u64>,
     rng: u64,
+    storage: StorageHealth,
+}
+
+/// Failed log writes, logged as they begin, at most every 10 s while they go on, and when they end.
+#[derive(Debug, Default)]
+struct StorageHealth {
+    /// Episodes refused since the last log line, and when that line was written.
+    refused: u64,
+    warned: Option<std::time::Instant>,
+    failing: bool,
+}
+
+impl StorageHealth {
+    fn failed(&mut self, e: &std::io::Error, episodes: usize) {
+        self.refused += episodes as u64;
+        if self.warned.is_none_or(|t| t.elapsed() >= Duration::from_secs(10)) {
+            tracing::warn!(error = %e, refused_episodes = self.refused, "the episode log cannot be written: inserts are refused until it can");
+            self.refused = 0;
+            self.warned = Some(std::time::Instant::now());
+        }
+        self.failing = true;
+    }
+
+    fn succeeded(&mut self) {
+        if self.failing {
+            tracing::info!(refused_episodes = self.refused, "the episode log is written again");
+            *self = StorageHealth::default();
+        }
+    }
 }
 
 impl State {
@@ -217,7 +263,15 @@ impl ReplayService {
         }
         // Every actor that ever stored here, also those whose episodes were all evicted since.
         let next_seq = recovery.next_seq;
-        let state = State { buffer, log, sampled_episodes: 0, sampled_batches: 0, next_seq, rng: 0x9E37_79B9 };
+        let state = State {
+            buffer,
+            log,
+            sampled_episodes: 0,
+            sampled_batches: 0,
+            next_seq,
+            rng: 0x9E37_79B9,
+            storage: StorageHealth::default(),
+        };
         Ok(ReplayService {
             config: Arc::new(config),
             state: Arc::new(Mutex::new(state)),
@@ -330,9 +384,12 @@ impl ReplayService {
             if let Err(e) = st.log.append_all(&batch, self.config.fsync) {
                 let msg = e.to_string();
                 for &i in &take {
-                    answers[i] = Some(Err(Refusal::Storage(std::io::Error::new(e.kind(), msg.clone()))));
+                    answers[i] = Some(Err(Refusal::storage(std::io::Error::new(e.kind(), msg.clone()))));
                 }
+                st.storage.failed(&e, take.len());
                 take.clear();
+            } else {
+                st.storage.succeeded();
             }
         }
         let mut evicted_any = false;
@@ -410,6 +467,9 @@ impl ReplayService {
                     a.unwrap_or_else(|| match stored.next() {
                         Some((Ok(ack), _)) if ack.duplicate => (Answer::Duplicate, ack.actor_id, ack.seq),
                         Some((Ok(ack), _)) => (Answer::Stored, ack.actor_id, ack.seq),
+                        Some((Err(e), (actor_id, seq))) if e.is_transient() => {
+                            (Answer::Retry(e.to_string()), actor_id, seq)
+                        }
                         Some((Err(e), (actor_id, seq))) => (Answer::Refused(e.to_string()), actor_id, seq),
                         None => (Answer::Refused("no answer from the store".into()), 0, 0),
                     })

@@ -1,6 +1,7 @@
 //! Every committed learning-curve figure is drawn from committed CSVs by `scripts/figures.sh` (what
 //! `./hippo figures` runs): redrawn into a temporary folder, each one is there and is a PNG. (The
-//! water-maze trajectory figures need checkpoints and are not among them.)
+//! water-maze trajectories and the reacher's and gripper's frame strips need checkpoints and are not
+//! among them.)
 
 use std::path::{Path, PathBuf};
 
@@ -33,7 +34,10 @@ fn every_committed_curve_is_redrawn_from_the_committed_csvs() {
     assert!(status.success(), "scripts/figures.sh failed");
     let committed: Vec<PathBuf> = pngs(&results, &results)
         .into_iter()
-        .filter(|p| !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("trajectories-")))
+        .filter(|p| {
+            let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            !name.starts_with("trajectories-") && !name.starts_with("frames-")
+        })
         .collect();
     let drawn = pngs(&out, &out);
     assert_eq!(committed, drawn, "committed curves against those scripts/figures.sh draws");

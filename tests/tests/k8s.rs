@@ -56,7 +56,8 @@ fn a_misspelt_flag_or_variable_is_refused_by_name() {
     assert!(status.success());
     let replay = copy.join("base/replay.yaml");
     let text_in = std::fs::read_to_string(&replay).unwrap();
-    let broken = text_in.replace("--min-episodes=10", "--min-episode=10").replace("name: RUST_LOG", "name: HIPPO_RUST_LOG");
+    let broken =
+        text_in.replace("--min-episodes=10", "--min-episode=10").replace("name: RUST_LOG", "name: HIPPO_RUST_LOG");
     assert_ne!(broken, text_in);
     std::fs::write(&replay, broken).unwrap();
     let out = check(&copy);
