@@ -110,7 +110,7 @@ def check_semantics(layout, docs, get_help, problems):
                         fail(doc, f"--config {preset}: no such preset in the repository")
             all_help = "".join(get_help(b, sub) for b, sub in binaries)
             for e in c.get("env", []):
-                if e["name"].startswith("HIPPO_") and f"{e['name']}" not in all_help:
+                if e["name"].startswith("HIPPO_") and e["name"] not in all_help:
                     fail(doc, f"{e['name']}: none of {[b for b, _ in binaries]} reads it")
                 ref = e.get("valueFrom", {}).get("secretKeyRef")
                 if ref and ref["name"] not in SECRETS:

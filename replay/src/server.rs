@@ -193,10 +193,10 @@ struct State {
 /// Failed log writes, logged as they begin, at most every 10 s while they go on, and when they end.
 #[derive(Debug, Default)]
 struct StorageHealth {
-    /// Episodes refused since the last log line, and when that line was written.
+    /// Episodes refused since the last log line, and when that line was written (`None` while writes
+    /// succeed).
     refused: u64,
     warned: Option<std::time::Instant>,
-    failing: bool,
 }
 
 impl StorageHealth {
@@ -207,11 +207,10 @@ impl StorageHealth {
             self.refused = 0;
             self.warned = Some(std::time::Instant::now());
         }
-        self.failing = true;
     }
 
     fn succeeded(&mut self) {
-        if self.failing {
+        if self.warned.is_some() {
             tracing::info!(refused_episodes = self.refused, "the episode log is written again");
             *self = StorageHealth::default();
         }

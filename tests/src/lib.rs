@@ -1,11 +1,72 @@
 //! Shared helpers for the integration tests: building and starting the project's own binaries as real
-//! processes, and reading the address they bound.
+//! processes, and reading the address they bound; a gRPC client of the replay server ([`replay`]).
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
+
+/// The replay server's side of a test: a client, episodes of the pendulum's shape, inserts and counts.
+pub mod replay {
+    use proto::v1::replay_client::ReplayClient;
+    use proto::v1::{Episode, InfoRequest};
+    use tonic::Request;
+    use tonic::transport::Channel;
+
+    /// An episode of `steps` steps with two observations and one action per step (the angle-only
+    /// pendulum's shape, so replay takes it beside real actors' episodes).
+    pub fn episode(actor_id: u64, seq: u64, steps: usize) -> Episode {
+        Episode {
+            actor_id,
+            seq,
+            policy_version: 1,
+            obs_dim: 2,
+            act_dim: 1,
+            observations: (0..(steps + 1) * 2).map(|i| (i as f32 * 0.01).sin()).collect(),
+            actions: vec![0.25; steps],
+            rewards: vec![-1.0; steps],
+            terminated: false,
+            truncated: true,
+        }
+    }
+
+    pub async fn client(p: &super::Proc) -> ReplayClient<Channel> {
+        ReplayClient::connect(p.url())
+            .await
+            .expect("connect")
+            .max_decoding_message_size(64 << 20)
+            .max_encoding_message_size(64 << 20)
+    }
+
+    /// Streams `episodes` with `token`; returns the acks' duplicate flags, or the first error status.
+    pub async fn insert(
+        c: &mut ReplayClient<Channel>,
+        episodes: Vec<Episode>,
+        token: Option<&str>,
+    ) -> Result<Vec<bool>, tonic::Status> {
+        let mut req = Request::new(tokio_stream::iter(episodes));
+        if let Some(t) = token {
+            req.metadata_mut().insert("authorization", format!("Bearer {t}").parse().expect("a header-safe token"));
+        }
+        let mut acks = c.insert(req).await?.into_inner();
+        let mut out = Vec::new();
+        while let Some(ack) = acks.message().await? {
+            out.push(ack.duplicate);
+        }
+        Ok(out)
+    }
+
+    /// Episodes replay holds.
+    pub async fn stored(c: &mut ReplayClient<Channel>) -> u64 {
+        c.info(InfoRequest::default()).await.expect("info").into_inner().episodes
+    }
+
+    /// One past the highest sequence number `actor_id` ever stored.
+    pub async fn next_seq(c: &mut ReplayClient<Channel>, actor_id: u64) -> u64 {
+        c.info(InfoRequest { actor_id: Some(actor_id) }).await.expect("info").into_inner().next_seq
+    }
+}
 
 /// Returns the path of `bin` (of `package`) in the debug profile, building the workspace's binaries
 /// once per test process if needed. `./hippo test` builds them before the tests run; building the whole

@@ -13,10 +13,11 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use proto::v1::replay_client::ReplayClient;
-use proto::v1::{Episode, InfoRequest, SampleRequest};
+use proto::v1::{Episode, SampleRequest};
+use tests::replay::{self, client, next_seq, stored};
 use tests::{Proc, binary, temp_dir};
+use tonic::Code;
 use tonic::transport::Channel;
-use tonic::{Code, Request};
 
 const TOKEN: &str = "full-disk-token";
 
@@ -64,21 +65,9 @@ fn actor(id: &str, transport: &str, replay: &str, ipc: &str) -> Proc {
     )
 }
 
-/// A pendulum-shaped episode (what the actors send, so replay takes it beside theirs).
+/// A pendulum episode's shape and length (what the actors send, so replay takes it beside theirs).
 fn episode(actor_id: u64, seq: u64) -> Episode {
-    let steps = tasks::pendulum::HORIZON;
-    Episode {
-        actor_id,
-        seq,
-        policy_version: 0,
-        obs_dim: 2,
-        act_dim: 1,
-        observations: (0..(steps + 1) * 2).map(|i| (i as f32 * 0.1).sin()).collect(),
-        actions: vec![0.5; steps],
-        rewards: vec![-1.0; steps],
-        terminated: false,
-        truncated: true,
-    }
+    replay::episode(actor_id, seq, tasks::pendulum::HORIZON)
 }
 
 /// Free bytes on the filesystem that holds `dir`.
@@ -103,24 +92,10 @@ fn fill(path: &Path, bytes: usize) {
     }
 }
 
-async fn client(p: &Proc) -> ReplayClient<Channel> {
-    ReplayClient::connect(p.url()).await.expect("connect").max_decoding_message_size(64 << 20)
-}
-
+/// Inserts one episode; whether replay already had it, or the refusal.
 async fn insert(c: &mut ReplayClient<Channel>, e: Episode) -> Result<bool, tonic::Status> {
-    let mut req = Request::new(tokio_stream::iter(vec![e]));
-    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
-    let mut acks = c.insert(req).await?.into_inner();
-    let ack = acks.message().await?.ok_or_else(|| tonic::Status::unknown("no ack"))?;
-    Ok(ack.duplicate)
-}
-
-async fn stored(c: &mut ReplayClient<Channel>) -> u64 {
-    c.info(InfoRequest::default()).await.expect("info").into_inner().episodes
-}
-
-async fn next_seq(c: &mut ReplayClient<Channel>, actor_id: u64) -> u64 {
-    c.info(InfoRequest { actor_id: Some(actor_id) }).await.expect("info").into_inner().next_seq
+    let acks = replay::insert(c, vec![e], Some(TOKEN)).await?;
+    acks.first().copied().ok_or_else(|| tonic::Status::unknown("no ack"))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -3,6 +3,7 @@
 
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{Episode, InfoRequest, SampleRequest};
+use tests::replay::{client, episode, insert, stored};
 use tests::{Proc, binary, temp_dir};
 use tonic::transport::Channel;
 use tonic::{Code, Request};
@@ -14,51 +15,6 @@ fn server(data: &std::path::Path, extra: &[&str]) -> Proc {
     let mut args = vec!["--listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap()];
     args.extend_from_slice(extra);
     Proc::start(&bin, &args, &[("HIPPO_TOKEN", TOKEN), ("RUST_LOG", "warn")])
-}
-
-fn episode(actor_id: u64, seq: u64, steps: usize) -> Episode {
-    Episode {
-        actor_id,
-        seq,
-        policy_version: 1,
-        obs_dim: 2,
-        act_dim: 1,
-        observations: (0..(steps + 1) * 2).map(|i| (i as f32 * 0.01).sin()).collect(),
-        actions: vec![0.25; steps],
-        rewards: vec![-1.0; steps],
-        terminated: false,
-        truncated: true,
-    }
-}
-
-async fn client(p: &Proc) -> ReplayClient<Channel> {
-    ReplayClient::connect(p.url())
-        .await
-        .expect("connect")
-        .max_decoding_message_size(64 << 20)
-        .max_encoding_message_size(64 << 20)
-}
-
-/// Streams `episodes` with `token`; returns the acks' duplicate flags, or the first error status.
-async fn insert(
-    c: &mut ReplayClient<Channel>,
-    episodes: Vec<Episode>,
-    token: Option<&str>,
-) -> Result<Vec<bool>, tonic::Status> {
-    let mut req = Request::new(tokio_stream::iter(episodes));
-    if let Some(t) = token {
-        req.metadata_mut().insert("authorization", format!("Bearer {t}").parse().unwrap());
-    }
-    let mut acks = c.insert(req).await?.into_inner();
-    let mut out = Vec::new();
-    while let Some(ack) = acks.message().await? {
-        out.push(ack.duplicate);
-    }
-    Ok(out)
-}
-
-async fn stored(c: &mut ReplayClient<Channel>) -> u64 {
-    c.info(InfoRequest::default()).await.expect("info").into_inner().episodes
 }
 
 #[tokio::test]
