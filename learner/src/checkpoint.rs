@@ -193,6 +193,11 @@ impl Agent {
         let weights = ckpt.join(WEIGHTS);
         let tensors =
             Tensor::read_safetensors(&weights).map_err(|e| invalid(format!("{WEIGHTS} cannot be read: {e}")))?;
+        // A diverged run's weights or a damaged file: refused here, rather than training on (or failing to
+        // publish) a policy of NaNs later.
+        if let Some((name, _)) = tensors.iter().find(|(_, t)| !finite(t)) {
+            return Err(invalid(format!("{WEIGHTS}: {name} holds a value that is not finite (NaN or infinity)")));
+        }
         let find = |key: &str| tensors.iter().find(|(n, _)| n == key).map(|(_, t)| t);
         for (prefix, vs) in self.var_stores() {
             for (name, mut var) in vs.variables() {
@@ -215,6 +220,11 @@ impl Agent {
         self.updates = state.updates;
         Ok(state)
     }
+}
+
+/// Whether every element of `t` is finite (tensors of other kinds than floats are).
+fn finite(t: &Tensor) -> bool {
+    !t.is_floating_point() || t.f_isfinite().and_then(|f| f.f_all()).map(|a| a.int64_value(&[]) != 0).unwrap_or(false)
 }
 
 /// The newest complete checkpoint under `dir` (directories named `ckpt-<digits>`; `.tmp` ones ignored).

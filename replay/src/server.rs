@@ -166,6 +166,22 @@ impl Refusal {
         if matches!(e.kind(), StorageFull | QuotaExceeded) { Refusal::DiskFull(e) } else { Refusal::Storage(e) }
     }
 
+    /// The same refusal again, for a repeat of the episode it refused.
+    fn again(&self) -> Refusal {
+        let io = |e: &std::io::Error| std::io::Error::new(e.kind(), e.to_string());
+        match self {
+            Refusal::Unauthenticated => Refusal::Unauthenticated,
+            Refusal::Invalid { actor_id, seq, source } => {
+                Refusal::Invalid { actor_id: *actor_id, seq: *seq, source: source.clone() }
+            }
+            Refusal::Storage(e) => Refusal::Storage(io(e)),
+            Refusal::DiskFull(e) => Refusal::DiskFull(io(e)),
+            Refusal::RateLimited(m) => Refusal::RateLimited(m.clone()),
+            Refusal::BadBatch { got, max } => Refusal::BadBatch { got: *got, max: *max },
+            Refusal::Poisoned => Refusal::Poisoned,
+        }
+    }
+
     /// The same episode may be accepted later, unchanged (a full disk, a failing write, the rate
     /// limiter): the sender should keep it and send it again.
     pub fn is_transient(&self) -> bool {
@@ -316,24 +332,36 @@ impl ReplayService {
                     > self.config.spi_tolerance
         };
         let mut rest_from = episodes.len();
+        // Episodes of this group that repeat one taken before them in it, `(i, j)`: answered as `j` is,
+        // once it is committed (a duplicate of an episode that then fails is not stored either).
+        let mut repeats: Vec<(usize, usize)> = Vec::new();
         for (i, episode) in episodes.iter().enumerate() {
             let (actor_id, seq) = (episode.actor_id, episode.seq);
             let invalid = |source| Refusal::Invalid { actor_id, seq, source };
             let stored = InsertAck { actor_id, seq, duplicate: true };
-            let seen = |st: &State, take: &[usize]| {
-                st.buffer.contains(actor_id, seq)
-                    || take.iter().any(|&j| episodes[j].actor_id == actor_id && episodes[j].seq == seq)
-            };
             if let Err(e) = std::mem::replace(&mut validity[i], Ok(())) {
                 answers.push(Some(Err(invalid(e))));
                 continue;
             }
-            if seen(&st, &take) {
+            if st.buffer.contains(actor_id, seq) {
                 answers.push(Some(Ok(stored)));
                 continue;
             }
-            // Shape and size checks before the log sees it, so a refused episode is never written.
-            if let Err(e) = st.buffer.check(episode) {
+            if let Some(&j) = take.iter().find(|&&j| episodes[j].actor_id == actor_id && episodes[j].seq == seq) {
+                repeats.push((i, j));
+                answers.push(None);
+                continue;
+            }
+            // Shape and size checks before the log sees it, so a refused episode is never written. Into an
+            // empty buffer, the group's first episode sets the shape the others must have.
+            let group_shape = take.first().map(|&j| (episodes[j].obs_dim, episodes[j].act_dim));
+            let checked = st.buffer.check(episode).and_then(|()| match group_shape {
+                Some((want_obs, want_act)) if (episode.obs_dim, episode.act_dim) != (want_obs, want_act) => {
+                    Err(EpisodeError::Shape { got_obs: episode.obs_dim, got_act: episode.act_dim, want_obs, want_act })
+                }
+                _ => Ok(()),
+            });
+            if let Err(e) = checked {
                 answers.push(Some(Err(invalid(e))));
                 continue;
             }
@@ -367,7 +395,7 @@ impl ReplayService {
                     // Nothing of this group is stored yet (this is its first episode): refuse all of it.
                     Err(_) => return (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new()),
                 };
-                if seen(&st, &take) {
+                if st.buffer.contains(actor_id, seq) {
                     verdict = Some(Ok(stored));
                     break;
                 }
@@ -405,6 +433,13 @@ impl ReplayService {
                 Err(e) => Err(Refusal::Invalid { actor_id, seq, source: e }),
             });
         }
+        for (i, j) in repeats {
+            answers[i] = match &answers[j] {
+                Some(Ok(ack)) => Some(Ok(InsertAck { duplicate: true, ..*ack })),
+                Some(Err(e)) => Some(Err(e.again())),
+                None => None,
+            };
+        }
         if evicted_any {
             let State { log, buffer, next_seq, .. } = &mut *st;
             match log.maybe_compact(buffer, next_seq) {
@@ -424,57 +459,63 @@ impl ReplayService {
     /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]). The
     /// requests waiting together are stored as one group commit.
     pub fn serve_ipc(&self, stop: &net::CancellationToken) -> Result<(), String> {
+        net::ipc::serve(&self.config.ipc_service, stop, |requests| self.answer_ipc(requests))
+    }
+
+    /// Stores the iceoryx2 requests `(token, episode bytes)` that arrived together as one group commit
+    /// and answers each, in order, up to the first one the rate limiter sent back (the rest are offered
+    /// again). Undecodable episodes and wrong tokens are refused; the others are stored, found duplicate,
+    /// or refused or retried as [`Refusal`] says.
+    pub fn answer_ipc(&self, requests: &[(&[u8], &[u8])]) -> Vec<(net::ipc::Answer, u64, u64)> {
         use net::ipc::Answer;
-        net::ipc::serve(&self.config.ipc_service, stop, |requests| {
-            let expected = self.config.token.as_deref().filter(|t| !t.is_empty());
-            let mut answers: Vec<Option<(Answer, u64, u64)>> = Vec::with_capacity(requests.len());
-            let mut group = Vec::new();
-            for (token, bytes) in requests {
-                let allowed = match expected {
-                    Some(t) => constant_time_eq(token, t.as_bytes()),
-                    None => self.config.allow_unauthenticated,
-                };
-                match Episode::decode(bytes) {
-                    Err(e) => answers.push(Some((Answer::Refused(format!("undecodable episode: {e}")), 0, 0))),
-                    Ok((e, _)) if !allowed => {
-                        answers.push(Some((Answer::Refused(Refusal::Unauthenticated.to_string()), e.actor_id, e.seq)))
-                    }
-                    Ok((e, _)) => {
-                        answers.push(None);
-                        group.push(e);
-                    }
+        let expected = self.config.token.as_deref().filter(|t| !t.is_empty());
+        let mut answers: Vec<Option<(Answer, u64, u64)>> = Vec::with_capacity(requests.len());
+        let mut group = Vec::new();
+        for (token, bytes) in requests {
+            let allowed = match expected {
+                Some(t) => constant_time_eq(token, t.as_bytes()),
+                None => self.config.allow_unauthenticated,
+            };
+            match Episode::decode(bytes) {
+                Err(e) => answers.push(Some((Answer::Refused(format!("undecodable episode: {e}")), 0, 0))),
+                Ok((e, _)) if !allowed => {
+                    answers.push(Some((Answer::Refused(Refusal::Unauthenticated.to_string()), e.actor_id, e.seq)))
+                }
+                Ok((e, _)) => {
+                    answers.push(None);
+                    group.push(e);
                 }
             }
-            let ids: Vec<(u64, u64)> = group.iter().map(|e| (e.actor_id, e.seq)).collect();
-            let (stored, rest) = self.insert_durable_all(group);
-            // Answer up to the first request the limiter sent back (the rest is offered again).
-            let mut open = ids.len() - rest.len();
-            let prefix = answers.iter().position(|a| {
-                if a.is_none() {
-                    if open == 0 {
-                        return true;
-                    }
-                    open -= 1;
+        }
+        let ids: Vec<(u64, u64)> = group.iter().map(|e| (e.actor_id, e.seq)).collect();
+        let (stored, rest) = self.insert_durable_all(group);
+        // Answer up to the first request the limiter sent back (the rest is offered again).
+        let mut open = ids.len() - rest.len();
+        let prefix = answers.iter().position(|a| {
+            if a.is_none() {
+                if open == 0 {
+                    return true;
                 }
-                false
-            });
-            answers.truncate(prefix.unwrap_or(answers.len()));
-            let mut stored = stored.into_iter().zip(ids);
-            answers
-                .into_iter()
-                .map(|a| {
-                    a.unwrap_or_else(|| match stored.next() {
-                        Some((Ok(ack), _)) if ack.duplicate => (Answer::Duplicate, ack.actor_id, ack.seq),
-                        Some((Ok(ack), _)) => (Answer::Stored, ack.actor_id, ack.seq),
-                        Some((Err(e), (actor_id, seq))) if e.is_transient() => {
-                            (Answer::Retry(e.to_string()), actor_id, seq)
-                        }
-                        Some((Err(e), (actor_id, seq))) => (Answer::Refused(e.to_string()), actor_id, seq),
-                        None => (Answer::Refused("no answer from the store".into()), 0, 0),
-                    })
+                open -= 1;
+            }
+            false
+        });
+        answers.truncate(prefix.unwrap_or(answers.len()));
+        let mut stored = stored.into_iter().zip(ids);
+        answers
+            .into_iter()
+            .map(|a| {
+                a.unwrap_or_else(|| match stored.next() {
+                    Some((Ok(ack), _)) if ack.duplicate => (Answer::Duplicate, ack.actor_id, ack.seq),
+                    Some((Ok(ack), _)) => (Answer::Stored, ack.actor_id, ack.seq),
+                    Some((Err(e), (actor_id, seq))) if e.is_transient() => {
+                        (Answer::Retry(e.to_string()), actor_id, seq)
+                    }
+                    Some((Err(e), (actor_id, seq))) => (Answer::Refused(e.to_string()), actor_id, seq),
+                    None => (Answer::Refused("no answer from the store".into()), 0, 0),
                 })
-                .collect()
-        })
+            })
+            .collect()
     }
 
     /// Draws a batch if the rate limiter allows it now.
@@ -749,6 +790,40 @@ mod tests {
         assert!(st.buffer.contains(1, 0) && st.buffer.contains(1, 2) && st.buffer.contains(3, 7));
         assert_eq!(st.next_seq.get(&1), Some(&3));
         drop(st);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Found by the `ipc_request` fuzz target: into an empty replay, a group's first episode sets the
+    /// shape, so a second shape in the same group was written to the log and only then refused, and its
+    /// repeat in the group was answered as a stored duplicate.
+    #[test]
+    fn into_an_empty_replay_a_group_of_two_shapes_logs_only_the_first_and_a_repeat_is_answered_as_its_original() {
+        let dir = std::env::temp_dir().join(format!("hippo-group-shapes-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = ReplayConfig { data_dir: dir.clone(), token: Some("t".into()), ..ReplayConfig::default() };
+        let service = ReplayService::open(config).unwrap();
+        let mut wide = crate::tests::episode(2, 7, 20);
+        wide.obs_dim = 3;
+        wide.observations = vec![0.5; 21 * 3];
+        let (answers, _) = service.insert_durable_all(vec![
+            crate::tests::episode(1, 0, 20),
+            wide.clone(),
+            wide,
+            crate::tests::episode(1, 0, 20),
+        ]);
+        let summary: Vec<&str> = answers
+            .iter()
+            .map(|a| match a {
+                Ok(ack) if ack.duplicate => "duplicate",
+                Ok(_) => "stored",
+                Err(Refusal::Invalid { source: EpisodeError::Shape { .. }, .. }) => "wrong shape",
+                Err(_) => "other",
+            })
+            .collect();
+        assert_eq!(summary, ["stored", "wrong shape", "wrong shape", "duplicate"]);
+        drop(service);
+        let (_, recovery) = EpisodeLog::open(&dir, &mut EpisodeBuffer::new(10_000)).unwrap();
+        assert_eq!(recovery.records, 1, "only the stored episode was written to the log");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

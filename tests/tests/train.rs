@@ -155,6 +155,19 @@ fn bad_checkpoints_are_refused_and_half_written_ones_never_loaded() {
     std::fs::write(cut.join("weights.safetensors"), &weights[..weights.len() / 2]).unwrap();
     let err = b.load_checkpoint(&cut).unwrap_err().to_string();
     assert!(err.contains("weights.safetensors"), "{err}");
+    // Weights of a diverged run (a NaN in the actor's core; found by the checkpoint fuzz target): refused
+    // with the tensor named, not loaded into an agent whose policy cannot be built.
+    let nan = dir.join("ckpt-0000000044");
+    std::fs::create_dir_all(&nan).unwrap();
+    std::fs::copy(ckpt.join("state.json"), nan.join("state.json")).unwrap();
+    let mut tensors = tch::Tensor::read_safetensors(ckpt.join("weights.safetensors")).unwrap();
+    let (name, t) = tensors.iter_mut().find(|(n, _)| n.ends_with("core.weight_ih_l0")).unwrap();
+    let name = name.clone();
+    let _ = t.get(0).get(0).fill_(f64::NAN);
+    tch::Tensor::write_safetensors(&tensors, nan.join("weights.safetensors")).unwrap();
+    let err = b.load_checkpoint(&nan).unwrap_err().to_string();
+    assert!(err.contains(&name) && err.contains("not finite"), "{err}");
+    std::fs::remove_dir_all(&nan).unwrap();
     // A half-written checkpoint (still named .tmp) is never picked.
     std::fs::remove_dir_all(&broken).unwrap();
     std::fs::remove_dir_all(&cut).unwrap();
