@@ -21,7 +21,7 @@ plot DDPG=$P/pendulum-ddpg-seed0.eval.csv "DDPG, full state (oracle)=$P/pendulum
 C=results/cartpole
 cartpole=(RDPG-LSTM=$C/cartpole-lstm-seed1.eval.csv RDPG-LSTM=$C/cartpole-lstm-seed2.eval.csv
   RDPG-LSTM=$C/cartpole-lstm-seed3.eval.csv RDPG-RNN=$C/cartpole-rnn-seed1.eval.csv
-  RDPG-RNN=$C/cartpole-rnn-seed2.eval.csv DDPG=$C/cartpole-ddpg-seed1.eval.csv DDPG=$C/cartpole-ddpg-seed2.eval.csv
+  RDPG-RNN=$C/cartpole-rnn-seed2.eval.csv RDPG-RNN=$C/cartpole-rnn-seed3.eval.csv DDPG=$C/cartpole-ddpg-seed1.eval.csv DDPG=$C/cartpole-ddpg-seed2.eval.csv
   DDPG=$C/cartpole-ddpg-seed3.eval.csv
   "DDPG, full state (oracle)=$C/cartpole-full-ddpg-seed1.eval.csv")
 plot "${cartpole[@]}" --band range --dashed "DDPG, full state (oracle)" \
