@@ -167,7 +167,19 @@ async fn run(hosts: &Hosts) {
     let mut replay = Hosts::start(
         &hosts.a,
         &binary("replay", "hippo-replay"),
-        &["--listen", &replay_listen, "--data-dir", data.to_str().unwrap(), "--min-episodes", "2"],
+        &[
+            "--listen",
+            &replay_listen,
+            "--data-dir",
+            data.to_str().unwrap(),
+            "--min-episodes",
+            "2",
+            "--tls-cert",
+            cert_s,
+            "--tls-key",
+            key_s,
+            "--no-ipc",
+        ],
         1,
         true,
     );
