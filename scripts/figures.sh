@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 hippo=${1:?usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]}
 out=${2:-results}
-mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher"
+mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/gripper"
 plot() { "$hippo" plot "$@" | sed 's/^/  /'; }
 
 P=results/pendulum
@@ -37,6 +37,13 @@ plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" \
   --title "reacher (target seen once): evaluation return, seed 1" --out "$out/reacher/return-search.png"
 plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" --metric success \
   --title "reacher: success rate, seed 1" --out "$out/reacher/success-search.png"
+
+G=results/gripper
+gripper=("RDPG-LSTM=$G/gripper-lstm-seed1.eval.csv" "DDPG, full state (oracle)=$G/gripper-full-ddpg-seed1.eval.csv")
+plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" \
+  --title "gripper (home seen once): evaluation return, seed 1" --out "$out/gripper/return-search.png"
+plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" --metric success \
+  --title "gripper: success rate, seed 1" --out "$out/gripper/success-search.png"
 
 W=results/watermaze
 o=$out/watermaze

@@ -8,7 +8,9 @@
 #   scripts/fuzz.sh run [RUNS] [TARGET..] fuzz each target (all by default) for RUNS inputs (1000000),
 #                                         growing a working corpus in fuzz/target/corpus/<target>; one
 #                                         summary line per target, also in fuzz/target/summary.tsv
-#   scripts/fuzz.sh merge [TARGET..]      minimise the working corpus into fuzz/corpus/<target> (committed)
+#   scripts/fuzz.sh merge [TARGET..]      minimise the working corpus into fuzz/corpus/<target> (committed):
+#                                         the smallest inputs of the minimised set, up to 512 KiB a target
+#                                         ($HIPPO_FUZZ_CORPUS_BYTES), beside the seeds and regressions
 #   scripts/fuzz.sh ci [SECONDS]          build, replay every committed input, then fuzz each target for
 #                                         SECONDS (20); fails on any crash
 #
@@ -73,11 +75,20 @@ case "$cmd" in
       rm -rf "$fresh"; mkdir -p "$fresh" fuzz/target/logs "fuzz/target/corpus/$t"
       "$bin_dir/$t" -merge=1 -rss_limit_mb=2048 "$fresh" "fuzz/corpus/$t" "fuzz/target/corpus/$t" \
         >"fuzz/target/logs/$t.merge.log" 2>&1
-      # The seeds stay under their names; the rest of the minimised corpus joins them.
-      find "fuzz/corpus/$t" -type f ! -name 'seed-*' -delete
-      for f in "$fresh"/*; do
+      # Seeds and regressions stay under their names; the rest of the minimised corpus joins them.
+      find "fuzz/corpus/$t" -type f ! -name 'seed-*' ! -name 'regression-*' -delete
+      # Smallest first, up to the byte budget per target, so the committed corpora stay small.
+      budget=${HIPPO_FUZZ_CORPUS_BYTES:-524288}
+      used=$(cat "fuzz/corpus/$t"/* | wc -c)
+      for f in $(ls -Sr "$fresh"); do
+        f=$fresh/$f
         [[ -s $f ]] || continue
-        dup=$(for s in "fuzz/corpus/$t"/seed-*; do cmp -s "$f" "$s" && echo y && break; done)
+        size=$(stat -c %s "$f")
+        (( used + size <= budget )) || break
+        used=$((used + size))
+        dup=$(for s in "fuzz/corpus/$t"/seed-* "fuzz/corpus/$t"/regression-*; do
+          [[ -e $s ]] && cmp -s "$f" "$s" && echo y && break
+        done || true)
         [[ -n $dup ]] || cp "$f" "fuzz/corpus/$t/"
       done
       echo "$t: $(find "fuzz/corpus/$t" -type f | wc -l) inputs in fuzz/corpus/$t"
