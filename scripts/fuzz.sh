@@ -106,7 +106,7 @@ case "$cmd" in
       fuzz "$t" -max_total_time="$seconds"
     done ;;
   help|-h|--help)
-    sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//' ;;
+    sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//' ;;
   *)
     echo "fuzz.sh: unknown command '$cmd'" >&2; exit 2 ;;
 esac
