@@ -22,7 +22,7 @@ fuzz_target!(|data: &[u8]| {
     }
     let mut buffer = EpisodeBuffer::new(10_000);
     if let Ok(stored) = buffer.read_from(data) {
-        assert_eq!(stored, buffer.len().min(stored), "stored {stored}, holding {}", buffer.len());
+        assert!(buffer.len() <= stored, "stored {stored}, holding {}", buffer.len());
         let mut file = Vec::new();
         buffer.write_to(&mut file).expect("writing to memory");
         let mut again = EpisodeBuffer::new(10_000);

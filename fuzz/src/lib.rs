@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use learner::agent::{Agent, AgentConfig, Algorithm};
 use learner::nets::NetConfig;
-use tasks::{TaskName, TaskSpec};
+use tasks::{TaskConfig, TaskName, TaskSpec};
 
 /// An empty folder for this process's target `name`, on `/dev/shm` where there is one (so a file
 /// written per input costs no disk I/O), else under the temporary folder.
@@ -18,17 +18,10 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// The task the small agents act on: the angle-only pendulum's shapes.
+/// The task the small agents act on: the angle-only pendulum's spec.
 pub fn pendulum_spec() -> TaskSpec {
-    TaskSpec {
-        name: TaskName::Pendulum,
-        full: false,
-        obs_dim: 2,
-        act_dim: 1,
-        horizon: 200,
-        control_dt: 0.05,
-        frame: None,
-    }
+    let task = tasks::make(&TaskConfig::new(TaskName::Pendulum)).expect("the pendulum builds");
+    task.spec().clone()
 }
 
 /// A small RDPG agent (LSTM of 8 units, a one-layer head): its checkpoint is a few kilobytes.

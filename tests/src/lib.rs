@@ -342,6 +342,24 @@ act_embed = 4
 head = [16]
 "#;
 
+/// A self-signed server certificate and its key (`cert.pem`, `key.pem` in `dir`) for the subject
+/// alternative names `san` (e.g. `DNS:localhost,IP:127.0.0.1`), made with the openssl command; the
+/// certificate is its own CA for the clients.
+pub fn self_signed_certificate(dir: &std::path::Path, san: &str) -> (PathBuf, PathBuf) {
+    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+    let made = Command::new("openssl")
+        .args(["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=hippo-test"])
+        .args(["-addext", &format!("subjectAltName={san}")])
+        .args(["-addext", "basicConstraints=critical,CA:FALSE", "-keyout"])
+        .arg(&key)
+        .arg("-out")
+        .arg(&cert)
+        .output()
+        .expect("the TLS tests make their certificate with the openssl command");
+    assert!(made.status.success(), "openssl: {}", String::from_utf8_lossy(&made.stderr));
+    (cert, key)
+}
+
 /// A fresh directory under the system temp dir.
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hippo-it-{name}-{}", std::process::id()));

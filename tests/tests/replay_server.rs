@@ -186,17 +186,7 @@ async fn the_samples_per_insert_ratio_holds_inserts_back_until_the_learner_sampl
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tls_serves_https_checked_against_the_ca_and_refuses_plain_text() {
     let dir = temp_dir("replay-tls");
-    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
-    let made = std::process::Command::new("openssl")
-        .args(["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=localhost"])
-        .args(["-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"])
-        .args(["-addext", "basicConstraints=critical,CA:FALSE", "-keyout"])
-        .arg(&key)
-        .arg("-out")
-        .arg(&cert)
-        .output()
-        .expect("this test makes its certificate with the openssl command");
-    assert!(made.status.success(), "openssl: {}", String::from_utf8_lossy(&made.stderr));
+    let (cert, key) = tests::self_signed_certificate(&dir, "DNS:localhost,IP:127.0.0.1");
     let data = dir.join("data");
     let p = server(&data, &["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--no-ipc"]);
     let url = format!("https://{}", p.addr);

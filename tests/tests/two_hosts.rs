@@ -93,21 +93,6 @@ fn enter(ns: &str) {
     assert_eq!(rc, 0, "setns into {ns}: {}", std::io::Error::last_os_error());
 }
 
-fn certificate(dir: &Path) -> (PathBuf, PathBuf) {
-    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
-    let made = Command::new("openssl")
-        .args(["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=host-a"])
-        .args(["-addext", &format!("subjectAltName=IP:{SUBNET}.1")])
-        .args(["-addext", "basicConstraints=critical,CA:FALSE", "-keyout"])
-        .arg(&key)
-        .arg("-out")
-        .arg(&cert)
-        .output()
-        .expect("this test makes its certificate with the openssl command");
-    assert!(made.status.success(), "openssl: {}", String::from_utf8_lossy(&made.stderr));
-    (cert, key)
-}
-
 /// Resident memory of process `pid`, bytes.
 fn rss(pid: u32) -> u64 {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
@@ -157,7 +142,7 @@ fn actors_on_another_host_resend_across_a_cut_link_and_replay_stores_each_episod
 
 async fn run(hosts: &Hosts) {
     let dir = temp_dir("two-hosts");
-    let (cert, key) = certificate(&dir);
+    let (cert, key) = tests::self_signed_certificate(&dir, &format!("IP:{SUBNET}.1"));
     let (cert_s, key_s) = (cert.to_str().unwrap(), key.to_str().unwrap());
     let data = dir.join("replay");
     let replay_url = format!("https://{SUBNET}.1:50051");
