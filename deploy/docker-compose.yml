@@ -8,8 +8,8 @@
 #
 # Networks: `backend` is internal (no route out); the learner and replay also sit on `frontend` only so
 # that their ports can be published, and they are published on the host's loopback only.
-# Same-host actors (`actor`) send episodes over iceoryx2 through replay's IPC namespace and the shared
-# /tmp/iceoryx2 volume; `actor-grpc` shows an actor sending over gRPC, as one on another host would.
+# Same-host actors (`actor`) send episodes over iceoryx2 through the shared `shm` (/dev/shm) and
+# /tmp/iceoryx2 volumes; `actor-grpc` shows an actor sending over gRPC, as one on another host would.
 # Every variable below has a default; deploy/.env (see env.example) sets the token and may set the rest.
 
 x-service: &service
@@ -39,17 +39,17 @@ services:
       - --data-dir=/data/replay
       - --capacity-steps=${HIPPO_REPLAY_CAPACITY_STEPS:-1000000}
       - --min-episodes=${HIPPO_REPLAY_MIN_EPISODES:-10}
-      - --samples-per-insert=${HIPPO_REPLAY_SAMPLES_PER_INSERT:-0}   # >0: actors slow to the learner's pace
-      - --spi-tolerance=${HIPPO_REPLAY_SPI_TOLERANCE:-1000}
+      # The rate limiter at the learner config's replay ratio, as `hippo train` keeps it: sampled episodes
+      # per inserted one = updates_per_env_step x batch_episodes x horizon (configs/pendulum-rdpg.toml:
+      # 0.25 x 16 x 200 = 800). Actors slow to the learner's pace. Set it anew with HIPPO_CONFIG; 0: off.
+      - --samples-per-insert=${HIPPO_REPLAY_SAMPLES_PER_INSERT:-800}
+      - --spi-tolerance=${HIPPO_REPLAY_SPI_TOLERANCE:-1600}
     environment:
       RUST_LOG: ${RUST_LOG:-info}
-    ipc: shareable                # same-host actors join this IPC namespace for iceoryx2
-    # Its /dev/shm holds iceoryx2's shared memory: about 21 MB per same-host actor. Docker's 64 MB
-    # default fits only two or three, and an actor past it dies of SIGBUS (exit 135).
-    shm_size: ${HIPPO_REPLAY_SHM:-2gb}
     volumes:
       - replay-data:/data         # the fsynced episode log: survives restarts and `down` (not `down -v`)
       - iceoryx2:/tmp/iceoryx2
+      - shm:/dev/shm
     networks: [backend, frontend]
     ports:
       - "127.0.0.1:${HIPPO_REPLAY_PORT:-50051}:50051"
@@ -77,6 +77,9 @@ services:
     environment:
       RUST_LOG: ${RUST_LOG:-info}
       OMP_NUM_THREADS: ${HIPPO_TORCH_THREADS:-2}   # libtorch's intra-op threads in this container
+    # When the cores are contended, the learner weighs 4 times an actor (1024, docker's default): the
+    # updates set the pace of everything else.
+    cpu_shares: 4096
     depends_on:
       replay:
         condition: service_healthy
@@ -101,9 +104,9 @@ services:
       HIPPO_TRANSPORT: ipc
       HIPPO_REPLAY_URL: http://replay:50051
       HIPPO_LEARNER_URL: http://learner:50052
-    ipc: "service:replay"
     volumes:
       - iceoryx2:/tmp/iceoryx2
+      - shm:/dev/shm
 
   actor-grpc:
     <<: *actor
@@ -123,3 +126,12 @@ volumes:
   replay-data: {}
   learner-runs: {}
   iceoryx2: {}
+  # iceoryx2's shared memory, one tmpfs mounted at /dev/shm in replay and in every same-host actor: it
+  # outlives a restart of any of them (a container's own /dev/shm is made anew when it restarts, and
+  # actors holding the old one could never reach a restarted replay). About 21 MB per same-host actor;
+  # an actor past the size dies of SIGBUS (exit 135).
+  shm:
+    driver_opts:
+      type: tmpfs
+      device: tmpfs
+      o: "size=${HIPPO_SHM_SIZE:-2g},mode=1777"

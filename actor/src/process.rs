@@ -76,6 +76,12 @@ pub struct ActorConfig {
     /// CA certificate (PEM) that `https://` replay and learner URLs are checked against. Default none.
     #[serde(default)]
     pub tls_ca: Option<std::path::PathBuf>,
+    /// A file to which every acknowledgement is appended as a line `actor_id seq`: the actor's own record
+    /// of what replay promised to keep (`hippo-replay audit` checks replay's log against it). An existing
+    /// directory instead gets one file per actor id, `acks-<actor_id>.log` (what replicas sharing a
+    /// folder want). Default none.
+    #[serde(default)]
+    pub ack_log: Option<std::path::PathBuf>,
 }
 
 fn default_replay() -> String {
@@ -113,6 +119,33 @@ pub struct ActorStats {
     pub policy_version: AtomicU64,
 }
 
+/// The appended record of acknowledgements (`ActorConfig::ack_log`). A line is written, unbuffered,
+/// after the acknowledgement arrives: a crash between the two leaves an episode stored but not listed,
+/// never one listed but not stored.
+struct AckLog(Option<std::fs::File>);
+
+impl AckLog {
+    fn open(path: Option<&std::path::Path>, actor_id: u64) -> anyhow::Result<Self> {
+        let Some(path) = path else { return Ok(AckLog(None)) };
+        let path = if path.is_dir() { path.join(format!("acks-{actor_id}.log")) } else { path.to_owned() };
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| anyhow::anyhow!("cannot open the ack log {}: {e}", path.display()))?;
+        Ok(AckLog(Some(file)))
+    }
+
+    fn acked(&mut self, actor_id: u64, seq: u64) -> anyhow::Result<()> {
+        use std::io::Write;
+        if let Some(f) = &mut self.0 {
+            f.write_all(format!("{actor_id} {seq}\n").as_bytes())
+                .map_err(|e| anyhow::anyhow!("cannot append to the ack log: {e}"))?;
+        }
+        Ok(())
+    }
+}
+
 /// Runs until `stop` is cancelled (or `max_episodes` are acknowledged).
 pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Result<Arc<ActorStats>> {
     // The actor's own parts stop on this one: the caller's cancels it, and so does the uploader's end.
@@ -122,6 +155,7 @@ pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Re
     }
     let instances = (0..config.envs).map(|_| tasks::make(&config.task)).collect::<Result<Vec<_>, _>>()?;
     config.noise.validate().map_err(anyhow::Error::msg)?;
+    config.token.as_deref().map_or(Ok(()), net::check_token).map_err(anyhow::Error::msg)?;
     let (actor_id, first_seq) = match config.actor_id {
         Some(id) => (id, next_seq(&config, id, &stop).await?),
         None => (random_actor_id(), 0),
@@ -146,11 +180,12 @@ pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Re
             Ok(act(&mut runner, seed, &mut wiring)?)
         })
     };
+    let acks = AckLog::open(config.ack_log.as_deref(), actor_id)?;
     let uploader = match config.transport {
-        Transport::Grpc => tokio::spawn(upload(config.clone(), rx, Arc::clone(&stats), stop.clone())),
+        Transport::Grpc => tokio::spawn(upload(config.clone(), rx, Arc::clone(&stats), acks, stop.clone())),
         Transport::Ipc => {
             let (config, stats, stop) = (config.clone(), Arc::clone(&stats), stop.clone());
-            tokio::task::spawn_blocking(move || upload_ipc(config, rx, stats, stop))
+            tokio::task::spawn_blocking(move || upload_ipc(config, rx, stats, acks, stop))
         }
     };
     let start = Instant::now();
@@ -271,6 +306,7 @@ fn upload_ipc(
     config: ActorConfig,
     mut episodes: mpsc::Receiver<contract::Episode>,
     stats: Arc<ActorStats>,
+    mut acks: AckLog,
     stop: CancellationToken,
 ) -> anyhow::Result<()> {
     use net::ipc::{Answer, IpcClient, WINDOW};
@@ -313,6 +349,7 @@ fn upload_ipc(
                 match answer {
                     Some(Answer::Stored | Answer::Duplicate) => {
                         stats.acked.fetch_add(1, Ordering::Relaxed);
+                        acks.acked(episode.actor_id, episode.seq)?;
                     }
                     Some(Answer::Refused(msg)) => anyhow::bail!("replay refused episode {}: {msg}", episode.seq),
                     Some(Answer::Retry(msg)) => {
@@ -355,6 +392,7 @@ async fn upload(
     config: ActorConfig,
     mut episodes: mpsc::Receiver<contract::Episode>,
     stats: Arc<ActorStats>,
+    mut ack_log: AckLog,
     stop: CancellationToken,
 ) -> anyhow::Result<()> {
     let mut unacked: VecDeque<v1::Episode> = VecDeque::new();
@@ -433,6 +471,7 @@ async fn upload(
                             unacked.remove(pos);
                         }
                         stats.acked.fetch_add(1, Ordering::Relaxed);
+                        ack_log.acked(ack.actor_id, ack.seq)?;
                         if closed && unacked.is_empty() {
                             return Ok(());
                         }
@@ -506,5 +545,31 @@ async fn watch_policies(
             () = stop.cancelled() => {}
             _ = tokio::time::sleep(backoff.next_delay()) => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ack_log_appends_a_line_per_acknowledgement_to_a_file_or_to_a_file_per_actor_in_a_folder() {
+        let dir = std::env::temp_dir().join(format!("hippo-ack-log-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut log = AckLog::open(Some(&dir), 7).unwrap();
+        log.acked(7, 0).unwrap();
+        log.acked(7, 1).unwrap();
+        drop(log);
+        // A restart with the same id appends.
+        AckLog::open(Some(&dir), 7).unwrap().acked(7, 2).unwrap();
+        assert_eq!(std::fs::read_to_string(dir.join("acks-7.log")).unwrap(), "7 0\n7 1\n7 2\n");
+        let file = dir.join("mine.txt");
+        AckLog::open(Some(&file), 9).unwrap().acked(9, 4).unwrap();
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "9 4\n");
+        let err = AckLog::open(Some(&dir.join("no/such/dir/acks")), 1).err().expect("an unopenable path is refused");
+        assert!(err.to_string().contains("ack log"), "{err}");
+        AckLog::open(None, 1).unwrap().acked(1, 1).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -104,7 +104,7 @@ impl LearnerOptions {
             anyhow::bail!("max_message_bytes must be at least 1024, got {}", self.max_message_bytes);
         }
         net::tls_pair(self.tls_cert.as_deref(), self.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
-        Ok(())
+        self.token.as_deref().map_or(Ok(()), net::check_token).map_err(anyhow::Error::msg)
     }
 }
 

@@ -125,6 +125,21 @@ impl Backoff {
     }
 }
 
+/// The token of `deploy/env.example`, which every reader of the repository knows.
+pub const EXAMPLE_TOKEN: &str = "change-me-to-a-long-random-string";
+
+/// Refuses a write token that protects nothing: the example one.
+pub fn check_token(token: &str) -> Result<(), String> {
+    if token.trim() == EXAMPLE_TOKEN {
+        return Err(format!(
+            "the write token is still the example from deploy/env.example ({EXAMPLE_TOKEN:?}), which anyone \
+             can read: put a long random string of your own in HIPPO_TOKEN (deploy/.env), e.g. the output of \
+             `openssl rand -hex 24`"
+        ));
+    }
+    Ok(())
+}
+
 /// Resolves when the process is asked to stop: Ctrl-C or SIGTERM (what `docker stop` sends). Every hippo
 /// process waits on this before its orderly shutdown.
 pub async fn stop_signal() {

@@ -10,6 +10,7 @@
 //!
 //! Replay knows episodes only as [`contract::Episode`]: it links neither MuJoCo nor libtorch.
 
+pub mod audit;
 pub mod log;
 pub mod server;
 

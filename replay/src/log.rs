@@ -81,28 +81,10 @@ impl EpisodeLog {
             sync_dir(dir)?;
             return Ok((EpisodeLog { dir: dir.to_owned(), file, len: HEADER }, Recovery::default()));
         }
-        let version = (bytes.len() >= HEADER as usize && &bytes[..8] == MAGIC)
-            .then(|| u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]))
-            .filter(|v| *v == VERSION || *v == VERSION_1);
-        let Some(version) = version else {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!("{} is not a hippo episode log (version {VERSION_1} or {VERSION})", path.display()),
-            ));
-        };
+        let version = version_of(&bytes, &path)?;
         let mut pos = HEADER as usize;
         let mut recovery = Recovery::default();
-        let damaged = |pos: usize, what: String| {
-            std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!(
-                    "{}: the record at byte {pos} passes its checksum but holds {what}; it was written by other \
-                     code or damaged. Nothing was changed; to keep the episodes before it, cut the file there \
-                     (truncate -s {pos})",
-                    path.display()
-                ),
-            )
-        };
+        let damaged = |pos: usize, what: String| damaged(&path, pos, &what);
         while let Some((record, used)) = read_record(&bytes[pos..], version).map_err(|e| damaged(pos, e))? {
             match record {
                 Record::Episode(episode) => {
@@ -198,6 +180,71 @@ impl EpisodeLog {
         self.len = bytes.len() as u64;
         sync_dir(&self.dir)
     }
+}
+
+/// What a log in `dir` holds, read without changing it (`hippo-replay audit`; a running server may be
+/// appending to it meanwhile).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Contents {
+    /// `(actor_id, seq)` of every episode record, in the order written.
+    pub episodes: Vec<(u64, u64)>,
+    /// The sequence marks: what a compaction recorded of every actor's numbering.
+    pub marks: BTreeMap<u64, u64>,
+    /// The log was compacted at least once (it opens with sequence marks): episodes evicted before that
+    /// are no longer in it.
+    pub compacted: bool,
+    /// Bytes past the last whole record (an append in progress, or a torn tail recovery would cut).
+    pub unread_bytes: u64,
+}
+
+/// Reads the log in `dir` as [`EpisodeLog::open`] would, without recovering or changing it.
+pub fn read_contents(dir: &Path) -> std::io::Result<Contents> {
+    let path = dir.join(FILE);
+    let bytes = fs::read(&path)?;
+    let mut contents = Contents::default();
+    if bytes.len() < HEADER as usize && header(VERSION).starts_with(&bytes) {
+        return Ok(contents);
+    }
+    let version = version_of(&bytes, &path)?;
+    let mut pos = HEADER as usize;
+    while let Some((record, used)) = read_record(&bytes[pos..], version).map_err(|e| damaged(&path, pos, &e))? {
+        match record {
+            Record::Episode(e) => contents.episodes.push((e.actor_id, e.seq)),
+            Record::Marks(marks) => {
+                contents.compacted |= pos == HEADER as usize;
+                for (actor_id, next) in marks {
+                    mark(&mut contents.marks, actor_id, next);
+                }
+            }
+        }
+        pos += used;
+    }
+    contents.unread_bytes = (bytes.len() - pos) as u64;
+    Ok(contents)
+}
+
+/// The version of the log `bytes` read from `path`, or why it is not a log.
+fn version_of(bytes: &[u8], path: &Path) -> std::io::Result<u32> {
+    (bytes.len() >= HEADER as usize && &bytes[..8] == MAGIC)
+        .then(|| u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]))
+        .filter(|v| *v == VERSION || *v == VERSION_1)
+        .ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{} is not a hippo episode log (version {VERSION_1} or {VERSION})", path.display()),
+            )
+        })
+}
+
+fn damaged(path: &Path, pos: usize, what: &str) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::InvalidData,
+        format!(
+            "{}: the record at byte {pos} passes its checksum but holds {what}; it was written by other code or \
+             damaged. Nothing was changed; to keep the episodes before it, cut the file there (truncate -s {pos})",
+            path.display()
+        ),
+    )
 }
 
 fn header(version: u32) -> [u8; HEADER as usize] {
@@ -315,6 +362,38 @@ mod tests {
         drop(f);
         let (log, rec) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(1000)).unwrap();
         assert_eq!((rec.records, rec.discarded_bytes, log.len_bytes()), (3, 64, good));
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn read_contents_lists_every_record_in_order_and_changes_nothing() {
+        let d = dir("contents");
+        let mut b = EpisodeBuffer::new(60);
+        let (mut log, _) = EpisodeLog::open(&d, &mut b).unwrap();
+        for (actor, seq) in [(1, 0), (2, 0), (1, 0)] {
+            log.append(&episode(actor, seq, 30), true).unwrap();
+        }
+        drop(log);
+        let mut f = OpenOptions::new().append(true).open(d.join(FILE)).unwrap();
+        f.write_all(&[9, 0, 0, 0, 1]).unwrap();
+        drop(f);
+        let before = fs::read(d.join(FILE)).unwrap();
+        let c = read_contents(&d).unwrap();
+        assert_eq!((c.episodes, c.compacted, c.unread_bytes), (vec![(1, 0), (2, 0), (1, 0)], false, 5));
+        assert_eq!(fs::read(d.join(FILE)).unwrap(), before, "the log is left as it was");
+        // After a compaction the log opens with the marks and holds the live episodes only.
+        let mut b = EpisodeBuffer::new(60);
+        let (mut log, _) = EpisodeLog::open(&d, &mut b).unwrap();
+        for seq in 1..2500 {
+            let e = episode(1, seq, 30);
+            log.append(&e, false).unwrap();
+            b.insert(e).unwrap();
+        }
+        assert!(log.maybe_compact(&b, &BTreeMap::from([(1, 2500), (2, 1)])).unwrap());
+        let c = read_contents(&d).unwrap();
+        assert!(c.compacted);
+        assert_eq!(c.marks, BTreeMap::from([(1, 2500), (2, 1)]));
+        assert_eq!(c.episodes, vec![(1, 2498), (1, 2499)]);
         fs::remove_dir_all(&d).unwrap();
     }
 

@@ -120,7 +120,7 @@ impl ReplayConfig {
         if self.token.as_deref().is_none_or(str::is_empty) && !self.allow_unauthenticated {
             return Err("a write token is required: set token in the config or HIPPO_TOKEN (or allow_unauthenticated = true for local experiments)".into());
         }
-        Ok(())
+        self.token.as_deref().map_or(Ok(()), net::check_token)
     }
 }
 
@@ -278,10 +278,14 @@ impl ReplayService {
         }
         // Every actor that ever stored here, also those whose episodes were all evicted since.
         let next_seq = recovery.next_seq;
+        // The rate limiter balances what arrives from this start on: the recovered episodes count as
+        // sampled at the ratio already. (Counting none as sampled would hold every insert back after a
+        // restart until the learner had drawn `samples_per_insert` times the whole log again.)
+        let sampled_episodes = (config.samples_per_insert * buffer.inserted_episodes() as f64).ceil() as u64;
         let state = State {
             buffer,
             log,
-            sampled_episodes: 0,
+            sampled_episodes,
             sampled_batches: 0,
             next_seq,
             rng: 0x9E37_79B9,
@@ -790,6 +794,49 @@ mod tests {
         assert!(st.buffer.contains(1, 0) && st.buffer.contains(1, 2) && st.buffer.contains(3, 7));
         assert_eq!(st.next_seq.get(&1), Some(&3));
         drop(st);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_example_token_is_refused_saying_where_it_came_from() {
+        let example = include_str!("../../deploy/env.example");
+        assert!(example.contains(&format!("HIPPO_TOKEN={}", net::EXAMPLE_TOKEN)), "env.example's token moved");
+        let config = ReplayConfig { token: Some(net::EXAMPLE_TOKEN.into()), ..ReplayConfig::default() };
+        let err = config.validate().unwrap_err();
+        assert!(err.contains("deploy/env.example") && err.contains("HIPPO_TOKEN"), "{err}");
+        let config = ReplayConfig { token: Some("a-token-of-my-own".into()), ..ReplayConfig::default() };
+        assert_eq!(config.validate(), Ok(()));
+    }
+
+    /// Found by the chaos soak: after a restart, the recovered episodes counted as inserted but none as
+    /// sampled, so every insert was held back until the learner had drawn the ratio times the whole log.
+    #[test]
+    fn after_a_restart_the_rate_limiter_counts_the_recovered_episodes_as_sampled_at_the_ratio() {
+        let dir = std::env::temp_dir().join(format!("hippo-spi-restart-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = || ReplayConfig {
+            data_dir: dir.clone(),
+            token: Some("t".into()),
+            min_episodes: 1,
+            samples_per_insert: 4.0,
+            spi_tolerance: 8.0,
+            ..ReplayConfig::default()
+        };
+        let service = ReplayService::open(config()).unwrap();
+        for seq in 0..2 {
+            let (answers, rest) = service.insert_durable_all(vec![crate::tests::episode(1, seq, 20)]);
+            assert!(rest.is_empty() && answers[0].is_ok(), "episode {seq}: {answers:?}");
+        }
+        // Nothing sampled yet: a third insert would put inserts 12 - 0 > 8 ahead, and is held back.
+        let (_, rest) = service.insert_durable_all(vec![crate::tests::episode(1, 2, 20)]);
+        assert_eq!(rest.len(), 1, "the limiter holds the third insert back");
+        drop(service);
+        let service = ReplayService::open(config()).unwrap();
+        let (answers, rest) = service.insert_durable_all(vec![crate::tests::episode(1, 2, 20)]);
+        assert!(rest.is_empty() && answers[0].is_ok(), "after the restart the insert goes through: {answers:?}");
+        let (answers, rest) = service.insert_durable_all(vec![crate::tests::episode(1, 3, 20)]);
+        assert!(answers.is_empty() && rest.len() == 1, "and the ratio holds from there on");
+        drop(service);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -360,6 +360,71 @@ pub fn self_signed_certificate(dir: &std::path::Path, san: &str) -> (PathBuf, Pa
     (cert, key)
 }
 
+/// What the container tests share: the engine's checks, the images, commands that must succeed.
+pub mod docker {
+    use std::path::{Path, PathBuf};
+    use std::process::{Command, Output};
+
+    pub fn repo_root() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
+    }
+
+    /// Runs `cmd`, panicking with its output unless it succeeds.
+    pub fn run(cmd: &mut Command) -> Output {
+        let out = cmd.output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
+        if !out.status.success() {
+            panic!(
+                "{cmd:?} failed ({}):\n{}\n{}",
+                out.status,
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        out
+    }
+
+    /// The lines of `cmd`'s standard output (it must succeed).
+    pub fn lines(cmd: &mut Command) -> Vec<String> {
+        String::from_utf8_lossy(&run(cmd).stdout).lines().filter(|l| !l.is_empty()).map(str::to_owned).collect()
+    }
+
+    /// Panics, saying how to skip, unless a Docker Engine answers.
+    pub fn require_engine(skip_variable: &str) {
+        let docker = Command::new("docker").arg("info").output();
+        assert!(
+            docker.as_ref().is_ok_and(|o| o.status.success()),
+            "this test needs a running Docker Engine (docker info failed: {}); set {skip_variable}=1 to skip it \
+             explicitly",
+            docker.map(|o| String::from_utf8_lossy(&o.stderr).into_owned()).unwrap_or_else(|e| e.to_string())
+        );
+    }
+
+    /// Builds `hippo/{replay,learner,actor}:tag` from the debug binaries the test command already built.
+    pub fn build_images(tag: &str) {
+        run(Command::new(repo_root().join("deploy/build-images.sh")).args(["--profile", "debug", "--tag", tag]));
+    }
+
+    /// Removes the images [`build_images`] made (each test rebuilds them; no layers are left behind).
+    pub fn remove_images(tag: &str) {
+        let images = ["replay", "learner", "actor"].map(|r| format!("hippo/{r}:{tag}"));
+        let _ = Command::new("docker").arg("rmi").args(&images).output();
+    }
+
+    pub fn free_port() -> u16 {
+        std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    }
+
+    /// A plain HTTP/1.1 GET (a metrics endpoint needs nothing more).
+    pub fn http_get(addr: &str, path: &str) -> String {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
+        write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+        let mut body = String::new();
+        s.read_to_string(&mut body).unwrap();
+        body
+    }
+}
+
 /// A fresh directory under the system temp dir.
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hippo-it-{name}-{}", std::process::id()));

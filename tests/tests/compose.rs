@@ -1,52 +1,33 @@
 //! The compose deployment against real containers: `deploy/build-images.sh` builds the three images (from
-//! the debug binaries the test command already built, FROM scratch: no registry), then the stack starts
-//! from `deploy/docker-compose.yml` under a project name of its own. The test waits for health, sees the
+//! the debug binaries the test command already built, FROM scratch: no registry) and replay refuses the
+//! example token of `deploy/env.example`; then the stack starts from `deploy/docker-compose.yml` with its
+//! own defaults (the rate limiter on) under a project name of its own. The test waits for health, sees the
 //! learner's step and the replay size rise, scales the iceoryx2 actors from 1 to 3 and sees their ids in
 //! replay, kills an actor container and sees training go on, kills replay with SIGKILL and restarts it and
-//! finds every episode it held, queries the learner from the host with `hippo status` and its Prometheus
-//! endpoint, and tears the stack down (volumes too), also when an assertion fails.
+//! finds every episode it held and both transports delivering again, queries the learner from the host
+//! with `hippo status`, waits for an evaluation well above the first, reads the Prometheus endpoint, and
+//! tears the stack down (volumes too), also when an assertion fails.
 //!
 //! Docker is required: without it the test fails and says so. `HIPPO_SKIP_COMPOSE=1` skips it, loudly.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::Duration;
 
 use proto::v1::learner_client::LearnerClient;
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{InfoRequest, ReplayInfo, StatusRequest};
+use tests::docker::{build_images, free_port, http_get, lines, remove_images, repo_root, require_engine, run};
 use tests::{binary, eventually, temp_dir};
 
 const TOKEN: &str = "compose-test-token";
 /// The tag the test builds and removes again (never the user's `local` images).
 const IMAGE_TAG: &str = "compose-test";
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
-}
-
-fn run(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
-    if !out.status.success() {
-        panic!(
-            "{cmd:?} failed ({}):\n{}\n{}",
-            out.status,
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    out
-}
-
 /// `docker compose` (v2) where it exists, else `docker-compose` (v1).
 fn compose_program() -> Vec<String> {
     let v2 = Command::new("docker").args(["compose", "version"]).output().is_ok_and(|o| o.status.success());
     if v2 { vec!["docker".into(), "compose".into()] } else { vec!["docker-compose".into()] }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 /// A running stack; dropping it prints the services' last log lines (when failing) and removes
@@ -70,8 +51,7 @@ impl Stack {
     }
 
     fn containers(&self, service: &str) -> Vec<String> {
-        let out = run(&mut self.compose(&["ps", "-q", service]));
-        String::from_utf8_lossy(&out.stdout).lines().map(str::to_owned).filter(|l| !l.is_empty()).collect()
+        lines(&mut self.compose(&["ps", "-q", service]))
     }
 
     fn url(&self, port: &str) -> String {
@@ -111,9 +91,7 @@ impl Drop for Stack {
             }
         }
         let _ = self.compose(&["down", "-v", "--remove-orphans", "-t", "5"]).output();
-        // The images are rebuilt by every run; leave no layers behind.
-        let images = ["replay", "learner", "actor"].map(|r| format!("hippo/{r}:{IMAGE_TAG}"));
-        let _ = Command::new("docker").arg("rmi").args(&images).output();
+        remove_images(IMAGE_TAG);
     }
 }
 
@@ -123,20 +101,23 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
         eprintln!("\n{0}\n=== SKIPPED: the compose test did not run (HIPPO_SKIP_COMPOSE=1) ===\n{0}\n", "=".repeat(70));
         return;
     }
-    let docker = Command::new("docker").arg("info").output();
-    assert!(
-        docker.as_ref().is_ok_and(|o| o.status.success()),
-        "the compose test needs a running Docker Engine with Compose (docker info failed: {}); \
-         set HIPPO_SKIP_COMPOSE=1 to skip it explicitly",
-        docker.map(|o| String::from_utf8_lossy(&o.stderr).into_owned()).unwrap_or_else(|e| e.to_string())
-    );
+    require_engine("HIPPO_SKIP_COMPOSE");
     let program = compose_program();
     assert!(
         Command::new(&program[0]).args(&program[1..]).arg("version").output().is_ok_and(|o| o.status.success()),
         "neither `docker compose` nor `docker-compose` works; set HIPPO_SKIP_COMPOSE=1 to skip explicitly"
     );
     // The test command built the debug binaries already; the images take them as they are.
-    run(Command::new(repo_root().join("deploy/build-images.sh")).args(["--profile", "debug", "--tag", IMAGE_TAG]));
+    build_images(IMAGE_TAG);
+
+    // The example token left in place: replay refuses to start, and says why.
+    let example = Command::new("docker")
+        .args(["run", "--rm", "-e", &format!("HIPPO_TOKEN={}", net::EXAMPLE_TOKEN)])
+        .arg(format!("hippo/replay:{IMAGE_TAG}"))
+        .output()
+        .expect("docker run");
+    let said = String::from_utf8_lossy(&example.stderr);
+    assert!(!example.status.success() && said.contains("deploy/env.example"), "replay with the example token: {said}");
 
     let dir = temp_dir("compose");
     let env_file = dir.join("test.env");
@@ -148,12 +129,10 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
         ("HIPPO_REPLAY_PORT", ports["replay"].to_string()),
         ("HIPPO_LEARNER_PORT", ports["learner"].to_string()),
         ("HIPPO_METRICS_PORT", ports["metrics"].to_string()),
-        ("HIPPO_REPLAY_MIN_EPISODES", "2".to_owned()),
-        ("HIPPO_REPLAY_CAPACITY_STEPS", "20000000".to_owned()),
-        ("HIPPO_CHECKPOINT_EVERY_UPDATES", "20".to_owned()),
-        ("HIPPO_EVAL_EVERY_UPDATES", "30".to_owned()),
-        ("HIPPO_PUBLISH_EVERY_UPDATES", "5".to_owned()),
-        ("HIPPO_TORCH_THREADS", "1".to_owned()),
+        // The stack's own defaults otherwise: the rate limiter at the pendulum preset's replay ratio.
+        ("HIPPO_CHECKPOINT_EVERY_UPDATES", "100".to_owned()),
+        ("HIPPO_EVAL_EVERY_UPDATES", "500".to_owned()),
+        ("HIPPO_PUBLISH_EVERY_UPDATES", "10".to_owned()),
         ("HIPPO_ACTOR_CPUS", "0.25".to_owned()),
     ];
     let stack = Stack {
@@ -210,6 +189,25 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
         assert!(now >= next, "actor {id}: episodes up to seq {next} were stored before the kill, {now} after");
     }
     stack.updates_rise("after the replay restart").await;
+    // Both transports deliver again: the iceoryx2 actor (it shares replay's /dev/shm volume, which
+    // outlives the restart) and the gRPC actor.
+    let next_seq = |ids: Vec<u64>| async move {
+        let mut c = ReplayClient::connect(stack.url("replay")).await.ok()?;
+        let mut seqs = BTreeMap::new();
+        for id in ids {
+            seqs.insert(id, c.info(InfoRequest { actor_id: Some(id) }).await.ok()?.into_inner().next_seq);
+        }
+        Some(seqs)
+    };
+    let restarted = next_seq(after.actor_ids.clone()).await.expect("replay answers");
+    eventually("the iceoryx2 and the gRPC actor both store episodes after the restart", Duration::from_secs(180), || {
+        let (restarted, ids) = (restarted.clone(), after.actor_ids.clone());
+        async move {
+            let now = next_seq(ids).await?;
+            (now.iter().filter(|(id, n)| **n > restarted[*id]).count() >= 2).then_some(())
+        }
+    })
+    .await;
 
     // Query from the host: the project's CLI, and Prometheus.
     let out = run(Command::new(binary("cli", "hippo")).args([
@@ -231,18 +229,21 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
         evals.first().filter(|e| e.episodes > 0 && e.return_mean.is_finite()).cloned()
     })
     .await;
+    // The stack learns as it stands: a later evaluation beats the first by a clear margin (a random
+    // pendulum policy scores about -1 250; the preset reaches -720 by 2 500 updates).
+    let learned = eventually("an evaluation 300 above the first", Duration::from_secs(1200), || async {
+        let mut c = LearnerClient::connect(stack.url("learner")).await.ok()?;
+        let evals = c.eval_results(proto::v1::EvalResultsRequest {}).await.ok()?.into_inner().results;
+        let first = evals.first()?.return_mean;
+        evals.iter().find(|e| e.return_mean >= first + 300.0).map(|e| (first, e.clone()))
+    })
+    .await;
+    println!(
+        "compose: evaluation return {:.0} at the first evaluation, {:.0} at update {}",
+        learned.0, learned.1.return_mean, learned.1.updates
+    );
     let metrics = http_get(&format!("127.0.0.1:{}", stack.ports["metrics"]), "/metrics");
     assert!(metrics.contains("hippo_learner_updates_total"), "metrics: {metrics}");
     drop(stack);
     std::fs::remove_dir_all(&dir).ok();
-}
-
-/// A plain HTTP/1.1 GET (the metrics endpoint needs nothing more).
-fn http_get(addr: &str, path: &str) -> String {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
-    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
-    let mut body = String::new();
-    s.read_to_string(&mut body).unwrap();
-    body
 }

@@ -146,6 +146,11 @@ struct RunFlags {
     #[arg(long, env = "HIPPO_TLS_CA")]
     #[serde(skip_serializing_if = "Option::is_none")]
     tls_ca: Option<PathBuf>,
+    /// Append every acknowledgement to this file as a line `actor_id seq`, or, if it is a directory, to
+    /// `acks-<actor_id>.log` in it (HIPPO_ACK_LOG); `hippo-replay audit` checks replay's log against them.
+    #[arg(long, env = "HIPPO_ACK_LOG")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ack_log: Option<PathBuf>,
     /// Task instances stepped side by side with one batched policy forward pass (HIPPO_ENVS).
     #[arg(long, env = "HIPPO_ENVS")]
     #[serde(skip_serializing_if = "Option::is_none")]

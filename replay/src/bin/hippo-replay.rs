@@ -17,7 +17,11 @@ use tracing_subscriber::EnvFilter;
                   from the defaults, then a --config TOML file (fields as the flags below, e.g. listen = \
                   \"0.0.0.0:50051\"), then HIPPO_* variables, then flags."
 )]
+#[command(args_conflicts_with_subcommands = true)]
 struct Cli {
+    #[command(subcommand)]
+    #[serde(skip)]
+    command: Option<Command>,
     /// A TOML config file (fields as in ReplayConfig; flags and HIPPO_* variables override it).
     #[arg(long)]
     #[serde(skip)]
@@ -76,6 +80,60 @@ struct Cli {
     ipc_service: Option<String>,
 }
 
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Check a replay log against the actors' ack logs (hippo-actor run --ack-log): every acknowledged
+    /// episode stored (or evicted by the FIFO) and none stored twice. Reads the log without changing it;
+    /// exits with status 1 if anything was lost or duplicated.
+    Audit {
+        /// The replay server's data directory (holding episodes.log).
+        #[arg(long)]
+        data_dir: PathBuf,
+        /// Ack logs: files, or directories whose *.log files are read.
+        #[arg(long, required = true, num_args = 1..)]
+        acks: Vec<PathBuf>,
+        /// Print the findings as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn audit(data_dir: &std::path::Path, acks: &[PathBuf], json: bool) -> Result<()> {
+    let contents = replay::log::read_contents(data_dir)
+        .with_context(|| format!("reading the replay log in {}", data_dir.display()))?;
+    let acked = replay::audit::read_acks(acks).map_err(anyhow::Error::msg)?;
+    let a = replay::audit::audit(&contents, &acked);
+    if json {
+        println!("{}", serde_json::to_string(&a)?);
+    } else {
+        println!(
+            "acknowledged {} episodes from {} actors; the log holds {} episodes in {} records{}",
+            a.acknowledged,
+            a.actors,
+            a.logged_episodes,
+            a.logged_records,
+            if a.compacted { " (compacted)" } else { "" }
+        );
+        println!(
+            "acknowledged and stored {}, evicted {}, lost {}, stored twice {}",
+            a.acknowledged_logged,
+            a.evicted,
+            a.lost.len(),
+            a.duplicates.len()
+        );
+        for (actor, seq) in a.lost.iter().take(20) {
+            println!("  lost: actor {actor} seq {seq}");
+        }
+        for (actor, seq, n) in a.duplicates.iter().take(20) {
+            println!("  stored {n} times: actor {actor} seq {seq}");
+        }
+    }
+    if !a.clean() {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
 #[tokio::main]
 async fn main() -> Result<()> {
     tracing_subscriber::fmt()
@@ -84,6 +142,9 @@ async fn main() -> Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
+    if let Some(Command::Audit { data_dir, acks, json }) = &cli.command {
+        return audit(data_dir, acks, *json);
+    }
     let mut config: ReplayConfig = net::settings::layered(cli.config.as_deref(), &cli).map_err(anyhow::Error::msg)?;
     // A flag that turns something off: it only ever overrides.
     config.ipc &= !cli.no_ipc;

@@ -1,0 +1,258 @@
+//! The Docker Swarm deployment against a real single-node swarm: the test initialises a swarm when the
+//! engine is in none (and leaves it again at the end, only then), builds the images from the debug
+//! binaries, and deploys `deploy/stack.yml` as a stack of its own. It waits for replay and the learner to
+//! answer through the published ports and for the learner's step to rise, scales the iceoryx2 actors to
+//! 3 and sees their ids in replay, kills one actor task's container and sees the swarm replace it while
+//! replay's inserts keep rising, kills replay with SIGKILL and finds every episode it held under every
+//! actor's numbering once the swarm has restarted it, queries the learner with `hippo status`, and
+//! removes the stack, its volumes and the images, also when an assertion fails.
+//!
+//! Docker is required: without it the test fails and says so. `HIPPO_SKIP_SWARM=1` skips it, loudly.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::process::Command;
+use std::time::Duration;
+
+use proto::v1::learner_client::LearnerClient;
+use proto::v1::replay_client::ReplayClient;
+use proto::v1::{InfoRequest, ReplayInfo, StatusRequest};
+use tests::docker::{build_images, free_port, lines, remove_images, repo_root, require_engine, run};
+use tests::{binary, eventually, temp_dir};
+
+const TOKEN: &str = "swarm-test-token";
+/// The tag the test builds and removes again (never the user's `local` images).
+const IMAGE_TAG: &str = "swarm-test";
+
+fn swarm_state() -> String {
+    lines(Command::new("docker").args(["info", "--format", "{{.Swarm.LocalNodeState}}"])).concat()
+}
+
+/// The engine's swarm membership for the test: joined here if it was in none, left again on drop.
+struct Swarm {
+    created: bool,
+}
+
+impl Swarm {
+    fn join() -> Swarm {
+        if swarm_state() == "active" {
+            return Swarm { created: false };
+        }
+        // A single-node swarm on the loopback address: nothing leaves this host.
+        let init = Command::new("docker").args(["swarm", "init", "--advertise-addr", "127.0.0.1"]).output().unwrap();
+        assert!(init.status.success(), "docker swarm init failed: {}", String::from_utf8_lossy(&init.stderr));
+        Swarm { created: true }
+    }
+}
+
+impl Drop for Swarm {
+    fn drop(&mut self) {
+        if self.created {
+            let _ = Command::new("docker").args(["swarm", "leave", "--force"]).output();
+        }
+    }
+}
+
+/// A deployed stack; dropping it prints its services' last log lines (when failing), removes the stack
+/// and its volumes, and the images.
+struct Stack {
+    name: String,
+    env: Vec<(String, String)>,
+    ports: BTreeMap<&'static str, u16>,
+}
+
+impl Stack {
+    fn service(&self, s: &str) -> String {
+        format!("{}_{s}", self.name)
+    }
+
+    fn docker(&self, args: &[&str]) -> Command {
+        let mut cmd = Command::new("docker");
+        cmd.args(args).current_dir(repo_root()).envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
+        cmd
+    }
+
+    /// The running containers of a service's tasks.
+    fn containers(&self, s: &str) -> Vec<String> {
+        lines(&mut self.docker(&[
+            "ps",
+            "-q",
+            "--filter",
+            &format!("label=com.docker.swarm.service.name={}", self.service(s)),
+            "--filter",
+            "status=running",
+        ]))
+    }
+
+    fn url(&self, port: &str) -> String {
+        format!("http://127.0.0.1:{}", self.ports[port])
+    }
+
+    async fn replay_info(&self) -> Option<ReplayInfo> {
+        let mut c = ReplayClient::connect(self.url("replay")).await.ok()?;
+        Some(c.info(InfoRequest::default()).await.ok()?.into_inner())
+    }
+
+    async fn next_seqs(&self, ids: &[u64]) -> Option<BTreeMap<u64, u64>> {
+        let mut c = ReplayClient::connect(self.url("replay")).await.ok()?;
+        let mut seqs = BTreeMap::new();
+        for &id in ids {
+            seqs.insert(id, c.info(InfoRequest { actor_id: Some(id) }).await.ok()?.into_inner().next_seq);
+        }
+        Some(seqs)
+    }
+
+    async fn learner_updates(&self) -> Option<u64> {
+        let mut c = LearnerClient::connect(self.url("learner")).await.ok()?;
+        Some(c.status(StatusRequest {}).await.ok()?.into_inner().updates)
+    }
+
+    async fn updates_rise(&self, what: &str) {
+        let start = eventually(&format!("{what}: the learner answers"), Duration::from_secs(180), || async {
+            self.learner_updates().await
+        })
+        .await;
+        eventually(&format!("{what}: the learner's step rises past {start}"), Duration::from_secs(180), || async {
+            self.learner_updates().await.filter(|&u| u > start)
+        })
+        .await;
+    }
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            for s in ["replay", "learner", "actor", "actor-grpc"] {
+                if let Ok(out) = self.docker(&["service", "logs", "--no-trunc", "--tail", "30", &self.service(s)]).output() {
+                    eprintln!("--- {s} ---\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+                }
+            }
+            if let Ok(ps) = self.docker(&["stack", "ps", "--no-trunc", &self.name]).output() {
+                eprintln!("--- tasks ---\n{}", String::from_utf8_lossy(&ps.stdout));
+            }
+        }
+        let _ = self.docker(&["stack", "rm", &self.name]).output();
+        // The stack's containers go away asynchronously; its volumes can be removed once they have.
+        let label = format!("label=com.docker.stack.namespace={}", self.name);
+        for _ in 0..60 {
+            let left = self.docker(&["ps", "-aq", "--filter", &label]).output().map(|o| o.stdout.len()).unwrap_or(0);
+            if left == 0 {
+                break;
+            }
+            std::thread::sleep(Duration::from_secs(1));
+        }
+        if let Ok(out) = self.docker(&["volume", "ls", "-q", "--filter", &label]).output() {
+            let volumes: Vec<String> = String::from_utf8_lossy(&out.stdout).lines().map(str::to_owned).collect();
+            if !volumes.is_empty() {
+                let _ = self.docker(&["volume", "rm", "-f"]).args(&volumes).output();
+            }
+        }
+        remove_images(IMAGE_TAG);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_replay_stored() {
+    if std::env::var("HIPPO_SKIP_SWARM").is_ok_and(|v| v == "1") {
+        eprintln!("\n{0}\n=== SKIPPED: the swarm test did not run (HIPPO_SKIP_SWARM=1) ===\n{0}\n", "=".repeat(70));
+        return;
+    }
+    require_engine("HIPPO_SKIP_SWARM");
+    let _swarm = Swarm::join();
+    build_images(IMAGE_TAG);
+
+    let dir = temp_dir("swarm");
+    let env_file = dir.join("test.env");
+    std::fs::write(&env_file, format!("HIPPO_TOKEN={TOKEN}\nRUST_LOG=info\n")).unwrap();
+    let ports = BTreeMap::from([("replay", free_port()), ("learner", free_port()), ("metrics", free_port())]);
+    let env = [
+        ("HIPPO_TAG", IMAGE_TAG.to_owned()),
+        ("HIPPO_ENV_FILE", env_file.display().to_string()),
+        ("HIPPO_REPLAY_PORT", ports["replay"].to_string()),
+        ("HIPPO_LEARNER_PORT", ports["learner"].to_string()),
+        ("HIPPO_METRICS_PORT", ports["metrics"].to_string()),
+        ("HIPPO_CHECKPOINT_EVERY_UPDATES", "100".to_owned()),
+        ("HIPPO_PUBLISH_EVERY_UPDATES", "10".to_owned()),
+        ("HIPPO_ACTOR_CPUS", "0.25".to_owned()),
+    ];
+    let stack = Stack {
+        name: format!("hippo-swarm-{}", std::process::id()),
+        env: env.into_iter().map(|(k, v)| (k.to_owned(), v)).collect(),
+        ports,
+    };
+    run(&mut stack.docker(&["stack", "deploy", "-c", "deploy/stack.yml", &stack.name]));
+
+    // Health: replay and the learner answer through the routing mesh, and the first actors deliver.
+    let first = eventually("replay fills from both actors", Duration::from_secs(240), || async {
+        stack.replay_info().await.filter(|i| i.episodes >= 4 && i.actor_ids.len() >= 2)
+    })
+    .await;
+    stack.updates_rise("after the deploy").await;
+
+    // Scale the iceoryx2 actors to 3: replay sees their ids (plus the gRPC actor's).
+    run(&mut stack.docker(&["service", "scale", "--detach", &format!("{}=3", stack.service("actor"))]));
+    let scaled = eventually("replay sees 3 iceoryx2 actors and the gRPC actor", Duration::from_secs(240), || async {
+        stack.replay_info().await.filter(|i| i.actor_ids.len() >= first.actor_ids.len() + 2)
+    })
+    .await;
+
+    // Kill one actor task's container: the swarm starts a new task in its place, and inserts go on.
+    let before_kill: BTreeSet<String> = stack.containers("actor").into_iter().collect();
+    assert_eq!(before_kill.len(), 3, "three actor tasks run: {before_kill:?}");
+    let victim = before_kill.iter().next().unwrap().clone();
+    run(Command::new("docker").args(["kill", "--signal", "KILL", &victim]));
+    eventually("the swarm replaces the killed actor task", Duration::from_secs(120), || async {
+        let now: BTreeSet<String> = stack.containers("actor").into_iter().collect();
+        (now.len() == 3 && !now.contains(&victim)).then_some(())
+    })
+    .await;
+    eventually("replay's inserts rise after the kill", Duration::from_secs(180), || async {
+        stack.replay_info().await.filter(|i| i.inserted_episodes > scaled.inserted_episodes + 2)
+    })
+    .await;
+
+    // SIGKILL replay: the swarm restarts it on the same node and volume, with every episode it held.
+    let before = stack.replay_info().await.expect("replay info before the kill");
+    let seqs = stack.next_seqs(&before.actor_ids).await.expect("replay answers");
+    let replay = stack.containers("replay");
+    assert_eq!(replay.len(), 1, "one replay task runs");
+    run(Command::new("docker").args(["kill", "--signal", "KILL", &replay[0]]));
+    let after = eventually("replay is back in a new task", Duration::from_secs(180), || async {
+        let fresh = stack.containers("replay").first().is_some_and(|c| *c != replay[0]);
+        if fresh { stack.replay_info().await } else { None }
+    })
+    .await;
+    assert!(
+        after.episodes >= before.episodes,
+        "replay lost episodes over a kill -9: {} before, {} after",
+        before.episodes,
+        after.episodes
+    );
+    let now = stack.next_seqs(&before.actor_ids).await.expect("replay answers");
+    for (id, next) in &seqs {
+        assert!(now[id] >= *next, "actor {id}: episodes up to seq {next} were stored before the kill, {} after", now[id]);
+    }
+    stack.updates_rise("after the replay restart").await;
+
+    // Query the learner from the host through the published port.
+    let out = run(Command::new(binary("cli", "hippo")).args([
+        "status",
+        "--json",
+        "--learner",
+        &stack.url("learner"),
+        "--replay",
+        &stack.url("replay"),
+    ]));
+    let status: serde_json::Value = serde_json::from_slice(&out.stdout).expect("hippo status --json prints JSON");
+    assert_eq!(status["learner"]["task"], "pendulum", "{status}");
+    assert!(status["learner"]["updates"].as_u64().unwrap() > 0, "{status}");
+    assert!(status["replay"]["episodes"].as_u64().unwrap() >= after.episodes, "{status}");
+    println!(
+        "swarm: {} actor ids, {} episodes stored ({} before the replay kill), learner at update {}",
+        status["replay"]["actor_ids"].as_array().map_or(0, Vec::len),
+        status["replay"]["episodes"],
+        before.episodes,
+        status["learner"]["updates"]
+    );
+    drop(stack);
+    std::fs::remove_dir_all(&dir).ok();
+}
