@@ -356,6 +356,8 @@ fn upload_ipc(
                         later = Some(msg);
                         kept.push(episode);
                     }
+                    // The rate limiter held it as long as a request may wait: again at once.
+                    Some(Answer::HeldBack) => kept.push(episode),
                     None => {
                         silent += 1;
                         kept.push(episode);
@@ -363,7 +365,8 @@ fn upload_ipc(
                 }
             }
             unanswered = kept;
-            if unanswered.is_empty() {
+            if unanswered.is_empty() || (silent == 0 && later.is_none()) {
+                // All answered, or only held back by the rate limiter (replay did the waiting).
                 backoff.reset();
             } else if let Some(msg) = later.filter(|_| silent == 0) {
                 // Replay is there but cannot store now (a full disk, say): the same episodes again later.

@@ -39,6 +39,7 @@ fuzz_target!(|data: &[u8]| {
                 acknowledged.insert((*actor_id, *seq));
             }
             Answer::Retry(m) => panic!("a retry with the disk healthy and no limiter: {m}"),
+            Answer::HeldBack => panic!("held back with no limiter"),
             Answer::Refused(_) => {}
         }
     }

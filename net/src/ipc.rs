@@ -69,9 +69,16 @@ pub enum Answer {
     Duplicate,
     /// Never to be stored (bad token, invalid episode): the sender gives up.
     Refused(String),
-    /// Not stored now (a full disk, a failing write, the rate limiter): keep it and send it again later.
+    /// Not stored now (a full disk, a failing write): keep it and send it again later.
     Retry(String),
+    /// The rate limiter held it for [`HOLD`] and has no room yet: send it again at once (the wait was
+    /// the server's).
+    HeldBack,
 }
+
+/// The longest the server holds a request back for the rate limiter before answering
+/// [`Answer::HeldBack`]: well inside the 10 s after which an actor takes silence for a lost server.
+pub const HOLD: Duration = Duration::from_secs(5);
 
 pub fn encode_answer(answer: &Answer, actor_id: u64, seq: u64) -> Vec<u8> {
     let (status, msg) = match answer {
@@ -79,6 +86,7 @@ pub fn encode_answer(answer: &Answer, actor_id: u64, seq: u64) -> Vec<u8> {
         Answer::Duplicate => (1, ""),
         Answer::Refused(m) => (2, m.as_str()),
         Answer::Retry(m) => (3, m.as_str()),
+        Answer::HeldBack => (4, ""),
     };
     let mut out = vec![status];
     out.extend_from_slice(&actor_id.to_le_bytes());
@@ -96,6 +104,7 @@ pub fn decode_answer(bytes: &[u8]) -> Option<(Answer, u64, u64)> {
         0 => Answer::Stored,
         1 => Answer::Duplicate,
         3 => Answer::Retry(msg),
+        4 => Answer::HeldBack,
         _ => Answer::Refused(msg),
     };
     Some((answer, actor_id, seq))
@@ -258,7 +267,9 @@ mod tests {
 
     #[test]
     fn every_answer_survives_its_encoding() {
-        for answer in [Answer::Stored, Answer::Duplicate, Answer::Refused("bad".into()), Answer::Retry("full".into())] {
+        for answer in
+            [Answer::Stored, Answer::Duplicate, Answer::Refused("bad".into()), Answer::Retry("full".into()), Answer::HeldBack]
+        {
             assert_eq!(decode_answer(&encode_answer(&answer, 7, 9)), Some((answer, 7, 9)));
         }
         // A status byte this side does not know is a refusal, never a success.

@@ -317,7 +317,17 @@ impl ReplayService {
     /// episode back, the ones before it are committed and answered first: the answers cover a prefix, and
     /// the episodes after it come back to be offered again. Blocking: runs on the blocking pool or the
     /// iceoryx2 thread.
-    fn insert_durable_all(&self, mut episodes: Vec<Episode>) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
+    fn insert_durable_all(&self, episodes: Vec<Episode>) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
+        self.insert_durable_within(episodes, Duration::from_millis(self.config.insert_timeout_ms))
+    }
+
+    /// [`Self::insert_durable_all`], holding the group's first episode back for the rate limiter at most
+    /// `hold`.
+    fn insert_durable_within(
+        &self,
+        mut episodes: Vec<Episode>,
+        hold: Duration,
+    ) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
         let mut answers: Vec<Option<Result<InsertAck, Refusal>>> = Vec::with_capacity(episodes.len());
         // The per-value checks (NaN, lengths) need no state: done before the lock is taken.
         let mut validity: Vec<Result<(), EpisodeError>> = episodes.iter().map(Episode::validate).collect();
@@ -377,7 +387,7 @@ impl ReplayService {
             }
             let mut verdict = None;
             let start = std::time::Instant::now();
-            let timeout = Duration::from_millis(self.config.insert_timeout_ms);
+            let timeout = hold;
             while behind(&st, take.len()) {
                 if *self.closing.borrow() {
                     verdict = Some(Err(Refusal::RateLimited("replay is shutting down".into())));
@@ -492,30 +502,23 @@ impl ReplayService {
             }
         }
         let ids: Vec<(u64, u64)> = group.iter().map(|e| (e.actor_id, e.seq)).collect();
-        let (stored, rest) = self.insert_durable_all(group);
-        // Answer up to the first request the limiter sent back (the rest is offered again).
-        let mut open = ids.len() - rest.len();
-        let prefix = answers.iter().position(|a| {
-            if a.is_none() {
-                if open == 0 {
-                    return true;
-                }
-                open -= 1;
-            }
-            false
-        });
-        answers.truncate(prefix.unwrap_or(answers.len()));
-        let mut stored = stored.into_iter().zip(ids);
+        // Held back no longer than an actor waits for an answer.
+        let hold = Duration::from_millis(self.config.insert_timeout_ms).min(net::ipc::HOLD);
+        let (stored, _rest) = self.insert_durable_within(group, hold);
+        // The limiter's rest is answered at once as held back too: it waits behind the same ratio, and
+        // holding each of an actor's requests in turn would keep its last one past the actor's wait.
+        let mut stored = stored.into_iter().map(Some).chain(std::iter::repeat_with(|| None)).zip(ids);
         answers
             .into_iter()
             .map(|a| {
                 a.unwrap_or_else(|| match stored.next() {
-                    Some((Ok(ack), _)) if ack.duplicate => (Answer::Duplicate, ack.actor_id, ack.seq),
-                    Some((Ok(ack), _)) => (Answer::Stored, ack.actor_id, ack.seq),
-                    Some((Err(e), (actor_id, seq))) if e.is_transient() => {
+                    Some((Some(Ok(ack)), _)) if ack.duplicate => (Answer::Duplicate, ack.actor_id, ack.seq),
+                    Some((Some(Ok(ack)), _)) => (Answer::Stored, ack.actor_id, ack.seq),
+                    Some((Some(Err(Refusal::RateLimited(_))) | None, (actor_id, seq))) => (Answer::HeldBack, actor_id, seq),
+                    Some((Some(Err(e)), (actor_id, seq))) if e.is_transient() => {
                         (Answer::Retry(e.to_string()), actor_id, seq)
                     }
-                    Some((Err(e), (actor_id, seq))) => (Answer::Refused(e.to_string()), actor_id, seq),
+                    Some((Some(Err(e)), (actor_id, seq))) => (Answer::Refused(e.to_string()), actor_id, seq),
                     None => (Answer::Refused("no answer from the store".into()), 0, 0),
                 })
             })
@@ -820,22 +823,55 @@ mod tests {
             min_episodes: 1,
             samples_per_insert: 4.0,
             spi_tolerance: 8.0,
+            insert_timeout_ms: 100,
             ..ReplayConfig::default()
         };
-        let service = ReplayService::open(config()).unwrap();
-        for seq in 0..2 {
+        let insert = |service: &ReplayService, seq| {
             let (answers, rest) = service.insert_durable_all(vec![crate::tests::episode(1, seq, 20)]);
-            assert!(rest.is_empty() && answers[0].is_ok(), "episode {seq}: {answers:?}");
-        }
-        // Nothing sampled yet: a third insert would put inserts 12 - 0 > 8 ahead, and is held back.
-        let (_, rest) = service.insert_durable_all(vec![crate::tests::episode(1, 2, 20)]);
-        assert_eq!(rest.len(), 1, "the limiter holds the third insert back");
-        drop(service);
+            assert!(rest.is_empty());
+            match &answers[0] {
+                Ok(_) => "stored",
+                Err(Refusal::RateLimited(_)) => "held back",
+                Err(e) => panic!("episode {seq}: {e}"),
+            }
+        };
         let service = ReplayService::open(config()).unwrap();
-        let (answers, rest) = service.insert_durable_all(vec![crate::tests::episode(1, 2, 20)]);
-        assert!(rest.is_empty() && answers[0].is_ok(), "after the restart the insert goes through: {answers:?}");
-        let (answers, rest) = service.insert_durable_all(vec![crate::tests::episode(1, 3, 20)]);
-        assert!(answers.is_empty() && rest.len() == 1, "and the ratio holds from there on");
+        // Nothing sampled: the third insert would put inserts 12 - 0 > 8 sampled episodes ahead.
+        assert_eq!([0, 1, 2].map(|seq| insert(&service, seq)), ["stored", "stored", "held back"]);
+        drop(service);
+        // Restarted with 2 episodes recovered, counted as 8 sampled: inserts may run 8 ahead again.
+        let service = ReplayService::open(config()).unwrap();
+        assert_eq!([2, 3, 4].map(|seq| insert(&service, seq)), ["stored", "stored", "held back"]);
+        drop(service);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Found by the compose test with the rate limiter on: an iceoryx2 request held back longer than the
+    /// actor waits for an answer was taken for a lost server, so iceoryx2 actors starved beside gRPC ones.
+    #[test]
+    fn an_iceoryx2_request_the_limiter_holds_back_is_answered_held_back_within_the_hold() {
+        let dir = std::env::temp_dir().join(format!("hippo-ipc-held-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = ReplayConfig {
+            data_dir: dir.clone(),
+            token: Some("t".into()),
+            min_episodes: 1,
+            samples_per_insert: 4.0,
+            spi_tolerance: 8.0,
+            insert_timeout_ms: 60_000,
+            ..ReplayConfig::default()
+        };
+        let service = ReplayService::open(config).unwrap();
+        let ask = |seq| {
+            let bytes = net::ipc::encode_request("t", &crate::tests::episode(1, seq, 20));
+            let (token, episode) = net::ipc::decode_request(&bytes).unwrap();
+            service.answer_ipc(&[(token, episode)]).remove(0).0
+        };
+        assert_eq!((ask(0), ask(1)), (net::ipc::Answer::Stored, net::ipc::Answer::Stored));
+        let start = std::time::Instant::now();
+        assert_eq!(ask(2), net::ipc::Answer::HeldBack);
+        let waited = start.elapsed();
+        assert!(waited >= net::ipc::HOLD && waited < net::ipc::HOLD * 2, "held {waited:?}, not the 60 s insert timeout");
         drop(service);
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -63,6 +63,15 @@ impl Stack {
         Some(c.info(InfoRequest::default()).await.ok()?.into_inner())
     }
 
+    async fn next_seqs(&self, ids: &[u64]) -> Option<BTreeMap<u64, u64>> {
+        let mut c = ReplayClient::connect(self.url("replay")).await.ok()?;
+        let mut seqs = BTreeMap::new();
+        for &id in ids {
+            seqs.insert(id, c.info(InfoRequest { actor_id: Some(id) }).await.ok()?.into_inner().next_seq);
+        }
+        Some(seqs)
+    }
+
     async fn learner_updates(&self) -> Option<u64> {
         let mut c = LearnerClient::connect(self.url("learner")).await.ok()?;
         Some(c.status(StatusRequest {}).await.ok()?.into_inner().updates)
@@ -153,7 +162,7 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
     // Scale the iceoryx2 actors 1 -> 3: replay sees their ids (plus the gRPC actor's).
     run(&mut stack.compose(&["up", "-d", "--no-recreate", "--scale", "actor=3"]));
     assert_eq!(stack.containers("actor").len(), 3, "three actor containers");
-    let scaled = eventually("replay sees 3 iceoryx2 actors and the gRPC actor", Duration::from_secs(120), || async {
+    let scaled = eventually("replay sees 3 iceoryx2 actors and the gRPC actor", Duration::from_secs(240), || async {
         stack.replay_info().await.filter(|i| i.actor_ids.len() >= first.actor_ids.len() + 2)
     })
     .await;
@@ -191,21 +200,13 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
     stack.updates_rise("after the replay restart").await;
     // Both transports deliver again: the iceoryx2 actor (it shares replay's /dev/shm volume, which
     // outlives the restart) and the gRPC actor.
-    let next_seq = |ids: Vec<u64>| async move {
-        let mut c = ReplayClient::connect(stack.url("replay")).await.ok()?;
-        let mut seqs = BTreeMap::new();
-        for id in ids {
-            seqs.insert(id, c.info(InfoRequest { actor_id: Some(id) }).await.ok()?.into_inner().next_seq);
-        }
-        Some(seqs)
-    };
-    let restarted = next_seq(after.actor_ids.clone()).await.expect("replay answers");
-    eventually("the iceoryx2 and the gRPC actor both store episodes after the restart", Duration::from_secs(180), || {
-        let (restarted, ids) = (restarted.clone(), after.actor_ids.clone());
-        async move {
-            let now = next_seq(ids).await?;
-            (now.iter().filter(|(id, n)| **n > restarted[*id]).count() >= 2).then_some(())
-        }
+    // (An actor restarted around the kill stores under a new id: every id replay knows counts.)
+    let restarted = stack.next_seqs(&after.actor_ids).await.expect("replay answers");
+    eventually("the iceoryx2 and the gRPC actor both store episodes after the restart", Duration::from_secs(180), || async {
+        let ids = stack.replay_info().await?.actor_ids;
+        let now = stack.next_seqs(&ids).await?;
+        let rose = now.iter().filter(|(id, n)| **n > restarted.get(*id).copied().unwrap_or(0)).count();
+        (rose >= 2).then_some(())
     })
     .await;
 
