@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 hippo=${1:?usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]}
 out=${2:-results}
-mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/gripper"
+mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/gripper" "$out/chaos"
 plot() { "$hippo" plot "$@" | sed 's/^/  /'; }
 
 P=results/pendulum
@@ -128,3 +128,6 @@ plot "DDPG (both feed-forward)=$W/watermaze-full-ddpg-seed0.eval.csv" \
   "RDPG, FF actor + LSTM critic, lr 3e-4=$W/watermaze-full-rdpg-ffactor-seed0.eval.csv" \
   "RDPG, LSTM actor + FF critic, lr 3e-4=$W/watermaze-full-rdpg-ffcritic-seed0.eval.csv" \
   --title "water maze with the platform visible: DDPG against RDPG" --out $o/full-observation.png
+
+# The chaos soak's timeline (docs/chaos.md), from its committed CSVs.
+python3 scripts/chaos_timeline.py results/chaos "$out/chaos/timeline.svg"
