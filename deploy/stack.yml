@@ -10,9 +10,9 @@
 #   ./hippo status                                      # through the published ports
 #   docker stack rm hippo
 #
-# Placement: replay, the learner and the iceoryx2 actors run on a manager node. Replay's log and the
+# Placement: replay and the learner run on a manager node. Replay's log and the
 # learner's checkpoints are on volumes local to the node that runs them, and iceoryx2 needs replay's
-# shared memory (the `shm` tmpfs volume) on the same node. gRPC actors (`actor-grpc`) run anywhere.
+# shared memory (the `shm` tmpfs volume) on the same node. The actors (gRPC) run anywhere.
 # With more than one manager, give the node a label and constrain these three to it instead.
 # Networking needs no IPVS (kernels without ip_vs, this project's CI host among them, cannot run swarm's
 # virtual IPs and routing mesh): services resolve by DNS round robin (endpoint_mode: dnsrr) and replay's
@@ -98,28 +98,9 @@ services:
     deploy:
       <<: *on-manager
 
+  # Actors send over gRPC: iceoryx2 across swarm tasks fails to make its node (UnableToGenerateUniqueNodeId,
+  # tasks started at once in PID namespaces of their own), so the stack has no iceoryx2 actors.
   actor:
-    <<: *service
-    image: ${HIPPO_REGISTRY:-}hippo/actor:${HIPPO_TAG:-local}
-    command: ["run"]
-    environment:
-      RUST_LOG: ${RUST_LOG:-info}
-      HIPPO_TASK: ${HIPPO_TASK:-pendulum}
-      HIPPO_TRANSPORT: ipc
-      HIPPO_REPLAY_URL: http://replay:50051
-      HIPPO_LEARNER_URL: http://learner:50052
-    volumes:
-      - iceoryx2:/tmp/iceoryx2
-      - shm:/dev/shm
-    networks: [backend]
-    deploy:
-      <<: *on-manager
-      replicas: 1
-      resources:
-        limits:
-          cpus: "${HIPPO_ACTOR_CPUS:-0.5}"
-
-  actor-grpc:
     <<: *service
     image: ${HIPPO_REGISTRY:-}hippo/actor:${HIPPO_TAG:-local}
     command: ["run"]

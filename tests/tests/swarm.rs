@@ -121,7 +121,7 @@ impl Stack {
 impl Drop for Stack {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            for s in ["replay", "learner", "actor", "actor-grpc"] {
+            for s in ["replay", "learner", "actor"] {
                 if let Ok(out) = self.docker(&["service", "logs", "--no-trunc", "--tail", "30", &self.service(s)]).output() {
                     eprintln!("--- {s} ---\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
                 }
@@ -182,15 +182,15 @@ async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_repla
     run(&mut stack.docker(&["stack", "deploy", "-c", "deploy/stack.yml", &stack.name]));
 
     // Health: replay and the learner answer through the routing mesh, and the first actors deliver.
-    let first = eventually("replay fills from both actors", Duration::from_secs(240), || async {
-        stack.replay_info().await.filter(|i| i.episodes >= 4 && i.actor_ids.len() >= 2)
+    let first = eventually("replay fills from the first actor", Duration::from_secs(240), || async {
+        stack.replay_info().await.filter(|i| i.episodes >= 4 && !i.actor_ids.is_empty())
     })
     .await;
     stack.updates_rise("after the deploy").await;
 
-    // Scale the iceoryx2 actors to 3: replay sees their ids (plus the gRPC actor's).
+    // Scale the (gRPC) actors to 3: replay sees their ids.
     run(&mut stack.docker(&["service", "scale", "--detach", &format!("{}=3", stack.service("actor"))]));
-    let scaled = eventually("replay sees 3 iceoryx2 actors and the gRPC actor", Duration::from_secs(240), || async {
+    let scaled = eventually("replay sees 3 actors", Duration::from_secs(240), || async {
         stack.replay_info().await.filter(|i| i.actor_ids.len() >= first.actor_ids.len() + 2)
     })
     .await;
