@@ -267,9 +267,13 @@ mod tests {
 
     #[test]
     fn every_answer_survives_its_encoding() {
-        for answer in
-            [Answer::Stored, Answer::Duplicate, Answer::Refused("bad".into()), Answer::Retry("full".into()), Answer::HeldBack]
-        {
+        for answer in [
+            Answer::Stored,
+            Answer::Duplicate,
+            Answer::Refused("bad".into()),
+            Answer::Retry("full".into()),
+            Answer::HeldBack,
+        ] {
             assert_eq!(decode_answer(&encode_answer(&answer, 7, 9)), Some((answer, 7, 9)));
         }
         // A status byte this side does not know is a refusal, never a success.

@@ -514,7 +514,9 @@ impl ReplayService {
                 a.unwrap_or_else(|| match stored.next() {
                     Some((Some(Ok(ack)), _)) if ack.duplicate => (Answer::Duplicate, ack.actor_id, ack.seq),
                     Some((Some(Ok(ack)), _)) => (Answer::Stored, ack.actor_id, ack.seq),
-                    Some((Some(Err(Refusal::RateLimited(_))) | None, (actor_id, seq))) => (Answer::HeldBack, actor_id, seq),
+                    Some((Some(Err(Refusal::RateLimited(_))) | None, (actor_id, seq))) => {
+                        (Answer::HeldBack, actor_id, seq)
+                    }
                     Some((Some(Err(e)), (actor_id, seq))) if e.is_transient() => {
                         (Answer::Retry(e.to_string()), actor_id, seq)
                     }
@@ -871,7 +873,10 @@ mod tests {
         let start = std::time::Instant::now();
         assert_eq!(ask(2), net::ipc::Answer::HeldBack);
         let waited = start.elapsed();
-        assert!(waited >= net::ipc::HOLD && waited < net::ipc::HOLD * 2, "held {waited:?}, not the 60 s insert timeout");
+        assert!(
+            waited >= net::ipc::HOLD && waited < net::ipc::HOLD * 2,
+            "held {waited:?}, not the 60 s insert timeout"
+        );
         drop(service);
         let _ = std::fs::remove_dir_all(&dir);
     }

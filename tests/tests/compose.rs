@@ -202,12 +202,16 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
     // outlives the restart) and the gRPC actor.
     // (An actor restarted around the kill stores under a new id: every id replay knows counts.)
     let restarted = stack.next_seqs(&after.actor_ids).await.expect("replay answers");
-    eventually("the iceoryx2 and the gRPC actor both store episodes after the restart", Duration::from_secs(180), || async {
-        let ids = stack.replay_info().await?.actor_ids;
-        let now = stack.next_seqs(&ids).await?;
-        let rose = now.iter().filter(|(id, n)| **n > restarted.get(*id).copied().unwrap_or(0)).count();
-        (rose >= 2).then_some(())
-    })
+    eventually(
+        "the iceoryx2 and the gRPC actor both store episodes after the restart",
+        Duration::from_secs(180),
+        || async {
+            let ids = stack.replay_info().await?.actor_ids;
+            let now = stack.next_seqs(&ids).await?;
+            let rose = now.iter().filter(|(id, n)| **n > restarted.get(*id).copied().unwrap_or(0)).count();
+            (rose >= 2).then_some(())
+        },
+    )
     .await;
 
     // Query from the host: the project's CLI, and Prometheus.

@@ -122,8 +122,14 @@ impl Drop for Stack {
     fn drop(&mut self) {
         if std::thread::panicking() {
             for s in ["replay", "learner", "actor"] {
-                if let Ok(out) = self.docker(&["service", "logs", "--no-trunc", "--tail", "30", &self.service(s)]).output() {
-                    eprintln!("--- {s} ---\n{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+                if let Ok(out) =
+                    self.docker(&["service", "logs", "--no-trunc", "--tail", "30", &self.service(s)]).output()
+                {
+                    eprintln!(
+                        "--- {s} ---\n{}{}",
+                        String::from_utf8_lossy(&out.stdout),
+                        String::from_utf8_lossy(&out.stderr)
+                    );
                 }
             }
             if let Ok(ps) = self.docker(&["stack", "ps", "--no-trunc", &self.name]).output() {
@@ -229,7 +235,11 @@ async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_repla
     );
     let now = stack.next_seqs(&before.actor_ids).await.expect("replay answers");
     for (id, next) in &seqs {
-        assert!(now[id] >= *next, "actor {id}: episodes up to seq {next} were stored before the kill, {} after", now[id]);
+        assert!(
+            now[id] >= *next,
+            "actor {id}: episodes up to seq {next} were stored before the kill, {} after",
+            now[id]
+        );
     }
     stack.updates_rise("after the replay restart").await;
 
