@@ -410,6 +410,29 @@ pub mod docker {
         let _ = Command::new("docker").arg("rmi").args(&images).output();
     }
 
+    /// Replay's `Info` at `url`, or `None` while it does not answer.
+    pub async fn replay_info(url: String) -> Option<proto::v1::ReplayInfo> {
+        let mut c = proto::v1::replay_client::ReplayClient::connect(url).await.ok()?;
+        Some(c.info(proto::v1::InfoRequest::default()).await.ok()?.into_inner())
+    }
+
+    /// Replay's next sequence number for each of `ids`.
+    pub async fn next_seqs(url: String, ids: &[u64]) -> Option<std::collections::BTreeMap<u64, u64>> {
+        let mut c = proto::v1::replay_client::ReplayClient::connect(url).await.ok()?;
+        let mut seqs = std::collections::BTreeMap::new();
+        for &id in ids {
+            let info = c.info(proto::v1::InfoRequest { actor_id: Some(id) }).await.ok()?.into_inner();
+            seqs.insert(id, info.next_seq);
+        }
+        Some(seqs)
+    }
+
+    /// The learner's update count at `url`.
+    pub async fn learner_updates(url: String) -> Option<u64> {
+        let mut c = proto::v1::learner_client::LearnerClient::connect(url).await.ok()?;
+        Some(c.status(proto::v1::StatusRequest {}).await.ok()?.into_inner().updates)
+    }
+
     pub fn free_port() -> u16 {
         std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
     }

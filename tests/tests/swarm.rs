@@ -13,9 +13,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::process::Command;
 use std::time::Duration;
 
-use proto::v1::learner_client::LearnerClient;
-use proto::v1::replay_client::ReplayClient;
-use proto::v1::{InfoRequest, ReplayInfo, StatusRequest};
+use proto::v1::ReplayInfo;
 use tests::docker::{build_images, free_port, lines, remove_images, repo_root, require_engine, run};
 use tests::{binary, eventually, temp_dir};
 
@@ -88,22 +86,15 @@ impl Stack {
     }
 
     async fn replay_info(&self) -> Option<ReplayInfo> {
-        let mut c = ReplayClient::connect(self.url("replay")).await.ok()?;
-        Some(c.info(InfoRequest::default()).await.ok()?.into_inner())
+        tests::docker::replay_info(self.url("replay")).await
     }
 
     async fn next_seqs(&self, ids: &[u64]) -> Option<BTreeMap<u64, u64>> {
-        let mut c = ReplayClient::connect(self.url("replay")).await.ok()?;
-        let mut seqs = BTreeMap::new();
-        for &id in ids {
-            seqs.insert(id, c.info(InfoRequest { actor_id: Some(id) }).await.ok()?.into_inner().next_seq);
-        }
-        Some(seqs)
+        tests::docker::next_seqs(self.url("replay"), ids).await
     }
 
     async fn learner_updates(&self) -> Option<u64> {
-        let mut c = LearnerClient::connect(self.url("learner")).await.ok()?;
-        Some(c.status(StatusRequest {}).await.ok()?.into_inner().updates)
+        tests::docker::learner_updates(self.url("learner")).await
     }
 
     async fn updates_rise(&self, what: &str) {
