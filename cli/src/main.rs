@@ -69,6 +69,11 @@ enum Command {
         /// checkpoint's episodes.
         #[arg(long)]
         trajectories: Option<PathBuf>,
+        /// Water maze: also write the same six episodes' paths to this CSV (one row per position:
+        /// episode, seed, the platform's centre, attempt, step, x, y), which `hippo plot-trajectories`
+        /// redraws without the checkpoint.
+        #[arg(long)]
+        trajectories_csv: Option<PathBuf>,
         /// Water maze: also write one CSV row per attempt of each of the --episodes evaluation episodes:
         /// episode, seed, the platform's centre, attempt, start x and y, start distance to the platform's
         /// edge, the fewest steps a straight path needs, steps to the platform (empty where the episode
@@ -170,6 +175,32 @@ enum Command {
         /// Draw the curve of this label dashed (an oracle, say); may be given more than once.
         #[arg(long, value_name = "LABEL")]
         dashed: Vec<String>,
+    },
+    /// Water maze: the paper's figure 3b. Per agent, bars of the steps to the platform on attempts 1, 2
+    /// and 3 relative to attempt 1 over the same episodes (eval.csv's paired2 and paired3), the mean over
+    /// seeds with a whisker from the lowest seed to the highest.
+    PlotAttempts {
+        /// LABEL=FILE.csv, one per seed (eval.csv's layout, `hippo eval --csv`); each file's last row is
+        /// read. Files given the same LABEL are one agent's seeds.
+        runs: Vec<String>,
+        /// Output PNG.
+        #[arg(long, default_value = "attempts.png")]
+        out: PathBuf,
+        /// Chart title.
+        #[arg(long, default_value = "water maze: steps to the platform, relative to attempt 1")]
+        title: String,
+    },
+    /// Water maze: redraw the episodes of a `hippo eval --trajectories-csv` file, attempt by attempt, with
+    /// the hidden platform (the paper's figure 3c-e).
+    PlotTrajectories {
+        /// The CSV file.
+        csv: PathBuf,
+        /// Output PNG.
+        #[arg(long, default_value = "trajectories.png")]
+        out: PathBuf,
+        /// Chart title (default: the file's name).
+        #[arg(long)]
+        title: Option<String>,
     },
 }
 
@@ -281,6 +312,7 @@ fn main() -> Result<()> {
             all_checkpoints,
             csv,
             trajectories,
+            trajectories_csv,
             attempts_csv,
             probe,
             frames,
@@ -309,7 +341,7 @@ fn main() -> Result<()> {
                 bail!("--frames draws the reacher's and the gripper's scenes; this run's task is {}", spec.name);
             }
             if spec.name != tasks::TaskName::Watermaze {
-                if trajectories.is_some() {
+                if trajectories.is_some() || trajectories_csv.is_some() {
                     bail!("--trajectories draws water-maze episodes; this run's task is {}", spec.name);
                 }
                 if attempts_csv.is_some() {
@@ -338,7 +370,8 @@ fn main() -> Result<()> {
             };
             // The last checkpoint's evaluation episodes are kept whole: the attempts, the trajectories and
             // the probe read those same episodes (the trajectories the first six).
-            let keep = attempts_csv.is_some() || trajectories.is_some() || probe;
+            let drawn = trajectories.is_some() || trajectories_csv.is_some();
+            let keep = attempts_csv.is_some() || drawn || probe;
             let mut last = None;
             for (n, ckpt) in ckpts.iter().enumerate() {
                 let state = agent.load_checkpoint(ckpt)?;
@@ -359,8 +392,7 @@ fn main() -> Result<()> {
             if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
             }
-            if let Some((env_steps, runs)) = last.as_ref().filter(|_| attempts_csv.is_some() || trajectories.is_some())
-            {
+            if let Some((env_steps, runs)) = last.as_ref().filter(|_| attempts_csv.is_some() || drawn) {
                 let paths = eval::watermaze_trajectories(&config.task, runs)?;
                 if let Some(path) = &attempts_csv {
                     let rows = eval::attempts_csv_rows(&paths[..episodes.min(paths.len())]);
@@ -373,6 +405,13 @@ fn main() -> Result<()> {
                     let title = format!("{}: greedy episodes at {env_steps} env steps", run_dir.display());
                     plot::maze_trajectories(&png, &title, &paths[..6.min(paths.len())])?;
                     println!("trajectories {}", png.display());
+                }
+                if let Some(path) = trajectories_csv {
+                    let rows = eval::trajectories_csv_rows(&paths[..6.min(paths.len())]);
+                    let text = std::iter::once(eval::TRAJECTORIES_CSV_HEADER.to_string()).chain(rows);
+                    std::fs::write(&path, text.collect::<Vec<_>>().join("\n") + "\n")
+                        .with_context(|| format!("writing {}", path.display()))?;
+                    println!("trajectories {}", path.display());
                 }
             }
             if let (Some(png), Some((env_steps, runs))) = (&frames, last.as_ref()) {
@@ -498,6 +537,41 @@ fn main() -> Result<()> {
                 XAxis::Updates => "learner updates",
             };
             plot::curves(&out, &title, xlabel, metric.axis(), &series)?;
+            println!("wrote {}", out.display());
+        }
+        Command::PlotAttempts { runs, out, title } => {
+            if runs.is_empty() {
+                bail!("give at least one LABEL=FILE.csv");
+            }
+            let mut agents: Vec<(String, Vec<[f64; 2]>)> = Vec::new();
+            for run in &runs {
+                let Some((label, file)) = run.split_once('=') else {
+                    bail!("{run}: give each file as LABEL=FILE.csv");
+                };
+                let rows = eval::read_csv(Path::new(file))?;
+                let last = rows.last().with_context(|| format!("{file}: no evaluation in it"))?;
+                let paired = last.attempt_paired_ratio.with_context(|| {
+                    format!("{file}: its last row has no attempt 2 / 1 over the same episodes (not a water-maze run?)")
+                })?;
+                match agents.iter_mut().find(|(l, _)| l == label) {
+                    Some((_, seeds)) => seeds.push(paired),
+                    None => agents.push((label.to_owned(), vec![paired])),
+                }
+            }
+            plot::attempt_bars(&out, &title, &agents)?;
+            for (label, seeds) in &agents {
+                let show = |j: usize| seeds.iter().map(|s| format!("{:.2}", s[j])).collect::<Vec<_>>().join(" ");
+                println!("{label}: attempt 2 / 1 {}; attempt 3 / 1 {}", show(0), show(1));
+            }
+            println!("wrote {}", out.display());
+        }
+        Command::PlotTrajectories { csv, out, title } => {
+            let paths = eval::read_trajectories_csv(&csv)?;
+            if paths.is_empty() {
+                bail!("{}: no episode in it", csv.display());
+            }
+            let title = title.unwrap_or_else(|| csv.display().to_string());
+            plot::maze_trajectories(&out, &title, &paths[..6.min(paths.len())])?;
             println!("wrote {}", out.display());
         }
     }

@@ -262,6 +262,71 @@ pub fn attempts_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
     rows
 }
 
+/// The header of `hippo eval --trajectories-csv`: one row per position of each attempt.
+pub const TRAJECTORIES_CSV_HEADER: &str = "episode,seed,platform_x,platform_y,attempt,step,x,y";
+
+/// `paths` as rows under [`TRAJECTORIES_CSV_HEADER`], so `hippo plot-trajectories` redraws them without
+/// the run's checkpoint.
+pub fn trajectories_csv_rows(paths: &[MazeTrajectory]) -> Vec<String> {
+    let mut rows = Vec::new();
+    for (i, p) in paths.iter().enumerate() {
+        let (seed, [px, py]) = (p.seed, p.platform);
+        for (k, points) in p.attempts.iter().enumerate() {
+            for (t, [x, y]) in points.iter().enumerate() {
+                rows.push(format!("{i},{seed},{px:.5},{py:.5},{},{t},{x:.5},{y:.5}", k + 1));
+            }
+        }
+    }
+    rows
+}
+
+/// Reads a file written from [`trajectories_csv_rows`] back into its episodes, in order. The steps to
+/// the platform are not in the file: each attempt but the last reached it, after its length less one.
+pub fn read_trajectories_csv(path: &std::path::Path) -> anyhow::Result<Vec<MazeTrajectory>> {
+    use anyhow::{Context, bail};
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    match lines.next() {
+        Some((_, h)) if h.trim() == TRAJECTORIES_CSV_HEADER => {}
+        _ => bail!("{}: not a trajectories CSV (its first line must be {TRAJECTORIES_CSV_HEADER})", path.display()),
+    }
+    let mut out: Vec<(usize, MazeTrajectory)> = Vec::new();
+    for (i, line) in lines {
+        let at = || format!("{}:{}", path.display(), i + 1);
+        let cols: Vec<&str> = line.split(',').collect();
+        if cols.len() != 8 {
+            bail!("{}: expected 8 columns, found {}", at(), cols.len());
+        }
+        let int =
+            |k: usize| cols[k].parse::<u64>().with_context(|| format!("{}: column {} is not a count", at(), k + 1));
+        let num =
+            |k: usize| cols[k].parse::<f64>().with_context(|| format!("{}: column {} is not a number", at(), k + 1));
+        let (episode, attempt, point) = (int(0)? as usize, int(4)? as usize, [num(6)?, num(7)?]);
+        if out.last().is_none_or(|(e, _)| *e != episode) {
+            out.push((
+                episode,
+                MazeTrajectory { seed: int(1)?, platform: [num(2)?, num(3)?], attempts: vec![], steps: vec![] },
+            ));
+        }
+        let Some((_, p)) = out.last_mut() else { unreachable!("an episode was pushed above") };
+        if attempt == 0 || attempt > p.attempts.len() + 1 {
+            bail!("{}: attempt {attempt} does not follow attempt {}", at(), p.attempts.len());
+        }
+        if attempt > p.attempts.len() {
+            p.attempts.push(Vec::new());
+        }
+        p.attempts[attempt - 1].push(point);
+    }
+    Ok(out
+        .into_iter()
+        .map(|(_, mut p)| {
+            let n = p.attempts.len().saturating_sub(1);
+            p.steps = p.attempts[..n].iter().map(|a| a.len().saturating_sub(1)).collect();
+            p
+        })
+        .collect())
+}
+
 /// The fewest water-maze steps from rest at `start` to the edge of the platform centred at `platform`: full
 /// acceleration on the straight line to the centre, stepped as the task steps. Actions are clipped per axis,
 /// so full acceleration along a direction at angle `phi` is `MAX_ACCEL / max(|cos phi|, |sin phi|)` (up to
@@ -457,6 +522,34 @@ mod tests {
         // Per-axis clipping makes a diagonal faster than an axis at the same distance.
         let d = 0.8 / 2f64.sqrt();
         assert!(straight_line_steps([0.0, 0.0], [d, d]) < straight_line_steps([0.0, 0.0], [0.8, 0.0]));
+    }
+
+    #[test]
+    fn a_trajectories_csv_reads_back_as_the_episodes_it_was_written_from() {
+        let path = |seed, x: f64| MazeTrajectory {
+            seed,
+            platform: [0.1, -0.25],
+            attempts: vec![vec![[x, 0.0], [0.5, 0.125]], vec![[0.1, -0.875]], vec![[-0.25, 0.5], [-0.25, 0.625]]],
+            steps: vec![1, 0],
+        };
+        let paths = [path(EVAL_SEED_BASE, 0.75), path(EVAL_SEED_BASE + 1, -0.5)];
+        let dir = std::env::temp_dir().join(format!("hippo-traj-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("t.csv");
+        let text = std::iter::once(TRAJECTORIES_CSV_HEADER.to_string()).chain(trajectories_csv_rows(&paths));
+        std::fs::write(&file, text.collect::<Vec<_>>().join("\n")).unwrap();
+        let back = read_trajectories_csv(&file).unwrap();
+        assert_eq!(back.len(), 2);
+        for (a, b) in paths.iter().zip(&back) {
+            assert_eq!((a.seed, a.platform, &a.attempts, &a.steps), (b.seed, b.platform, &b.attempts, &b.steps));
+        }
+        // A file of another layout, or an attempt out of order, is refused with its line.
+        std::fs::write(&file, "episode,seed\n0,1\n").unwrap();
+        assert!(read_trajectories_csv(&file).unwrap_err().to_string().contains("not a trajectories CSV"));
+        std::fs::write(&file, format!("{TRAJECTORIES_CSV_HEADER}\n0,1,0,0,2,0,0.1,0.2\n")).unwrap();
+        let err = read_trajectories_csv(&file).unwrap_err().to_string();
+        assert!(err.contains("t.csv:2") && err.contains("attempt 2"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -119,6 +119,68 @@ pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Se
     c.save(path)
 }
 
+/// The paper's figure 3b: per agent, bars of the mean steps to the platform on attempts 1, 2 and 3, each
+/// relative to attempt 1 over the same episodes, averaged over seeds, with a whisker from the lowest seed
+/// to the highest and each seed's value as a dot. `agents` holds per agent its label and per seed
+/// `[attempt 2 / 1, attempt 3 / 1]` (attempt 1 is 1 by definition).
+pub fn attempt_bars(path: &Path, title: &str, agents: &[(String, Vec<[f64; 2]>)]) -> Result<()> {
+    let mut c = Canvas::new();
+    let top =
+        agents.iter().flat_map(|(_, s)| s.iter().flatten()).copied().filter(|v| v.is_finite()).fold(1.0, f64::max);
+    let ys = ticks(0.0, top * 1.05);
+    let y1 = ys.last().copied().unwrap_or(1.0).max(top);
+    let ph = (H - TOP - BOTTOM) as f64;
+    let py = |y: f64| TOP as f64 + (1.0 - y / y1) * ph;
+    for &t in &ys {
+        c.line(LEFT as f64, py(t), (W - RIGHT) as f64, py(t), [225; 3], 1.0);
+        let label = number(t);
+        c.text(LEFT as f64 - 10.0 - text_width(&label, 2) as f64, py(t) - 7.0, &label, 2, [60; 3]);
+    }
+    c.rect_outline(LEFT, TOP, W - RIGHT, H - BOTTOM, [0; 3]);
+    let slot = (W - LEFT - RIGHT) as f64 / agents.len().max(1) as f64;
+    let bar = (slot / 4.5).min(60.0);
+    for (k, (label, seeds)) in agents.iter().enumerate() {
+        let centre = LEFT as f64 + slot * (k as f64 + 0.5);
+        for j in 0..3 {
+            let values: Vec<f64> =
+                seeds.iter().map(|s| if j == 0 { 1.0 } else { s[j - 1] }).filter(|v| v.is_finite()).collect();
+            if values.is_empty() {
+                continue;
+            }
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            let x0 = centre + (j as f64 - 1.5) * bar;
+            let col = ATTEMPT_COLOURS[j];
+            for x in x0.round() as i64..(x0 + bar - 4.0).round() as i64 {
+                c.line(x as f64 + 0.5, py(mean), x as f64 + 0.5, py(0.0), col, 1.0);
+            }
+            let xm = x0 + (bar - 4.0) / 2.0;
+            let (lo, hi) = values.iter().fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+            if hi > lo {
+                c.line(xm, py(lo), xm, py(hi), [0; 3], 2.0);
+                c.line(xm - 6.0, py(lo), xm + 6.0, py(lo), [0; 3], 2.0);
+                c.line(xm - 6.0, py(hi), xm + 6.0, py(hi), [0; 3], 2.0);
+                for &v in &values {
+                    c.disc(xm, py(v), 3.0, [40; 3]);
+                }
+            }
+        }
+        let text = format!("{label} ({} seed{})", seeds.len(), if seeds.len() == 1 { "" } else { "s" });
+        c.text(centre - text_width(&text, 2) as f64 / 2.0, (H - BOTTOM + 10) as f64, &text, 2, [0; 3]);
+    }
+    let mut x = LEFT as f64 + 15.0;
+    for (label, col) in
+        [("attempt 1", ATTEMPT_COLOURS[0]), ("attempt 2", ATTEMPT_COLOURS[1]), ("attempt 3", ATTEMPT_COLOURS[2])]
+    {
+        c.line(x, TOP as f64 + 19.0, x + 24.0, TOP as f64 + 19.0, col, 8.0);
+        c.text(x + 32.0, TOP as f64 + 12.0, label, 2, [0; 3]);
+        x += 56.0 + text_width(label, 2) as f64;
+    }
+    c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 16.0, title, 2, [0; 3]);
+    let ylabel = "steps to the platform / attempt 1";
+    c.text_vertical(14.0, (H / 2) as f64 + text_width(ylabel, 2) as f64 / 2.0, ylabel, 2, [0; 3]);
+    c.save(path)
+}
+
 /// Colours of attempts 1, 2, 3 in a trajectory plot (the paper's purple, blue, yellow); later ones grey.
 const ATTEMPT_COLOURS: [[u8; 3]; 3] = [[128, 60, 170], [31, 119, 180], [225, 170, 0]];
 const PLATFORM_COLOUR: [u8; 3] = [190, 228, 190];
