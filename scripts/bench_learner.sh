@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The learner update side by side with the same update in PyTorch (scripts/bench_learner_torch.py), in one
-# run on one machine: ROUNDS rounds, each timing PyTorch, then hippo (one half after the other, then the
-# critic's and the actor's halves side by side), and the medians with their ratios at the end. Shared
-# machines are noisy; alternating the two in rounds keeps the comparison fair.
+# run on one machine: ROUNDS rounds, each timing four schedules in turn (PyTorch one half after the other,
+# PyTorch with the critic's and the actor's halves on two Python threads, hippo the same two ways), then
+# the medians, the best hippo against the best PyTorch, and the achieved GFLOP/s beside the machine's
+# SGEMM peak (libtorch's own matmul, the same threads). Shared machines are noisy: alternating the
+# schedules in rounds keeps the comparison fair.
 #
 #   scripts/bench_learner.sh [ROUNDS=3] [THREADS=2] [UPDATES=40]
 #
@@ -23,23 +25,52 @@ fi
 scripts/setup.sh
 cargo build --release --locked --quiet -p cli --bin hippo
 
-py=() serial=() split=()
+rate() { grep '^updates/s' | awk '{print $2}'; }
+py=() pyo=() serial=() split=()
 for r in $(seq "$rounds"); do
-  out=$("$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates")
-  py+=("$(grep -m1 '^updates/s' <<<"$out" | awk '{print $2}')")
+  py+=("$("$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" | rate)")
+  pyo+=("$("$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --overlap | rate)")
   out=$(target/release/hippo bench-learner --threads "$threads" --updates "$updates")
-  rates=$(grep '^updates/s' <<<"$out" | awk '{print $2}')
+  rates=$(rate <<<"$out")
   serial+=("$(sed -n 1p <<<"$rates")")
   split+=("$(sed -n 2p <<<"$rates")")
-  echo "round $r: PyTorch ${py[-1]}, hippo one after the other ${serial[-1]}, hippo halves side by side ${split[-1]:-n/a} updates/s"
+  echo "round $r updates/s: PyTorch ${py[-1]} (one half after the other), ${pyo[-1]} (halves on two threads);" \
+    "hippo ${serial[-1]}, ${split[-1]:-n/a}"
 done
 grep -m1 '^machine' <<<"$out"
-python3 - "${py[*]}" "${serial[*]}" "${split[*]}" <<'PY'
+peak=$("$venv/bin/python" - "$threads" <<'PY'
+import sys, time, torch
+torch.set_num_threads(int(sys.argv[1]))
+n = 2048
+a, b = torch.rand(n, n), torch.rand(n, n)
+for _ in range(3):
+    a @ b
+reps, start = 10, time.perf_counter()
+for _ in range(reps):
+    a @ b
+print(f"{2 * n**3 * reps / (time.perf_counter() - start) / 1e9:.1f}")
+PY
+)
+python3 - "${py[*]}" "${pyo[*]}" "${serial[*]}" "${split[*]}" "$peak" "$threads" <<'PY'
 import statistics, sys
-py, serial, split = ([float(x) for x in arg.split()] for arg in sys.argv[1:4])
+py, pyo, serial, split = ([float(x) for x in arg.split()] for arg in sys.argv[1:5])
+peak, threads = float(sys.argv[5]), sys.argv[6]
 m = statistics.median
-print(f"median updates/s over {len(py)} rounds: PyTorch {m(py):.1f}, hippo {m(serial):.1f} (one half after the other)"
-      + (f", {m(split):.1f} (halves side by side)" if split else ""))
-print(f"hippo / PyTorch: {m(serial) / m(py):.2f}x one after the other"
-      + (f", {m(split) / m(py):.2f}x side by side" if split else ""))
+print(f"median updates/s over {len(py)} rounds:")
+print(f"  PyTorch {m(py):.1f} one half after the other, {m(pyo):.1f} halves on two threads")
+print(f"  hippo   {m(serial):.1f} one half after the other" + (f", {m(split):.1f} halves side by side" if split else ""))
+best_py = max(m(py), m(pyo))
+best_hippo = max([m(serial)] + ([m(split)] if split else []))
+print(f"best hippo / best PyTorch: {best_hippo / best_py:.2f}x")
+# FLOP per update, by a count of the networks' multiply-adds (2 FLOP each; a backward pass as 2 forward
+# passes, the frozen head's as 1: only its input gradient is taken). Batch 16 x 200, LSTM-64, heads 128x128.
+rows, rows1 = 16 * 200, 16 * 201
+trunk = 2 * (2 * 32 + 1 * 8 + 40 * 256 + 64 * 256)
+actor_head = 2 * (64 * 128 + 128 * 128 + 128 * 1)
+critic_head = 2 * (65 * 128 + 128 * 128 + 128 * 1)
+actor, critic = trunk + actor_head, trunk + critic_head
+flop = rows1 * (actor + critic) + rows * (3 * critic + 3 * actor + 2 * critic_head)
+gf = flop / 1e9
+print(f"about {gf:.2f} GFLOP per update: hippo {gf * best_hippo:.0f} GFLOP/s, PyTorch {gf * best_py:.0f} GFLOP/s,"
+      f" SGEMM peak {peak:.0f} GFLOP/s (2048x2048 fp32 matmul, {threads} threads)")
 PY

@@ -2,16 +2,27 @@
 
 Same networks (separate actor and critic: observation embedding 32, action embedding 8, LSTM 64, heads
 128x128, small output layers), same batch (16 episodes x 200 steps, pendulum-shaped: 2 observations, 1
-action), same update (targets from target networks over T+1 steps, masked critic MSE, actor loss through
-the critic head with detached history features, Adam on both, soft target updates).
+action), same update (targets from target networks over T+1 steps, masked critic MSE, the actor's loss
+through a constant copy of the critic's head on the critic's detached history features, so no gradient of
+it reaches the critic; gradient clipping, Adam on both, soft target updates).
 
-Usage: python scripts/bench_learner_torch.py [--batch 16] [--steps 200] [--updates 50] [--threads 2]
+Two schedules, as hippo has:
+- serial: every operation in turn on one Python thread, with --threads intra-op threads;
+- overlap (--overlap): the critic's half (target networks, critic loss, its backward and Adam step, its
+  target update) and the actor's half (its forward, loss, backward and Adam step) on two Python threads,
+  each with half the intra-op threads; PyTorch's eager ops and autograd release the GIL, so the halves run
+  at once. The critic's half hands its history features to the actor's half as hippo's does.
+
+Usage: python scripts/bench_learner_torch.py [--batch 16] [--steps 200] [--updates 50] [--threads 2] [--overlap]
 (scripts/bench_learner.sh installs PyTorch into target/bench-venv and runs this beside `hippo bench-learner`, in rounds.)
 """
 import argparse
 import copy
 import platform
+import queue
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 import torch.nn as nn
@@ -56,12 +67,29 @@ class Critic(nn.Module):
         return self.head(torch.cat([h, a], dim=2)).squeeze(2)
 
 
+class FrozenHead:
+    """A constant copy of a critic head's weights (hippo's `Critic::frozen_head`): the actor's loss reads
+    it, so the critic may take its Adam step meanwhile and no gradient reaches the critic."""
+
+    def __init__(self, head):
+        self.layers = [(m.weight.detach().clone(), m.bias.detach().clone()) for m in head if isinstance(m, nn.Linear)]
+
+    def q(self, h, a):
+        z = torch.cat([h, a], dim=2)
+        for k, (w, b) in enumerate(self.layers):
+            z = torch.nn.functional.linear(z, w, b)
+            if k + 1 < len(self.layers):
+                z = torch.relu(z)
+        return z.squeeze(2)
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--updates", type=int, default=50)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--overlap", action="store_true", help="the critic's and the actor's halves on two threads")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -77,6 +105,54 @@ def main():
     data_act = torch.rand(episodes, t, 1) * 2 - 1
     data_rew = torch.rand(episodes, t) * 2 - 1
     gamma, tau = 0.99, 0.005
+    # Per half: forward, backward, optimizer seconds (summed over both halves, as hippo reports them).
+    phases = [0.0, 0.0, 0.0]
+    lock = threading.Lock()
+
+    def soft_update(target, source):
+        with torch.no_grad():
+            for pt, ps in zip(target.parameters(), source.parameters()):
+                pt.lerp_(ps, tau)
+
+    def add(times):
+        with lock:
+            for k, v in enumerate(times):
+                phases[k] += v
+
+    def critic_half(obs, prev, act, rew, mask, not_done, features):
+        t0 = time.perf_counter()
+        h = critic.trunk(obs[:, :t], prev[:, :t])
+        features.put(h.detach())
+        with torch.no_grad():
+            a_next = target_actor(obs, prev)
+            q_next = target_critic.q(target_critic.trunk(obs, prev), a_next)[:, 1:]
+            y = rew + gamma * not_done * q_next
+        q = critic.q(h, act)
+        loss = (((q - y) ** 2) * mask).sum() / mask.sum()
+        t1 = time.perf_counter()
+        critic_opt.zero_grad()
+        loss.backward()
+        t2 = time.perf_counter()
+        nn.utils.clip_grad_norm_(critic.parameters(), 10.0)
+        critic_opt.step()
+        soft_update(target_critic, critic)
+        add((t1 - t0, t2 - t1, time.perf_counter() - t2))
+
+    def actor_half(obs, prev, mask, frozen, features):
+        t0 = time.perf_counter()
+        a_pi = actor(obs[:, :t], prev[:, :t])
+        h = features.get()
+        loss = -(frozen.q(h, a_pi) * mask).sum() / mask.sum()
+        t1 = time.perf_counter()
+        actor_opt.zero_grad()
+        loss.backward()
+        t2 = time.perf_counter()
+        nn.utils.clip_grad_norm_(actor.parameters(), 10.0)
+        actor_opt.step()
+        add((t1 - t0, t2 - t1, time.perf_counter() - t2))
+
+    each = max(1, args.threads // 2)
+    pool = ThreadPoolExecutor(2, initializer=torch.set_num_threads, initargs=(each,)) if args.overlap else None
 
     def update():
         idx = torch.randint(0, episodes, (n,))
@@ -84,49 +160,37 @@ def main():
         prev = torch.cat([torch.zeros(n, 1, 1), act], dim=1)
         mask = torch.ones(n, t)
         not_done = torch.ones(n, t)
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            a_next = target_actor(obs, prev)
-            q_next = target_critic.q(target_critic.trunk(obs, prev), a_next)[:, 1:]
-            y = rew + gamma * not_done * q_next
-        h = critic.trunk(obs[:, :t], prev[:, :t])
-        q = critic.q(h, act)
-        critic_loss = (((q - y) ** 2) * mask).sum() / mask.sum()
-        a_pi = actor(obs[:, :t], prev[:, :t])
-        actor_loss = -(critic.q(h.detach(), a_pi) * mask).sum() / mask.sum()
-        t1 = time.perf_counter()
-        actor_opt.zero_grad()
-        actor_loss.backward()
-        critic_opt.zero_grad()
-        critic_loss.backward()
-        t2 = time.perf_counter()
-        nn.utils.clip_grad_norm_(actor.parameters(), 10.0)
-        nn.utils.clip_grad_norm_(critic.parameters(), 10.0)
-        critic_opt.step()
-        actor_opt.step()
-        with torch.no_grad():
-            for tgt, src in ((target_actor, actor), (target_critic, critic)):
-                for pt, ps in zip(tgt.parameters(), src.parameters()):
-                    pt.lerp_(ps, tau)
-        t3 = time.perf_counter()
-        return t1 - t0, t2 - t1, t3 - t2
+        frozen = FrozenHead(critic.head)
+        features = queue.Queue()
+        if pool is None:
+            critic_half(obs, prev, act, rew, mask, not_done, features)
+            actor_half(obs, prev, mask, frozen, features)
+        else:
+            c = pool.submit(critic_half, obs, prev, act, rew, mask, not_done, features)
+            a = pool.submit(actor_half, obs, prev, mask, frozen, features)
+            c.result()
+            a.result()
+        # The actor's target moves after both halves: the critic's half reads it.
+        soft_update(target_actor, actor)
 
     for _ in range(5):
         update()
-    phases = [0.0, 0.0, 0.0]
+    phases[:] = [0.0, 0.0, 0.0]
     start = time.perf_counter()
     for _ in range(args.updates):
-        for k, v in enumerate(update()):
-            phases[k] += v
+        update()
     total = time.perf_counter() - start
     u = args.updates
+    how = "critic and actor halves on two threads" if pool else "one half after the other"
     print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}")
-    print(f"pytorch learner update, batch {n} episodes x {t} steps, {args.threads} threads")
+    print(f"pytorch learner update, batch {n} episodes x {t} steps, {args.threads} threads, {how}")
     print(f"updates/s: {u / total:.1f}")
     print(
         f"per update (ms): forward {1e3 * phases[0] / u:.2f}, backward {1e3 * phases[1] / u:.2f}, "
-        f"optimizer {1e3 * phases[2] / u:.2f}, total {1e3 * total / u:.2f}"
+        f"optimizer {1e3 * phases[2] / u:.2f} (summed over both halves), wall total {1e3 * total / u:.2f}"
     )
+    if pool:
+        pool.shutdown()
 
 
 if __name__ == "__main__":

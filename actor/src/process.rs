@@ -298,8 +298,8 @@ async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &CancellationToken)
     }
 }
 
-/// Sends episodes over iceoryx2, as many as have finished (up to the client's window) in flight at once,
-/// each until the server answers; those without an answer in 10 s (no server, or a restarting one; a
+/// Sends episodes over iceoryx2, as many as have finished (up to the client's window of requests of up to
+/// a batch each) in flight at once, each until the server answers; those without an answer in 10 s (no server, or a restarting one; a
 /// busy server answers within milliseconds, or within seconds while it compacts its log) are sent again
 /// after a reconnect with backoff.
 fn upload_ipc(
@@ -309,14 +309,14 @@ fn upload_ipc(
     mut acks: AckLog,
     stop: CancellationToken,
 ) -> anyhow::Result<()> {
-    use net::ipc::{Answer, IpcClient, WINDOW};
+    use net::ipc::{Answer, BATCH, IpcClient, WINDOW};
     let token = config.token.clone().unwrap_or_default();
     let mut client: Option<IpcClient> = None;
     let mut backoff = Backoff::default();
-    let mut unanswered: Vec<contract::Episode> = Vec::with_capacity(WINDOW);
+    let mut unanswered: Vec<contract::Episode> = Vec::with_capacity(WINDOW * BATCH);
     while let Some(first) = episodes.blocking_recv() {
         unanswered.push(first);
-        while unanswered.len() < WINDOW
+        while unanswered.len() < WINDOW * BATCH
             && let Ok(e) = episodes.try_recv()
         {
             unanswered.push(e);

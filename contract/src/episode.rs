@@ -105,7 +105,10 @@ impl Episode {
         for (field, values) in
             [("observations", &self.observations), ("actions", &self.actions), ("rewards", &self.rewards)]
         {
-            if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            // Checked without an early exit first, which vectorises; the index is looked for only on failure.
+            if !values.iter().fold(true, |ok, v| ok & v.is_finite())
+                && let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite())
+            {
                 return Err(EpisodeError::NonFinite { field, index, value });
             }
         }
@@ -125,8 +128,13 @@ impl Episode {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.push(u8::from(self.terminated) | (u8::from(self.truncated) << 1));
-        for v in self.observations.iter().chain(&self.actions).chain(&self.rewards) {
-            out.extend_from_slice(&v.to_le_bytes());
+        for values in [&self.observations, &self.actions, &self.rewards] {
+            // Sized once and filled in 4-byte chunks, which the compiler turns into wide copies.
+            let at = out.len();
+            out.resize(at + 4 * values.len(), 0);
+            for (bytes, v) in out[at..].chunks_exact_mut(4).zip(values.iter()) {
+                bytes.copy_from_slice(&v.to_le_bytes());
+            }
         }
     }
 

@@ -1,7 +1,8 @@
 //! The replay server's iceoryx2 ingest (`ReplayService::answer_ipc`): the input is split
 //! (`hippo_fuzz::split`) into the payloads of requests that arrived together, each read by
-//! `net::ipc::decode_request` as the server loop reads it, and answered by a replay server with a token,
-//! its log in a fresh folder. Checks: every request gets an answer, which survives its encoding; every
+//! `net::ipc::decode_request` as the server loop reads it (an unreadable one is left out, as the loop
+//! refuses it whole), and their episodes answered by a replay server with a token, its log in a fresh
+//! folder. Checks: every episode gets an answer, and a request's answers survive their encoding; every
 //! episode answered stored or duplicate is in the log when it is recovered, and nothing else is.
 #![no_main]
 
@@ -10,7 +11,7 @@ use std::path::PathBuf;
 use std::sync::LazyLock;
 
 use libfuzzer_sys::fuzz_target;
-use net::ipc::{Answer, decode_answer, decode_request, encode_answer};
+use net::ipc::{Answer, decode_answers, decode_request, encode_answers};
 use replay::EpisodeBuffer;
 use replay::log::EpisodeLog;
 use replay::server::{ReplayConfig, ReplayService};
@@ -26,14 +27,18 @@ fuzz_target!(|data: &[u8]| {
         ReplayConfig { data_dir: dir.clone(), token: Some(TOKEN.into()), ipc: false, ..ReplayConfig::default() };
     let service = ReplayService::open(config).expect("opening replay on an empty folder");
     let payloads = hippo_fuzz::split(data);
-    let requests: Vec<(&[u8], &[u8])> = payloads.iter().map(|p| decode_request(p).unwrap_or((&[], &[]))).collect();
+    let requests: Vec<(&[u8], &[u8])> = payloads
+        .iter()
+        .filter_map(|p| decode_request(p))
+        .flat_map(|(token, episodes)| episodes.into_iter().map(move |e| (token, e)))
+        .collect();
     let answers = service.answer_ipc(&requests);
     drop(service);
-    assert_eq!(answers.len(), requests.len(), "one answer per request (no rate limiter here)");
+    assert_eq!(answers.len(), requests.len(), "one answer per episode (no rate limiter here)");
+    let bytes = encode_answers(&answers);
+    assert_eq!(decode_answers(&bytes).as_ref(), Some(&answers));
     let mut acknowledged = BTreeSet::new();
     for (answer, actor_id, seq) in &answers {
-        let bytes = encode_answer(answer, *actor_id, *seq);
-        assert_eq!(decode_answer(&bytes).as_ref(), Some(&(answer.clone(), *actor_id, *seq)));
         match answer {
             Answer::Stored | Answer::Duplicate => {
                 acknowledged.insert((*actor_id, *seq));

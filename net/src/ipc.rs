@@ -1,10 +1,14 @@
 //! Same-host episode ingest over iceoryx2 shared memory (request–response, zero copy on the request side).
 //!
-//! An actor on the replay server's host sends each episode as one request whose payload is
-//! `u16 token length | token bytes | Episode::encode bytes`; the server answers with
-//! `u8 status | u64 actor_id | u64 seq | UTF-8 message`, status 0 = stored, 1 = duplicate, 2 = refused.
-//! The server runs the same validation, log append + fsync and dedup as the gRPC path
-//! (`ReplayService::insert_durable_all`, one group commit for the requests that wait together) before it answers, so an answer means durable, exactly as a gRPC ack.
+//! An actor on the replay server's host sends its episodes in requests of up to [`BATCH`] episodes
+//! (fewer once a request holds [`REQUEST_BYTES`]), each payload `u16 token length | token bytes | u32
+//! count | count × (u32 length | Episode::encode bytes)`, with up to [`WINDOW`] requests in flight. The
+//! server answers each request with one answer per episode, in order: `u32 count | count × (u8 status |
+//! u64 actor_id | u64 seq | u32 message length | UTF-8 message)`, status 0 = stored, 1 = duplicate,
+//! 2 = refused, 3 = retry later, 4 = held back. It takes every request waiting when it looks, from every
+//! actor, and stores all their episodes with one group commit (`ReplayService::answer_ipc`: the same
+//! validation, log append + fsync and dedup as the gRPC path) before it answers, so an answer means
+//! durable, exactly as a gRPC ack.
 //!
 //! iceoryx2's defaults would drop data silently (2 publishers, tiny buffers, safe overflow on), so the
 //! service is created with raised limits and overflow off on both sides: a slow server makes clients wait,
@@ -22,9 +26,15 @@ pub const SERVICE: &str = "hippo/replay/insert";
 const BURST: Duration = Duration::from_millis(20);
 /// Clients (actor processes) one replay server accepts over iceoryx2.
 pub const MAX_CLIENTS: usize = 64;
-/// Requests one client keeps in flight. (Each in-flight slot costs shared memory: about 21 MB per client
-/// at 4, about 280 MB at 16.)
+/// Requests one client keeps in flight.
 pub const WINDOW: usize = 4;
+/// Episodes one request carries at most.
+pub const BATCH: usize = 64;
+/// A request takes no further episode once it holds this many bytes (a larger episode goes alone). A
+/// client's shared memory holds a few slots of its largest request, rounded up to a power of two: with
+/// pendulum episodes (3.2 kB) a request of 64 takes 211 kB, a 256 kB slot; six 40-step 32×32 pixel
+/// episodes (164 kB each) fill a 1 MiB slot.
+pub const REQUEST_BYTES: usize = 1 << 20;
 
 pub type InsertService =
     iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
@@ -47,19 +57,41 @@ pub fn open_service(node: &Node<ipc::Service>, name: &str) -> Result<InsertServi
         .map_err(|e| format!("opening iceoryx2 service {name}: {e:?}"))
 }
 
-/// The request bytes for `episode` with `token`.
-pub fn encode_request(token: &str, episode: &Episode) -> Vec<u8> {
-    let mut out = Vec::with_capacity(2 + token.len() + 64 + 4 * episode.observations.len());
+/// The request bytes for `episodes` with `token`.
+pub fn encode_request(token: &str, episodes: &[&Episode]) -> Vec<u8> {
+    let floats: usize = episodes.iter().map(|e| e.observations.len() + e.actions.len() + e.rewards.len()).sum();
+    let mut out = Vec::with_capacity(6 + token.len() + 64 * episodes.len() + 4 * floats);
     out.extend_from_slice(&(token.len() as u16).to_le_bytes());
     out.extend_from_slice(token.as_bytes());
-    episode.encode(&mut out);
+    out.extend_from_slice(&(episodes.len() as u32).to_le_bytes());
+    for e in episodes {
+        let at = out.len();
+        out.extend_from_slice(&[0; 4]);
+        e.encode(&mut out);
+        let len = (out.len() - at - 4) as u32;
+        out[at..at + 4].copy_from_slice(&len.to_le_bytes());
+    }
     out
 }
 
-/// Splits a request into its token and episode bytes.
-pub fn decode_request(bytes: &[u8]) -> Option<(&[u8], &[u8])> {
+/// Splits a request into its token and each episode's bytes (`None`: not a request this side wrote).
+pub fn decode_request(bytes: &[u8]) -> Option<Read<'_>> {
     let n = u16::from_le_bytes(bytes.get(..2)?.try_into().ok()?) as usize;
-    Some((bytes.get(2..2 + n)?, bytes.get(2 + n..)?))
+    let token = bytes.get(2..2 + n)?;
+    let mut pos = 2 + n;
+    let count = u32::from_le_bytes(bytes.get(pos..pos + 4)?.try_into().ok()?) as usize;
+    pos += 4;
+    // Each episode takes at least its 4-byte length: a count past that is a lie, not an allocation.
+    if count > (bytes.len() - pos) / 4 {
+        return None;
+    }
+    let mut episodes = Vec::with_capacity(count);
+    for _ in 0..count {
+        let len = u32::from_le_bytes(bytes.get(pos..pos + 4)?.try_into().ok()?) as usize;
+        episodes.push(bytes.get(pos + 4..(pos + 4).checked_add(len)?)?);
+        pos += 4 + len;
+    }
+    (pos == bytes.len()).then_some((token, episodes))
 }
 
 /// What the server answered.
@@ -80,34 +112,71 @@ pub enum Answer {
 /// [`Answer::HeldBack`]: well inside the 10 s after which an actor takes silence for a lost server.
 pub const HOLD: Duration = Duration::from_secs(5);
 
-pub fn encode_answer(answer: &Answer, actor_id: u64, seq: u64) -> Vec<u8> {
-    let (status, msg) = match answer {
-        Answer::Stored => (0u8, ""),
-        Answer::Duplicate => (1, ""),
-        Answer::Refused(m) => (2, m.as_str()),
-        Answer::Retry(m) => (3, m.as_str()),
-        Answer::HeldBack => (4, ""),
-    };
-    let mut out = vec![status];
-    out.extend_from_slice(&actor_id.to_le_bytes());
-    out.extend_from_slice(&seq.to_le_bytes());
-    out.extend_from_slice(msg.as_bytes());
+/// The answer bytes of one request: `(answer, actor_id, seq)` per episode, in the request's order.
+pub fn encode_answers(answers: &[(Answer, u64, u64)]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(4 + 21 * answers.len());
+    out.extend_from_slice(&(answers.len() as u32).to_le_bytes());
+    for (answer, actor_id, seq) in answers {
+        let (status, msg) = match answer {
+            Answer::Stored => (0u8, ""),
+            Answer::Duplicate => (1, ""),
+            Answer::Refused(m) => (2, m.as_str()),
+            Answer::Retry(m) => (3, m.as_str()),
+            Answer::HeldBack => (4, ""),
+        };
+        out.push(status);
+        out.extend_from_slice(&actor_id.to_le_bytes());
+        out.extend_from_slice(&seq.to_le_bytes());
+        out.extend_from_slice(&(msg.len() as u32).to_le_bytes());
+        out.extend_from_slice(msg.as_bytes());
+    }
     out
 }
 
-pub fn decode_answer(bytes: &[u8]) -> Option<(Answer, u64, u64)> {
-    let status = *bytes.first()?;
-    let actor_id = u64::from_le_bytes(bytes.get(1..9)?.try_into().ok()?);
-    let seq = u64::from_le_bytes(bytes.get(9..17)?.try_into().ok()?);
-    let msg = String::from_utf8_lossy(&bytes[17..]).into_owned();
-    let answer = match status {
-        0 => Answer::Stored,
-        1 => Answer::Duplicate,
-        3 => Answer::Retry(msg),
-        4 => Answer::HeldBack,
-        _ => Answer::Refused(msg),
-    };
-    Some((answer, actor_id, seq))
+/// Reads [`encode_answers`]' bytes. A status byte this side does not know is a refusal, never a success.
+pub fn decode_answers(bytes: &[u8]) -> Option<Vec<(Answer, u64, u64)>> {
+    let count = u32::from_le_bytes(bytes.get(..4)?.try_into().ok()?) as usize;
+    if count > bytes.len() / 21 {
+        return None;
+    }
+    let mut pos = 4;
+    let mut out = Vec::with_capacity(count);
+    for _ in 0..count {
+        let status = *bytes.get(pos)?;
+        let actor_id = u64::from_le_bytes(bytes.get(pos + 1..pos + 9)?.try_into().ok()?);
+        let seq = u64::from_le_bytes(bytes.get(pos + 9..pos + 17)?.try_into().ok()?);
+        let len = u32::from_le_bytes(bytes.get(pos + 17..pos + 21)?.try_into().ok()?) as usize;
+        let msg = String::from_utf8_lossy(bytes.get(pos + 21..(pos + 21).checked_add(len)?)?).into_owned();
+        pos += 21 + len;
+        let answer = match status {
+            0 => Answer::Stored,
+            1 => Answer::Duplicate,
+            3 => Answer::Retry(msg),
+            4 => Answer::HeldBack,
+            _ => Answer::Refused(msg),
+        };
+        out.push((answer, actor_id, seq));
+    }
+    (pos == bytes.len()).then_some(out)
+}
+
+/// The requests `episodes` go in, in order: ranges of up to [`BATCH`] episodes, closed once they hold
+/// [`REQUEST_BYTES`].
+fn requests_of(episodes: &[Episode]) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let (mut start, mut bytes) = (0, 0);
+    for (i, e) in episodes.iter().enumerate() {
+        let size = 4 * (e.observations.len() + e.actions.len() + e.rewards.len()) + 53;
+        if i > start && (i - start == BATCH || bytes + size > REQUEST_BYTES) {
+            out.push(start..i);
+            (start, bytes) = (i, 0);
+        }
+        bytes += size;
+    }
+    if start < episodes.len() {
+        out.push(start..episodes.len());
+    }
+    out
 }
 
 /// An actor's side: sends episodes, several in flight, and waits for their answers.
@@ -142,22 +211,26 @@ impl IpcClient {
         Ok(self.insert_all(std::slice::from_ref(episode), timeout)?.pop().flatten())
     }
 
-    /// Sends `episodes` with up to [`WINDOW`] requests in flight (the server stores those that wait
-    /// together as one group commit) and returns each one's answer, in order; `None` for one that got no
-    /// answer within `timeout` of being sent (the caller resends it later).
+    /// Sends `episodes` in requests of up to [`BATCH`], with up to [`WINDOW`] requests in flight (the
+    /// server stores all that wait together as one group commit), and returns each episode's answer, in
+    /// order; `None` for one whose request got no answer within `timeout` of being sent (the caller
+    /// resends it later).
     pub fn insert_all(&self, episodes: &[Episode], timeout: Duration) -> Result<Vec<Option<Answer>>, String> {
         type Pending = iceoryx2::pending_response::PendingResponse<ipc::Service, [u8], (), [u8], ()>;
         let mut answers: Vec<Option<Answer>> = vec![None; episodes.len()];
-        let mut in_flight: std::collections::VecDeque<(usize, Pending, Instant)> = Default::default();
+        let requests = requests_of(episodes);
+        let mut in_flight: std::collections::VecDeque<(std::ops::Range<usize>, Pending, Instant)> = Default::default();
         let mut next = 0;
         let mut last_answer = Instant::now();
         loop {
-            while in_flight.len() < WINDOW && next < episodes.len() {
-                let bytes = encode_request(&self.token, &episodes[next]);
+            while in_flight.len() < WINDOW && next < requests.len() {
+                let range = requests[next].clone();
+                let batch: Vec<&Episode> = episodes[range.clone()].iter().collect();
+                let bytes = encode_request(&self.token, &batch);
                 let request =
                     self.client.loan_slice_uninit(bytes.len()).map_err(|e| format!("iceoryx2 loan: {e:?}"))?;
                 let pending = request.write_from_slice(&bytes).send().map_err(|e| format!("iceoryx2 send: {e:?}"))?;
-                in_flight.push_back((next, pending, Instant::now()));
+                in_flight.push_back((range, pending, Instant::now()));
                 next += 1;
             }
             if in_flight.is_empty() {
@@ -165,9 +238,24 @@ impl IpcClient {
             }
             let mut answered = false;
             let mut failure = None;
-            in_flight.retain(|(i, pending, sent)| match pending.receive() {
+            in_flight.retain(|(range, pending, sent)| match pending.receive() {
                 Ok(Some(response)) => {
-                    answers[*i] = decode_answer(response.payload()).map(|(a, _, _)| a);
+                    match decode_answers(response.payload()) {
+                        Some(got) if got.len() == range.len() => {
+                            for (slot, (answer, _, _)) in answers[range.clone()].iter_mut().zip(got) {
+                                *slot = Some(answer);
+                            }
+                        }
+                        // One answer for the whole request: the server could not read it.
+                        Some(mut got) if got.len() == 1 => {
+                            let (answer, _, _) = got.remove(0);
+                            answers[range.clone()].fill(Some(answer));
+                        }
+                        _ => {
+                            failure =
+                                Some(format!("iceoryx2: an answer that does not fit its {} episodes", range.len()))
+                        }
+                    }
                     answered = true;
                     false
                 }
@@ -184,10 +272,11 @@ impl IpcClient {
                 last_answer = Instant::now();
                 continue;
             }
-            // Answers usually come within tens of microseconds: poll finely at first, coarser later.
-            let pause =
-                if last_answer.elapsed() < BURST { Duration::from_micros(10) } else { Duration::from_micros(500) };
-            if self.node.wait(pause).is_err() {
+            // Answers usually come within tens of microseconds: during a burst, give the core to the server
+            // (or another actor) and look again; a sleep would wake tens of microseconds late. Coarser later.
+            if last_answer.elapsed() < BURST {
+                std::thread::yield_now();
+            } else if self.node.wait(Duration::from_micros(500)).is_err() {
                 return Err("interrupted".into());
             }
         }
@@ -202,84 +291,210 @@ fn node_builder() -> NodeBuilder {
     NodeBuilder::new().signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
 }
 
-/// Requests answered together at most (one group commit in the replay server).
+/// A request the server holds until it answers it.
+type Active = iceoryx2::active_request::ActiveRequest<ipc::Service, [u8], (), [u8], ()>;
+/// A request's token and episodes, read from its payload ([`decode_request`]).
+type Read<'a> = (&'a [u8], Vec<&'a [u8]>);
+
+/// Requests answered together at most (their episodes are one group commit in the replay server).
 const MAX_GROUP: usize = 64;
 
-/// The server's side: answers requests until `stop` is cancelled. Every request waiting when the server looks
-/// (up to 64) goes to `handle` at once as `(token, episode_bytes)` pairs; it answers them in order, all
-/// or a first part (at least one), and the rest is offered to it again after those answers are sent.
-pub fn serve(
+/// The server's side: answers requests until `stop` is cancelled, in two stages that overlap. On this
+/// thread, the episodes of every request waiting when the server looks (up to 64 requests) go to `prepare`
+/// at once as `(token, episode_bytes)` pairs, in order (it decodes and checks them); on a second thread,
+/// `commit` stores what `prepare` made and answers each pair, and each request gets its episodes'
+/// answers. While one group is being committed (written and fsynced), the next is received and prepared.
+/// A request that cannot be read is refused whole; a pair `commit` leaves unanswered is answered
+/// [`Answer::Retry`].
+pub fn serve<P: Send>(
     service: &str,
     stop: &tokio_util::sync::CancellationToken,
-    mut handle: impl FnMut(&[(&[u8], &[u8])]) -> Vec<(Answer, u64, u64)>,
+    mut prepare: impl FnMut(&[(&[u8], &[u8])]) -> P,
+    mut commit: impl FnMut(P) -> Vec<(Answer, u64, u64)> + Send,
 ) -> Result<(), String> {
     let node = node_builder().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
     let factory = open_service(&node, service)?;
     let server = factory
         .server_builder()
-        .initial_max_slice_len(256)
+        .initial_max_slice_len(4096)
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
         .map_err(|e| format!("iceoryx2 server: {e:?}"))?;
-    let mut last_request = Instant::now();
-    let mut group = Vec::with_capacity(MAX_GROUP);
-    while !stop.is_cancelled() {
-        while group.len() < MAX_GROUP
-            && let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))?
-        {
-            group.push(active);
-        }
-        if group.is_empty() {
-            // Poll finely during a burst of requests, coarsely (1 ms) when idle.
-            let pause =
-                if last_request.elapsed() < BURST { Duration::from_micros(20) } else { Duration::from_millis(1) };
-            if node.wait(pause).is_err() {
-                break;
-            }
-            continue;
-        }
-        last_request = Instant::now();
-        const MALFORMED: (&[u8], &[u8]) = (&[], &[]);
-        let requests: Vec<(&[u8], &[u8])> =
-            group.iter().map(|active| decode_request(active.payload()).unwrap_or(MALFORMED)).collect();
-        let mut answers = handle(&requests);
-        drop(requests);
-        let n = if answers.is_empty() { group.len() } else { answers.len().min(group.len()) };
-        answers.resize(n, (Answer::Refused("no answer from the server".into()), 0, 0));
-        for (active, (answer, actor_id, seq)) in group.drain(..n).zip(answers) {
-            let bytes = encode_answer(&answer, actor_id, seq);
-            match active.loan_slice_uninit(bytes.len()) {
-                Ok(r) => {
-                    if let Err(e) = r.write_from_slice(&bytes).send() {
-                        tracing::warn!(error = ?e, "iceoryx2 answer not delivered");
+    std::thread::scope(|scope| {
+        let (to_commit, prepared) = std::sync::mpsc::channel::<P>();
+        let (answered, answers) = std::sync::mpsc::channel::<Vec<(Answer, u64, u64)>>();
+        std::thread::Builder::new()
+            .name("ipc-commit".into())
+            .spawn_scoped(scope, move || {
+                for group in prepared {
+                    if answered.send(commit(group)).is_err() {
+                        break;
                     }
                 }
-                Err(e) => tracing::warn!(error = ?e, "iceoryx2 answer could not be loaned"),
+            })
+            .map_err(|e| format!("starting the iceoryx2 commit thread: {e}"))?;
+        // A group: its requests, and per request the number of episodes it carries (`None`: unreadable).
+        let mut committing: Option<(Vec<Active>, Vec<Option<usize>>)> = None;
+        let mut ready: Option<(Vec<Active>, Vec<Option<usize>>, P)> = None;
+        let mut last_request = Instant::now();
+        while !stop.is_cancelled() {
+            let mut progress = false;
+            if committing.is_some() {
+                match answers.try_recv() {
+                    Ok(mine) => {
+                        if let Some((group, shape)) = committing.take() {
+                            reply(group, &shape, mine);
+                        }
+                        progress = true;
+                    }
+                    Err(std::sync::mpsc::TryRecvError::Empty) => {}
+                    Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                        return Err("the iceoryx2 commit thread ended".to_string());
+                    }
+                }
+            }
+            if committing.is_none()
+                && let Some((group, shape, work)) = ready.take()
+            {
+                to_commit.send(work).map_err(|_| "the iceoryx2 commit thread ended".to_string())?;
+                committing = Some((group, shape));
+                progress = true;
+            }
+            if ready.is_none() {
+                let mut group = Vec::new();
+                while group.len() < MAX_GROUP
+                    && let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))?
+                {
+                    group.push(active);
+                }
+                if !group.is_empty() {
+                    let (shape, work) = {
+                        let decoded: Vec<Option<Read>> =
+                            group.iter().map(|active| decode_request(active.payload())).collect();
+                        let pairs: Vec<(&[u8], &[u8])> = decoded
+                            .iter()
+                            .flatten()
+                            .flat_map(|(token, episodes)| episodes.iter().map(move |e| (*token, *e)))
+                            .collect();
+                        let shape = decoded.iter().map(|d| d.as_ref().map(|(_, e)| e.len())).collect();
+                        (shape, prepare(&pairs))
+                    };
+                    ready = Some((group, shape, work));
+                    last_request = Instant::now();
+                    progress = true;
+                }
+            }
+            if !progress {
+                // During a burst look again at once, after giving the core to whoever wants it (an actor,
+                // the commit); coarsely (1 ms) when idle.
+                if last_request.elapsed() < BURST || committing.is_some() {
+                    std::thread::yield_now();
+                } else if node.wait(Duration::from_millis(1)).is_err() {
+                    break;
+                }
             }
         }
+        Ok(())
+    })
+}
+
+/// Sends each request of `group` its episodes' answers from `answers`, in order.
+fn reply(group: Vec<Active>, shape: &[Option<usize>], answers: Vec<(Answer, u64, u64)>) {
+    let mut answers = answers.into_iter();
+    for (active, carried) in group.into_iter().zip(shape) {
+        let bytes = match carried {
+            None => encode_answers(&[(Answer::Refused("malformed iceoryx2 request".into()), 0, 0)]),
+            Some(n) => {
+                let mine: Vec<(Answer, u64, u64)> = (0..*n)
+                    .map(|_| {
+                        answers.next().unwrap_or_else(|| (Answer::Retry("the server gave no answer".into()), 0, 0))
+                    })
+                    .collect();
+                encode_answers(&mine)
+            }
+        };
+        match active.loan_slice_uninit(bytes.len()) {
+            Ok(r) => {
+                if let Err(e) = r.write_from_slice(&bytes).send() {
+                    tracing::warn!(error = ?e, "iceoryx2 answer not delivered");
+                }
+            }
+            Err(e) => tracing::warn!(error = ?e, "iceoryx2 answer could not be loaned"),
+        }
     }
-    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn episode(actor_id: u64, seq: u64, steps: usize) -> Episode {
+        Episode {
+            actor_id,
+            seq,
+            policy_version: 0,
+            obs_dim: 2,
+            act_dim: 1,
+            observations: (0..(steps + 1) * 2).map(|i| i as f32).collect(),
+            actions: vec![0.5; steps],
+            rewards: vec![-1.0; steps],
+            terminated: false,
+            truncated: true,
+        }
+    }
+
     #[test]
     fn every_answer_survives_its_encoding() {
-        for answer in [
+        let answers: Vec<(Answer, u64, u64)> = [
             Answer::Stored,
             Answer::Duplicate,
             Answer::Refused("bad".into()),
             Answer::Retry("full".into()),
             Answer::HeldBack,
-        ] {
-            assert_eq!(decode_answer(&encode_answer(&answer, 7, 9)), Some((answer, 7, 9)));
-        }
+        ]
+        .into_iter()
+        .enumerate()
+        .map(|(i, a)| (a, 7, i as u64))
+        .collect();
+        assert_eq!(decode_answers(&encode_answers(&answers)), Some(answers.clone()));
+        assert_eq!(decode_answers(&encode_answers(&[])), Some(vec![]));
         // A status byte this side does not know is a refusal, never a success.
-        let mut unknown = encode_answer(&Answer::Stored, 1, 2);
-        unknown[0] = 200;
-        assert!(matches!(decode_answer(&unknown), Some((Answer::Refused(_), 1, 2))));
+        let mut unknown = encode_answers(&answers[..1]);
+        unknown[4] = 200;
+        assert!(matches!(decode_answers(&unknown).unwrap()[..], [(Answer::Refused(_), 7, 0)]));
+        // Cut short, or with bytes left over, it is no answer at all.
+        let bytes = encode_answers(&answers);
+        assert_eq!(decode_answers(&bytes[..bytes.len() - 1]), None);
+        assert_eq!(decode_answers(&[bytes.as_slice(), &[0]].concat()), None);
+    }
+
+    #[test]
+    fn a_request_carries_its_episodes_in_order_and_a_damaged_one_reads_as_none() {
+        let (a, b) = (episode(1, 2, 3), episode(1, 3, 1));
+        let bytes = encode_request("tok", &[&a, &b]);
+        let (token, parts) = decode_request(&bytes).unwrap();
+        assert_eq!(token, b"tok");
+        let back: Vec<Episode> = parts.iter().map(|p| Episode::decode(p).unwrap().0).collect();
+        assert_eq!(back, vec![a.clone(), b]);
+        assert_eq!(decode_request(&bytes[..bytes.len() - 1]), None);
+        assert_eq!(decode_request(&[bytes.as_slice(), &[0]].concat()), None);
+        // A count far past what the bytes can hold is refused before anything is allocated for it.
+        let mut lying = encode_request("t", &[&a]);
+        lying[3..7].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert_eq!(decode_request(&lying), None);
+    }
+
+    #[test]
+    fn episodes_go_in_requests_of_at_most_a_batch_or_the_request_bytes() {
+        let small: Vec<Episode> = (0..150).map(|s| episode(1, s, 200)).collect();
+        assert_eq!(requests_of(&small), vec![0..64, 64..128, 128..150]);
+        // 40-step 32x32 frames: 164 kB each, so six fill a request.
+        let pixels = Episode { obs_dim: 1024, observations: vec![0.0; 41 * 1024], ..episode(1, 0, 40) };
+        assert_eq!(requests_of(&vec![pixels.clone(); 13]), vec![0..6, 6..12, 12..13]);
+        // One larger than a request's bytes goes alone.
+        let large = Episode { obs_dim: 4096, observations: vec![0.0; 401 * 4096], ..episode(1, 0, 400) };
+        assert_eq!(requests_of(&[pixels.clone(), large, pixels]), vec![0..1, 1..2, 2..3]);
+        assert!(requests_of(&[]).is_empty());
     }
 
     #[test]
@@ -287,8 +502,14 @@ mod tests {
         let name = format!("hippo/test/ipc-unit-{}", std::process::id());
         let stop = tokio_util::sync::CancellationToken::new();
         let (n2, s2) = (name.clone(), stop.clone());
+        let widest = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let seen = widest.clone();
         let server = std::thread::spawn(move || {
-            serve(&n2, &s2, |requests| {
+            let owned = |requests: &[(&[u8], &[u8])]| -> Vec<(Vec<u8>, Vec<u8>)> {
+                requests.iter().map(|(t, e)| (t.to_vec(), e.to_vec())).collect()
+            };
+            serve(&n2, &s2, owned, |requests| {
+                seen.fetch_max(requests.len(), std::sync::atomic::Ordering::Relaxed);
                 requests
                     .iter()
                     .map(|(token, bytes)| {
@@ -300,18 +521,7 @@ mod tests {
             })
         });
         let client = IpcClient::connect(&name, "tok").unwrap();
-        let e = Episode {
-            actor_id: 4,
-            seq: 9,
-            policy_version: 0,
-            obs_dim: 2,
-            act_dim: 1,
-            observations: (0..201 * 2).map(|i| i as f32).collect(),
-            actions: vec![0.5; 200],
-            rewards: vec![-1.0; 200],
-            terminated: false,
-            truncated: true,
-        };
+        let e = episode(4, 9, 200);
         let mut answer = None;
         for _ in 0..50 {
             answer = client.insert(&e, Duration::from_millis(100)).unwrap();
@@ -320,6 +530,11 @@ mod tests {
             }
         }
         assert_eq!(answer, Some(Answer::Stored));
+        // Many at once go in requests of several episodes, each answered episode by episode.
+        let many: Vec<Episode> = (0..150).map(|s| episode(4, 100 + s, 200)).collect();
+        let answers = client.insert_all(&many, Duration::from_secs(5)).unwrap();
+        assert!(answers.iter().all(|a| *a == Some(Answer::Stored)), "{answers:?}");
+        assert!(widest.load(std::sync::atomic::Ordering::Relaxed) > 1);
         let wrong = IpcClient::connect(&name, "nope").unwrap();
         assert_eq!(wrong.insert(&e, Duration::from_secs(2)).unwrap(), Some(Answer::Refused("token".into())));
         stop.cancel();

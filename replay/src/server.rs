@@ -195,6 +195,17 @@ pub const MAX_BATCH: u32 = 4096;
 const MAX_GROUP: usize = 64;
 const MAX_GROUP_BYTES: usize = 32 << 20;
 
+/// iceoryx2 requests that arrived together, decoded and checked ([`ReplayService::prepare_ipc`]), ready
+/// for their group commit ([`ReplayService::commit_ipc`]).
+#[derive(Debug)]
+pub struct IpcGroup {
+    /// Per request: its answer where it is already known (undecodable, a wrong token), else `None`.
+    answers: Vec<Option<(net::ipc::Answer, u64, u64)>>,
+    /// The episodes of the `None`s, in order, with their checks.
+    episodes: Vec<Episode>,
+    validity: Vec<Result<(), EpisodeError>>,
+}
+
 struct State {
     buffer: EpisodeBuffer,
     log: EpisodeLog,
@@ -325,12 +336,22 @@ impl ReplayService {
     /// `hold`.
     fn insert_durable_within(
         &self,
+        episodes: Vec<Episode>,
+        hold: Duration,
+    ) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
+        // The per-value checks (NaN, lengths) need no state: done before the lock is taken.
+        let validity = episodes.iter().map(Episode::validate).collect();
+        self.insert_validated_within(episodes, validity, hold)
+    }
+
+    /// [`Self::insert_durable_within`] with each episode's [`Episode::validate`] already done.
+    fn insert_validated_within(
+        &self,
         mut episodes: Vec<Episode>,
+        mut validity: Vec<Result<(), EpisodeError>>,
         hold: Duration,
     ) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
         let mut answers: Vec<Option<Result<InsertAck, Refusal>>> = Vec::with_capacity(episodes.len());
-        // The per-value checks (NaN, lengths) need no state: done before the lock is taken.
-        let mut validity: Vec<Result<(), EpisodeError>> = episodes.iter().map(Episode::validate).collect();
         let mut st = match self.state.lock() {
             Ok(st) => st,
             Err(_) => return (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new()),
@@ -470,21 +491,33 @@ impl ReplayService {
         (answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect(), rest)
     }
 
-    /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`crate::ipc`]). The
-    /// requests waiting together are stored as one group commit.
+    /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`net::ipc::serve`]): the
+    /// requests waiting together are decoded and checked here ([`Self::prepare_ipc`]) and stored as one
+    /// group commit on a second thread ([`Self::commit_ipc`]) while the next group is decoded.
     pub fn serve_ipc(&self, stop: &net::CancellationToken) -> Result<(), String> {
-        net::ipc::serve(&self.config.ipc_service, stop, |requests| self.answer_ipc(requests))
+        net::ipc::serve(
+            &self.config.ipc_service,
+            stop,
+            |requests| self.prepare_ipc(requests),
+            |group| self.commit_ipc(group),
+        )
     }
 
     /// Stores the iceoryx2 requests `(token, episode bytes)` that arrived together as one group commit
-    /// and answers each, in order, up to the first one the rate limiter sent back (the rest are offered
-    /// again). Undecodable episodes and wrong tokens are refused; the others are stored, found duplicate,
-    /// or refused or retried as [`Refusal`] says.
+    /// and answers each, in order. Undecodable episodes and wrong tokens are refused; the others are
+    /// stored, found duplicate, refused or retried as [`Refusal`] says, or held back by the rate limiter
+    /// (it holds the group's first at most [`net::ipc::HOLD`]; what waits behind it is answered held back
+    /// at once).
     pub fn answer_ipc(&self, requests: &[(&[u8], &[u8])]) -> Vec<(net::ipc::Answer, u64, u64)> {
+        self.commit_ipc(self.prepare_ipc(requests))
+    }
+
+    /// The part of [`Self::answer_ipc`] that needs no lock: decoding, the token, [`Episode::validate`].
+    pub fn prepare_ipc(&self, requests: &[(&[u8], &[u8])]) -> IpcGroup {
         use net::ipc::Answer;
         let expected = self.config.token.as_deref().filter(|t| !t.is_empty());
         let mut answers: Vec<Option<(Answer, u64, u64)>> = Vec::with_capacity(requests.len());
-        let mut group = Vec::new();
+        let mut episodes = Vec::new();
         for (token, bytes) in requests {
             let allowed = match expected {
                 Some(t) => constant_time_eq(token, t.as_bytes()),
@@ -497,14 +530,22 @@ impl ReplayService {
                 }
                 Ok((e, _)) => {
                     answers.push(None);
-                    group.push(e);
+                    episodes.push(e);
                 }
             }
         }
-        let ids: Vec<(u64, u64)> = group.iter().map(|e| (e.actor_id, e.seq)).collect();
+        let validity = episodes.iter().map(Episode::validate).collect();
+        IpcGroup { answers, episodes, validity }
+    }
+
+    /// The rest of [`Self::answer_ipc`]: the group commit of what [`Self::prepare_ipc`] made, and the answers.
+    pub fn commit_ipc(&self, group: IpcGroup) -> Vec<(net::ipc::Answer, u64, u64)> {
+        use net::ipc::Answer;
+        let IpcGroup { answers, episodes, validity } = group;
+        let ids: Vec<(u64, u64)> = episodes.iter().map(|e| (e.actor_id, e.seq)).collect();
         // Held back no longer than an actor waits for an answer.
         let hold = Duration::from_millis(self.config.insert_timeout_ms).min(net::ipc::HOLD);
-        let (stored, _rest) = self.insert_durable_within(group, hold);
+        let (stored, _rest) = self.insert_validated_within(episodes, validity, hold);
         // The limiter's rest is answered at once as held back too: it waits behind the same ratio, and
         // holding each of an actor's requests in turn would keep its last one past the actor's wait.
         let mut stored = stored.into_iter().map(Some).chain(std::iter::repeat_with(|| None)).zip(ids);
@@ -865,9 +906,9 @@ mod tests {
         };
         let service = ReplayService::open(config).unwrap();
         let ask = |seq| {
-            let bytes = net::ipc::encode_request("t", &crate::tests::episode(1, seq, 20));
-            let (token, episode) = net::ipc::decode_request(&bytes).unwrap();
-            service.answer_ipc(&[(token, episode)]).remove(0).0
+            let bytes = net::ipc::encode_request("t", &[&crate::tests::episode(1, seq, 20)]);
+            let (token, episodes) = net::ipc::decode_request(&bytes).unwrap();
+            service.answer_ipc(&[(token, episodes[0])]).remove(0).0
         };
         assert_eq!((ask(0), ask(1)), (net::ipc::Answer::Stored, net::ipc::Answer::Stored));
         let start = std::time::Instant::now();

@@ -136,11 +136,15 @@ fn write_seeds() {
         write(&corpus.join("snapshot"), name, &v1::PolicySnapshot::from(&snapshot).encode_to_vec());
     }
 
-    // iceoryx2 requests that arrive together: good ones, a duplicate, a wrong token.
+    // iceoryx2 requests that arrive together: good ones, one of several episodes, a duplicate, a wrong
+    // token.
     let token = "fuzz-token";
-    let good: Vec<Vec<u8>> = episodes().iter().map(|e| net::ipc::encode_request(token, e)).collect();
-    let wrong = net::ipc::encode_request("not-the-token", &episodes()[0]);
-    let parts: Vec<&[u8]> = good.iter().map(Vec::as_slice).chain([good[0].as_slice(), wrong.as_slice()]).collect();
+    let all = episodes();
+    let good: Vec<Vec<u8>> = all.iter().map(|e| net::ipc::encode_request(token, &[e])).collect();
+    let several = net::ipc::encode_request(token, &all.iter().collect::<Vec<_>>());
+    let wrong = net::ipc::encode_request("not-the-token", &[&all[0]]);
+    let parts: Vec<&[u8]> =
+        good.iter().map(Vec::as_slice).chain([several.as_slice(), good[0].as_slice(), wrong.as_slice()]).collect();
     write(&corpus.join("ipc_request"), "group", &hippo_fuzz::join(&parts));
     write(&corpus.join("ipc_request"), "one", &hippo_fuzz::join(&[&good[1]]));
 
