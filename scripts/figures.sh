@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Redraws every learning-curve figure of docs/results.md and docs/experiments/watermaze.md from the
-# committed CSVs in results/ (`./hippo figures` runs it). The water-maze trajectory figures and the
-# frame strips need the runs' checkpoints (`hippo eval RUN --trajectories FILE.png`, `--frames FILE.png`)
-# and are not redrawn here.
+# committed CSVs in results/ (`./hippo figures` runs it). Water-maze trajectories are redrawn where their
+# CSV is committed (`hippo eval RUN --trajectories-csv FILE`); the older trajectory figures and the frame
+# strips need the runs' checkpoints (`hippo eval RUN --trajectories FILE.png`, `--frames FILE.png`) and
+# are not redrawn here.
 # Usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]   (OUT_DIR defaults to results/, in place)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -47,6 +48,30 @@ plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" --metric success \
 
 W=results/watermaze
 o=$out/watermaze
+# The paper's figure 3, every agent with configs/watermaze-rdpg.toml: (a) return and attempt 2 / 1 against
+# steps (RSVG(0) seed 1 holds only its 1 000-episode checkpoint evaluations); (b) the attempt bars at
+# 800 k steps; (c-e) trajectories (RDPG's and RSVG(0)'s are PNGs from their runs' checkpoints).
+agents=(RDPG=$W/watermaze-rdpg-u025-seed1.eval.csv RDPG=$W/watermaze-rdpg-u025-seed2.eval.csv
+  RDPG=$W/watermaze-rdpg-u025-seed3.eval.csv "RSVG(0)=$W/watermaze-rsvg0-u025-seed2.eval.csv"
+  "RSVG(0)=$W/watermaze-rsvg0-u025-seed3.eval.csv"
+  "RSVG(0), seed 1, 1 000 episodes each=$W/watermaze-rsvg0-u025-seed1.checkpoints.csv"
+  DDPG=$W/watermaze-ddpg-rdpgrecipe-seed1.eval.csv DDPG=$W/watermaze-ddpg-rdpgrecipe-seed2.eval.csv
+  DDPG=$W/watermaze-ddpg-rdpgrecipe-seed3.eval.csv)
+plot "${agents[@]}" --band range --title "water maze, one recipe: evaluation return (100 episodes)" \
+  --out $o/agents-return.png
+plot "${agents[@]}" --band range --metric attempt2-paired \
+  --title "water maze, one recipe: attempt 2 / attempt 1 steps, same episodes" --out $o/agents-attempt2.png
+"$hippo" plot-attempts --at 800000 RDPG=$W/watermaze-rdpg-u025-seed1.checkpoints.csv \
+  RDPG=$W/watermaze-rdpg-u025-seed2.checkpoints.csv RDPG=$W/watermaze-rdpg-u025-seed3.checkpoints.csv \
+  "RSVG(0)=$W/watermaze-rsvg0-u025-seed1.checkpoints.csv" "RSVG(0)=$W/watermaze-rsvg0-u025-seed2.test.csv" \
+  "RSVG(0)=$W/watermaze-rsvg0-u025-seed3.test.csv" DDPG=$W/watermaze-ddpg-rdpgrecipe-seed1.test.csv \
+  DDPG=$W/watermaze-ddpg-rdpgrecipe-seed2.test.csv DDPG=$W/watermaze-ddpg-rdpgrecipe-seed3.test.csv \
+  --title "water maze at 800 k steps: steps to the platform, relative to attempt 1" \
+  --out $o/agents-attempts.png | sed 's/^/  /'
+"$hippo" plot-trajectories $W/trajectories-ddpg-rdpgrecipe-seed1-800k.csv \
+  --title "DDPG, seed 1: greedy test episodes at 800 k env steps" \
+  --out $o/trajectories-ddpg-rdpgrecipe-seed1-800k.png | sed 's/^/  /'
+
 replay=("0.1 updates per env step, seed 1=$W/watermaze-rdpg-skip-fb5-twin-tn02-seed1.checkpoints.csv"
   "0.05, seed 1=$W/watermaze-rdpg-u05-seed1.checkpoints.csv"
   "0.025, seed 1=$W/watermaze-rdpg-u025-seed1.checkpoints.csv"

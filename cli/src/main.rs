@@ -181,8 +181,11 @@ enum Command {
     /// seeds with a whisker from the lowest seed to the highest.
     PlotAttempts {
         /// LABEL=FILE.csv, one per seed (eval.csv's layout, `hippo eval --csv`); each file's last row is
-        /// read. Files given the same LABEL are one agent's seeds.
+        /// read (or its row at --at). Files given the same LABEL are one agent's seeds.
         runs: Vec<String>,
+        /// Read each file's evaluation at this many environment steps instead of its last.
+        #[arg(long, value_name = "ENV_STEPS")]
+        at: Option<u64>,
         /// Output PNG.
         #[arg(long, default_value = "attempts.png")]
         out: PathBuf,
@@ -539,7 +542,7 @@ fn main() -> Result<()> {
             plot::curves(&out, &title, xlabel, metric.axis(), &series)?;
             println!("wrote {}", out.display());
         }
-        Command::PlotAttempts { runs, out, title } => {
+        Command::PlotAttempts { runs, at, out, title } => {
             if runs.is_empty() {
                 bail!("give at least one LABEL=FILE.csv");
             }
@@ -549,7 +552,14 @@ fn main() -> Result<()> {
                     bail!("{run}: give each file as LABEL=FILE.csv");
                 };
                 let rows = eval::read_csv(Path::new(file))?;
-                let last = rows.last().with_context(|| format!("{file}: no evaluation in it"))?;
+                let last = match at {
+                    Some(steps) => rows.iter().find(|r| r.env_steps == steps),
+                    None => rows.last(),
+                };
+                let last = last.with_context(|| match at {
+                    Some(steps) => format!("{file}: no evaluation at {steps} env steps"),
+                    None => format!("{file}: no evaluation in it"),
+                })?;
                 let paired = last.attempt_paired_ratio.with_context(|| {
                     format!("{file}: its last row has no attempt 2 / 1 over the same episodes (not a water-maze run?)")
                 })?;
