@@ -1,5 +1,5 @@
-//! Learner throughput on synthetic episodes of the pendulum's shape (2 observations, 1 action), timed
-//! per phase. `hippo bench-learner` prints it; `scripts/bench_learner_torch.py` is the same update in
+//! Learner throughput on synthetic episodes of the pendulum's shape (2 observations, 1 action) or of a
+//! training config's task, timed per phase. `hippo bench-learner` prints it; `scripts/bench_learner_torch.py` is the same update in
 //! PyTorch for a side-by-side comparison.
 
 use std::sync::Arc;
@@ -53,15 +53,9 @@ impl LearnerBench {
     }
 }
 
-pub fn learner(
-    config: AgentConfig,
-    batch: usize,
-    steps: usize,
-    updates: usize,
-    split: bool,
-    device: Device,
-) -> Result<LearnerBench> {
-    let spec = TaskSpec {
+/// The pendulum's shape (2 observations, 1 action) with episodes of `steps` steps.
+pub fn pendulum_shaped(steps: usize) -> TaskSpec {
+    TaskSpec {
         name: TaskName::Pendulum,
         full: false,
         obs_dim: 2,
@@ -69,21 +63,38 @@ pub fn learner(
         horizon: steps,
         control_dt: 0.05,
         frame: None,
-    };
-    let mut agent = Agent::new(config, &spec, 0, device).map_err(anyhow::Error::msg)?;
+    }
+}
+
+/// `updates` timed updates of `config`'s agent on batches of `batch` synthetic full-length episodes of
+/// `spec`'s shape (uniform values in [-1, 1]; pixel observations in [0, 1]).
+pub fn learner(
+    config: AgentConfig,
+    spec: &TaskSpec,
+    batch: usize,
+    updates: usize,
+    split: bool,
+    device: Device,
+) -> Result<LearnerBench> {
+    let (steps, obs_dim, act_dim) = (spec.horizon, spec.obs_dim, spec.act_dim);
+    let mut agent = Agent::new(config, spec, 0, device).map_err(anyhow::Error::msg)?;
     let threads = tch::get_num_threads();
     agent.set_threads(if split { threads.max(1) as usize } else { 0 }).map_err(anyhow::Error::msg)?;
     let mut rng = SplitMix64::new(1);
     let mut buffer = EpisodeBuffer::new(64 * steps);
     for seq in 0..64 {
         let mut v = |n: usize| (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect::<Vec<_>>();
-        let (observations, actions, rewards) = (v((steps + 1) * 2), v(steps), v(steps));
+        let mut observations = v((steps + 1) * obs_dim);
+        if spec.frame.is_some() {
+            observations.iter_mut().for_each(|x| *x = 0.5 + 0.5 * *x);
+        }
+        let (actions, rewards) = (v(steps * act_dim), v(steps));
         let e = Episode {
             actor_id: 0,
             seq,
             policy_version: 0,
-            obs_dim: 2,
-            act_dim: 1,
+            obs_dim,
+            act_dim,
             observations,
             actions,
             rewards,

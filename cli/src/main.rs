@@ -109,9 +109,14 @@ enum Command {
     /// Learner updates per second on synthetic pendulum-shaped episodes, with the time split into sampling,
     /// forward, backward and optimizer (CPU unless --device says otherwise).
     BenchLearner {
-        /// Episodes per batch.
-        #[arg(long, default_value_t = 16)]
-        batch: usize,
+        /// Time this training config's update instead (its task's observation shape, episode length and
+        /// agent; its run.batch_episodes unless --batch is given): e.g. a pixel preset, to choose its frame
+        /// size and replay ratio from the learner's speed. --steps and --algorithm are then the config's.
+        #[arg(long, conflicts_with_all = ["steps", "algorithm"])]
+        config: Option<PathBuf>,
+        /// Episodes per batch (default 16, or the config's).
+        #[arg(long)]
+        batch: Option<usize>,
         /// Steps per episode.
         #[arg(long, default_value_t = 200)]
         steps: usize,
@@ -442,20 +447,31 @@ fn main() -> Result<()> {
                 learner::probe::memory_probe(&config.task, &agent, &runs[..episodes])?.print();
             }
         }
-        Command::BenchLearner { batch, steps, updates, threads, algorithm, device } => {
+        Command::BenchLearner { config, batch, steps, updates, threads, algorithm, device } => {
             let device = device::select(device).map_err(anyhow::Error::msg)?;
             if threads > 0 {
                 tch::set_num_threads(threads);
             }
-            let config: learner::agent::AgentConfig =
-                toml::from_str(&format!("algorithm = \"{algorithm}\"")).context("--algorithm")?;
+            let (config, spec, batch) = match config {
+                Some(path) => {
+                    let train = TrainConfig::load(&path)?;
+                    let spec = tasks::make(&train.task)?.spec().clone();
+                    println!("config {}: task {}, {} observations per step", path.display(), spec.name, spec.obs_dim);
+                    (train.agent, spec, batch.unwrap_or(train.run.batch_episodes))
+                }
+                None => {
+                    let config: learner::agent::AgentConfig =
+                        toml::from_str(&format!("algorithm = \"{algorithm}\"")).context("--algorithm")?;
+                    (config, cli::bench::pendulum_shaped(steps), batch.unwrap_or(16))
+                }
+            };
             // The same update both ways, side by side: one pool of threads over each operation in turn,
             // and (with two or more threads, on the CPU) the critic's and the actor's halves at once.
-            let serial = cli::bench::learner(config.clone(), batch, steps, updates, false, device)?;
+            let serial = cli::bench::learner(config.clone(), &spec, batch, updates, false, device)?;
             serial.print();
             if tch::get_num_threads() >= 2 && device == tch::Device::Cpu {
                 println!();
-                let split = cli::bench::learner(config, batch, steps, updates, true, device)?;
+                let split = cli::bench::learner(config, &spec, batch, updates, true, device)?;
                 split.print();
                 let rate = |b: &cli::bench::LearnerBench| b.updates as f64 / b.total_s;
                 println!("\nhalves side by side / one after the other: {:.2}x", rate(&split) / rate(&serial));
