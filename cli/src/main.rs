@@ -308,6 +308,7 @@ fn main() -> Result<()> {
                 summary.seconds,
                 summary.run_dir.display()
             );
+            println!("time: {}", summary.time);
             if let Some(e) = summary.final_eval {
                 print_eval(&e);
             }

@@ -36,7 +36,7 @@ use learner::checkpoint::{self, RunState};
 use learner::config::TrainConfig;
 use learner::eval::{self, EvalResult};
 use learner::learn::{BatchSource, Learner, SnapshotSink, learn};
-use learner::metrics::{Metrics, record_eval};
+use learner::metrics::{Metrics, TimeSplit, record_eval};
 
 /// The replay buffer's contents inside a checkpoint (when `run.checkpoint_replay`).
 const REPLAY_FILE: &str = "replay.bin";
@@ -50,6 +50,8 @@ pub struct Summary {
     pub episodes: u64,
     pub final_eval: Option<EvalResult>,
     pub seconds: f64,
+    /// Where the learner's thread spent those seconds.
+    pub time: TimeSplit,
 }
 
 /// The newest published snapshot, shared by the actor threads.
@@ -139,9 +141,11 @@ pub fn train_until(
         last: None,
         last_log: Instant::now(),
         recent: (0.0, 0),
+        time: TimeSplit::default(),
+        batch_given: None,
     };
 
-    let (mut metrics, progress) = std::thread::scope(|scope| -> Result<(Metrics, Progress)> {
+    let (mut metrics, progress, time) = std::thread::scope(|scope| -> Result<(Metrics, Progress, TimeSplit)> {
         for actor_id in 0..run.actors {
             let (tx, board, stop, started) = (tx.clone(), Arc::clone(&board), stop.clone(), Arc::clone(&started));
             let task = tasks::make(&config.task)?;
@@ -161,8 +165,8 @@ pub fn train_until(
         let result = learn(&mut learner, &mut source, &mut Slot(Arc::clone(&board)));
         stop.cancel();
         // The source's end of the episode channel goes with it, which unblocks actors waiting to send.
-        let EmbeddedReplay { metrics, progress, .. } = source;
-        result.map(|()| (metrics, progress))
+        let EmbeddedReplay { metrics, progress, time, .. } = source;
+        result.map(|()| (metrics, progress, time))
     })?;
     metrics.flush()?;
     progress.finish();
@@ -173,6 +177,7 @@ pub fn train_until(
         episodes: learner.state.episodes,
         final_eval: learner.state.evals.last().cloned(),
         seconds: start.elapsed().as_secs_f64(),
+        time,
     })
 }
 
@@ -208,6 +213,9 @@ struct EmbeddedReplay<'a> {
     last_log: Instant,
     /// Returns and count of the episodes since the last progress line.
     recent: (f64, u32),
+    time: TimeSplit,
+    /// When the batch the learner is updating on was handed out.
+    batch_given: Option<Instant>,
 }
 
 impl BatchSource for EmbeddedReplay<'_> {
@@ -222,9 +230,13 @@ impl BatchSource for EmbeddedReplay<'_> {
             let due = run.updates_per_env_step * state.env_steps as f64;
             if ready && (learner.agent.updates as f64) < due {
                 let sampler = &mut self.sampler;
+                self.batch_given = Some(Instant::now());
                 return Ok(Some(self.buffer.sample(run.batch_episodes, run.sampling, |k| sampler.next_u64() % k)));
             }
-            let (episode, info) = match self.episodes.recv_timeout(Duration::from_secs(60)) {
+            let waiting = Instant::now();
+            let received = self.episodes.recv_timeout(Duration::from_secs(60));
+            self.time.waiting_for_episodes_s += waiting.elapsed().as_secs_f64();
+            let (episode, info) = match received {
                 Ok(result) => result?,
                 Err(RecvTimeoutError::Timeout) => bail!("no episode from any actor for 60 s"),
                 Err(RecvTimeoutError::Disconnected) => bail!("every actor thread stopped"),
@@ -259,7 +271,9 @@ impl BatchSource for EmbeddedReplay<'_> {
             if state.env_steps >= state.next_eval || finished {
                 let snap = Arc::new(learner.snapshot());
                 let state = &mut learner.state;
+                let evaluating = Instant::now();
                 let result = eval::evaluate(&self.config.task, &snap, run.eval_episodes, state.env_steps)?;
+                self.time.evaluating_s += evaluating.elapsed().as_secs_f64();
                 tracing::info!(
                     env_steps = state.env_steps,
                     return_mean = format!("{:.1}", result.return_mean),
@@ -269,6 +283,7 @@ impl BatchSource for EmbeddedReplay<'_> {
                 );
                 state.evals.push(result);
                 record_eval(self.run_dir, self.config, &mut self.metrics, &state.evals)?;
+                self.metrics.time(state.env_steps, self.start.elapsed().as_secs_f64(), &self.time)?;
                 while state.next_eval <= state.env_steps {
                     state.next_eval += run.eval_every_env_steps;
                 }
@@ -276,6 +291,7 @@ impl BatchSource for EmbeddedReplay<'_> {
             let state = &mut learner.state;
             if state.env_steps >= state.next_checkpoint || finished {
                 state.sampler_rng = self.sampler.state();
+                let checkpointing = Instant::now();
                 let buffer = &self.buffer;
                 let path = learner.agent.save_checkpoint_with(self.ckpt_dir, state, |dir| {
                     if !run.checkpoint_replay {
@@ -287,6 +303,7 @@ impl BatchSource for EmbeddedReplay<'_> {
                     f.into_inner().map_err(|e| e.into_error())?.sync_all()
                 })?;
                 checkpoint::prune(self.ckpt_dir, run.keep_checkpoints)?;
+                self.time.checkpointing_s += checkpointing.elapsed().as_secs_f64();
                 tracing::info!(path = %path.display(), "checkpoint");
                 while state.next_checkpoint <= state.env_steps {
                     state.next_checkpoint += run.checkpoint_every_env_steps;
@@ -303,6 +320,9 @@ impl BatchSource for EmbeddedReplay<'_> {
     }
 
     fn updated(&mut self, learner: &Learner, stats: &UpdateStats, sample_s: f64) -> Result<()> {
+        if let Some(given) = self.batch_given.take() {
+            self.time.updating_s += given.elapsed().as_secs_f64();
+        }
         self.metrics.update(learner.agent.updates, learner.state.env_steps, stats, sample_s)?;
         self.last = Some(stats.clone());
         Ok(())

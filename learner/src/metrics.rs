@@ -10,6 +10,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use contract::Episode;
 use policy::rollout::EpisodeInfo;
+use serde::Serialize;
 
 use crate::agent::UpdateStats;
 use crate::config::TrainConfig;
@@ -61,6 +62,23 @@ impl Metrics {
             eval_csv_columns,
             tb: EventWriter::create(dir)?,
         })
+    }
+
+    /// Where the run's time went by `env_steps`, `wall_s` seconds since this process started: one
+    /// metrics.jsonl record (`"kind": "time"`) with `split`'s fields, and TensorBoard scalars.
+    pub fn time(&mut self, env_steps: u64, wall_s: f64, split: &TimeSplit) -> Result<()> {
+        let fields = serde_json::to_value(split)?;
+        if let Some(map) = fields.as_object() {
+            for (name, v) in map {
+                if let Some(v) = v.as_f64() {
+                    self.tb.scalar(&format!("time/{name}"), env_steps, v)?;
+                }
+            }
+        }
+        self.tb.scalar("time/wall_s", env_steps, wall_s)?;
+        let record = serde_json::json!({"kind": "time", "env_steps": env_steps, "wall_s": wall_s, "split": fields});
+        writeln!(self.jsonl, "{record}")?;
+        self.flush()
     }
 
     pub fn scalar(&mut self, tag: &str, step: u64, value: f64) -> Result<()> {
@@ -181,5 +199,30 @@ mod tests {
             assert_eq!(back[1].attempt_paired_ratio, None);
         }
         fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+/// Where the learner's thread spent a run's wall-clock seconds (this process's: a resumed run starts at
+/// zero). The actor threads step the tasks meanwhile; the learner waits for their episodes when it is
+/// ahead of its `run.updates_per_env_step`, so `waiting_for_episodes_s` is the time acting held it up.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct TimeSplit {
+    /// Making batches and running updates.
+    pub updating_s: f64,
+    /// Waiting for the actor threads' next episode.
+    pub waiting_for_episodes_s: f64,
+    /// The evaluations' greedy episodes.
+    pub evaluating_s: f64,
+    /// Writing checkpoints.
+    pub checkpointing_s: f64,
+}
+
+impl std::fmt::Display for TimeSplit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "updating {:.0} s, waiting for episodes {:.0} s, evaluating {:.0} s, checkpointing {:.0} s",
+            self.updating_s, self.waiting_for_episodes_s, self.evaluating_s, self.checkpointing_s
+        )
     }
 }
