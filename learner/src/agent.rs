@@ -23,8 +23,9 @@
 //! Because both gradients are taken under the same parameters and land on disjoint networks, the update
 //! splits into a critic half (steps 1-2) and an actor half (step 3) that run side by side on two threads
 //! when the process has two or more (`Agent::set_threads`): first both halves' forward passes, then both
-//! losses and their BPTT. On the 2-core machine this is what makes the update faster than the same update
-//! in PyTorch, which runs the recurrent passes one after the other (`hippo bench-learner`).
+//! losses and their BPTT. On the 2-core machine this makes the update 1.14× faster than one half after the
+//! other (`hippo bench-learner`); PyTorch can overlap the same halves on two Python threads
+//! (`scripts/bench_learner_torch.py --overlap`).
 //!
 //! DDPG is this update with feed-forward networks (`core = none`): `h_t` is just `o_t`.
 

@@ -1,7 +1,7 @@
 //! Every committed learning-curve figure is drawn from committed CSVs by `scripts/figures.sh` (what
 //! `./hippo figures` runs): redrawn into a temporary folder, each one is there and is a PNG. (The
-//! water-maze trajectories and the reacher's and gripper's frame strips need checkpoints and are not
-//! among them.)
+//! reacher's and gripper's frame strips, and the water-maze trajectories whose paths are not committed as
+//! CSV, need checkpoints and are not among them.)
 
 use std::path::{Path, PathBuf};
 
@@ -36,7 +36,9 @@ fn every_committed_curve_is_redrawn_from_the_committed_csvs() {
         .into_iter()
         .filter(|p| {
             let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            !name.starts_with("trajectories-") && !name.starts_with("frames-")
+            // Trajectories are redrawn where their paths are committed as CSV; frame strips never.
+            let redrawable = results.join(p).with_extension("csv").is_file();
+            (redrawable || !name.starts_with("trajectories-")) && !name.starts_with("frames-")
         })
         .collect();
     let drawn = pngs(&out, &out);

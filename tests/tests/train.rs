@@ -227,6 +227,20 @@ keep_checkpoints = 2
     assert!(episodes.iter().any(|e| e["policy_version"].as_u64().unwrap() > 1), "actors picked up new snapshots");
     let ckpts = checkpoint::list(&dir.join("checkpoints"));
     assert_eq!(ckpts.len(), 2);
+    // At each evaluation, where the time went: the parts within the wall-clock, updating the largest of
+    // them at this replay ratio; the summary's split is the last one's or later.
+    let times: Vec<&serde_json::Value> = records.iter().filter(|v| v["kind"] == "time").collect();
+    assert_eq!(times.len(), 2, "one time record per evaluation");
+    for t in &times {
+        let part = |k: &str| t["split"][k].as_f64().unwrap_or_else(|| panic!("no {k} in {t}"));
+        let parts = ["updating_s", "waiting_for_episodes_s", "evaluating_s", "checkpointing_s"].map(part);
+        assert!(parts.iter().all(|p| *p >= 0.0) && parts.iter().sum::<f64>() <= t["wall_s"].as_f64().unwrap(), "{t}");
+        assert!(parts[0] > 0.0, "{t}");
+    }
+    assert!(
+        first.time.updating_s >= times[1]["split"]["updating_s"].as_f64().unwrap()
+            && first.time.updating_s < first.seconds
+    );
 
     // The trained policy differs from a fresh one with the same seed.
     let spec = tasks::make(&config.task).unwrap().spec().clone();
@@ -281,6 +295,17 @@ keep_checkpoints = 2
         .unwrap();
     assert!(plot.status.success(), "{}", String::from_utf8_lossy(&plot.stderr));
     assert_eq!(&std::fs::read(&png).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
+    // The attempt bars and the trajectories are the water maze's: a pendulum file is refused by name.
+    let bars = std::process::Command::new(&hippo)
+        .arg("plot-attempts")
+        .arg(format!("pendulum={}", csv.display()))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&bars.stderr);
+    assert!(!bars.status.success() && err.contains("all.csv") && err.contains("water-maze"), "{err}");
+    let paths = std::process::Command::new(&hippo).arg("plot-trajectories").arg(&csv).output().unwrap();
+    let err = String::from_utf8_lossy(&paths.stderr);
+    assert!(!paths.status.success() && err.contains("not a trajectories CSV"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
