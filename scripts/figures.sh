@@ -50,7 +50,7 @@ W=results/watermaze
 o=$out/watermaze
 # The paper's figure 3, every agent with configs/watermaze-rdpg.toml: (a) return and attempt 2 / 1 against
 # steps (RSVG(0) seed 1 holds only its 1 000-episode checkpoint evaluations); (b) the attempt bars at
-# 800 k steps; (c-e) trajectories (RDPG's and RSVG(0)'s are PNGs from their runs' checkpoints).
+# 800 k steps; (c-e) trajectories (RSVG(0)'s is a PNG from its run's checkpoint).
 agents=(RDPG=$W/watermaze-rdpg-u025-seed1.eval.csv RDPG=$W/watermaze-rdpg-u025-seed2.eval.csv
   RDPG=$W/watermaze-rdpg-u025-seed3.eval.csv "RSVG(0)=$W/watermaze-rsvg0-u025-seed2.eval.csv"
   "RSVG(0)=$W/watermaze-rsvg0-u025-seed3.eval.csv"
@@ -61,13 +61,16 @@ plot "${agents[@]}" --band range --title "water maze, one recipe: evaluation ret
   --out $o/agents-return.png
 plot "${agents[@]}" --band range --metric attempt2-paired \
   --title "water maze, one recipe: attempt 2 / attempt 1 steps, same episodes" --out $o/agents-attempt2.png
-"$hippo" plot-attempts --at 800000 RDPG=$W/watermaze-rdpg-u025-seed1.checkpoints.csv \
+"$hippo" plot-attempts --at 800000 RDPG=$W/watermaze-rdpg-u025-seed1.test.csv \
   RDPG=$W/watermaze-rdpg-u025-seed2.checkpoints.csv RDPG=$W/watermaze-rdpg-u025-seed3.checkpoints.csv \
   "RSVG(0)=$W/watermaze-rsvg0-u025-seed1.checkpoints.csv" "RSVG(0)=$W/watermaze-rsvg0-u025-seed2.test.csv" \
   "RSVG(0)=$W/watermaze-rsvg0-u025-seed3.test.csv" DDPG=$W/watermaze-ddpg-rdpgrecipe-seed1.test.csv \
   DDPG=$W/watermaze-ddpg-rdpgrecipe-seed2.test.csv DDPG=$W/watermaze-ddpg-rdpgrecipe-seed3.test.csv \
   --title "water maze at 800 k steps: steps to the platform, relative to attempt 1" \
   --out $o/agents-attempts.png | sed 's/^/  /'
+"$hippo" plot-trajectories $W/trajectories-rdpg-u025-seed1-800k-test.csv \
+  --title "RDPG, seed 1: greedy test episodes at 800 k env steps" \
+  --out $o/trajectories-rdpg-u025-seed1-800k-test.png | sed 's/^/  /'
 "$hippo" plot-trajectories $W/trajectories-ddpg-rdpgrecipe-seed1-800k.csv \
   --title "DDPG, seed 1: greedy test episodes at 800 k env steps" \
   --out $o/trajectories-ddpg-rdpgrecipe-seed1-800k.png | sed 's/^/  /'
