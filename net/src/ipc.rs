@@ -272,11 +272,10 @@ impl IpcClient {
                 last_answer = Instant::now();
                 continue;
             }
-            // Answers usually come within tens of microseconds: during a burst, give the core to the server
-            // (or another actor) and look again; a sleep would wake tens of microseconds late. Coarser later.
-            if last_answer.elapsed() < BURST {
-                std::thread::yield_now();
-            } else if self.node.wait(Duration::from_micros(500)).is_err() {
+            // Answers usually come within tens of microseconds: poll finely at first, coarser later.
+            let pause =
+                if last_answer.elapsed() < BURST { Duration::from_micros(10) } else { Duration::from_micros(500) };
+            if self.node.wait(pause).is_err() {
                 return Err("interrupted".into());
             }
         }
@@ -384,12 +383,18 @@ pub fn serve<P: Send>(
                     progress = true;
                 }
             }
-            if !progress {
-                // During a burst look again at once, after giving the core to whoever wants it (an actor,
-                // the commit); coarsely (1 ms) when idle.
-                if last_request.elapsed() < BURST || committing.is_some() {
-                    std::thread::yield_now();
-                } else if node.wait(Duration::from_millis(1)).is_err() {
+            if !progress && ready.is_some() {
+                // Both stages are full: nothing to do until the commit answers.
+                if let Ok(mine) = answers.recv_timeout(Duration::from_millis(1))
+                    && let Some((group, shape)) = committing.take()
+                {
+                    reply(group, &shape, mine);
+                }
+            } else if !progress {
+                // Poll finely during a burst of requests or a commit, coarsely (1 ms) when idle.
+                let busy = last_request.elapsed() < BURST || committing.is_some();
+                let pause = if busy { Duration::from_micros(20) } else { Duration::from_millis(1) };
+                if node.wait(pause).is_err() {
                     break;
                 }
             }
