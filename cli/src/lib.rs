@@ -5,8 +5,11 @@
 //!   channels instead of sockets; the same components the distributed service wires over gRPC and
 //!   iceoryx2.
 //! - [`bench`]: learner updates per second on synthetic episodes (`hippo bench-learner`).
+//! - [`timing`]: a run's evaluations joined with its time records, and when it first met a bar
+//!   (`hippo time`).
 //!
-//! The binary (`src/main.rs`) holds the subcommands: train, eval, plot, status, bench-learner.
+//! The binary (`src/main.rs`) holds the subcommands: train, eval, time, plot, status, bench-learner.
 
 pub mod bench;
+pub mod timing;
 pub mod train;

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use cli::train;
+use cli::{timing, train};
 use learner::agent::Agent;
 use learner::config::TrainConfig;
 use learner::device::{self, DeviceChoice};
@@ -181,6 +181,27 @@ enum Command {
         /// Draw the curve of this label dashed (an oracle, say); may be given more than once.
         #[arg(long, value_name = "LABEL")]
         dashed: Vec<String>,
+    },
+    /// How long a run took to reach a bar, and where its time went: every evaluation of eval.csv with the
+    /// run's wall-clock at that point (summed over a resumed run's processes), the updates per second so
+    /// far and the learner's split (updating, waiting for episodes, evaluating, checkpointing), then the
+    /// first evaluation that meets the bar. Reads the run folder only.
+    Time {
+        /// The run folder (written by `hippo train`).
+        run_dir: PathBuf,
+        /// The bar: mean evaluation return at least this.
+        #[arg(long, allow_hyphen_values = true)]
+        min_return: Option<f64>,
+        /// The bar: success rate (a fraction, 0 to 1) at least this.
+        #[arg(long)]
+        min_success: Option<f64>,
+        /// The bar, water maze: attempt 2 / attempt 1 over the same episodes (eval.csv's paired2) at most
+        /// this.
+        #[arg(long)]
+        max_paired2: Option<f64>,
+        /// Also write the joined rows to this CSV file.
+        #[arg(long)]
+        csv: Option<PathBuf>,
     },
     /// Water maze: the paper's figure 3b. Per agent, bars of the steps to the platform on attempts 1, 2
     /// and 3 relative to attempt 1 over the same episodes (eval.csv's paired2 and paired3), the mean over
@@ -583,6 +604,21 @@ fn main() -> Result<()> {
             };
             plot::curves(&out, &title, xlabel, metric.axis(), &series)?;
             println!("wrote {}", out.display());
+        }
+        Command::Time { run_dir, min_return, min_success, max_paired2, csv } => {
+            let bar = timing::Bar { min_return, min_success, max_paired2 };
+            if let Some(s) = min_success
+                && !(0.0..=1.0).contains(&s)
+            {
+                bail!("--min-success is a fraction of episodes, 0 to 1; got {s}");
+            }
+            let timed = timing::read_run(&run_dir)?;
+            if let Some(path) = &csv {
+                let rows: Vec<String> = timed.iter().map(timing::csv_row).collect();
+                let text = format!("{}\n{}\n", timing::CSV_HEADER, rows.join("\n"));
+                std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+            }
+            print!("{}", timing::report(&timed, &bar));
         }
         Command::PlotAttempts { runs, at, out, title } => {
             if runs.is_empty() {

@@ -10,7 +10,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use contract::Episode;
 use policy::rollout::EpisodeInfo;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::agent::UpdateStats;
 use crate::config::TrainConfig;
@@ -26,6 +26,9 @@ pub struct Metrics {
     /// How many of [`eval::CSV_HEADER`]'s columns `eval.csv` has (older runs have fewer).
     eval_csv_columns: usize,
     tb: EventWriter,
+    /// When this process opened the files (ms since the Unix epoch): it tells a resumed run's processes
+    /// apart in the time records.
+    process: u64,
 }
 
 impl Metrics {
@@ -61,11 +64,15 @@ impl Metrics {
             eval_csv,
             eval_csv_columns,
             tb: EventWriter::create(dir)?,
+            process: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis() as u64),
         })
     }
 
     /// Where the run's time went by `env_steps`, `wall_s` seconds since this process started: one
-    /// metrics.jsonl record (`"kind": "time"`) with `split`'s fields, and TensorBoard scalars.
+    /// metrics.jsonl record (`"kind": "time"`) with `split`'s fields and the process's start, and
+    /// TensorBoard scalars.
     pub fn time(&mut self, env_steps: u64, wall_s: f64, split: &TimeSplit) -> Result<()> {
         let fields = serde_json::to_value(split)?;
         if let Some(map) = fields.as_object() {
@@ -76,7 +83,9 @@ impl Metrics {
             }
         }
         self.tb.scalar("time/wall_s", env_steps, wall_s)?;
-        let record = serde_json::json!({"kind": "time", "env_steps": env_steps, "wall_s": wall_s, "split": fields});
+        let record = serde_json::json!({
+            "kind": "time", "env_steps": env_steps, "wall_s": wall_s, "split": fields, "process": self.process,
+        });
         writeln!(self.jsonl, "{record}")?;
         self.flush()
     }
@@ -205,7 +214,7 @@ mod tests {
 /// Where the learner's thread spent a run's wall-clock seconds (this process's: a resumed run starts at
 /// zero). The actor threads step the tasks meanwhile; the learner waits for their episodes when it is
 /// ahead of its `run.updates_per_env_step`, so `waiting_for_episodes_s` is the time acting held it up.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimeSplit {
     /// Making batches and running updates.
     pub updating_s: f64,
@@ -225,4 +234,34 @@ impl std::fmt::Display for TimeSplit {
             self.updating_s, self.waiting_for_episodes_s, self.evaluating_s, self.checkpointing_s
         )
     }
+}
+
+/// One `"kind": "time"` record of a run's `metrics.jsonl`: where the learner's time had gone by
+/// `env_steps`, `wall_s` seconds after its process started.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct TimeRecord {
+    pub env_steps: u64,
+    pub wall_s: f64,
+    pub split: TimeSplit,
+    /// The writing process's start (ms since the Unix epoch); absent in records written before it was.
+    #[serde(default)]
+    pub process: Option<u64>,
+}
+
+/// The time records of a run's `metrics.jsonl`, in the order they were written (a resumed run's
+/// process starts again at `wall_s` 0). Other records are skipped; a time record that does not parse
+/// is an error naming its line.
+pub fn read_time_records(path: &Path) -> Result<Vec<TimeRecord>> {
+    let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut records = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        // Only time records carry this field, and serde_json writes it without spaces.
+        if !line.contains(r#""kind":"time""#) {
+            continue;
+        }
+        let record = serde_json::from_str(line)
+            .with_context(|| format!("{}:{}: not a time record (env_steps, wall_s, split)", path.display(), i + 1))?;
+        records.push(record);
+    }
+    Ok(records)
 }

@@ -258,6 +258,28 @@ keep_checkpoints = 2
     let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
     assert_eq!(eval.lines().count(), 4, "the resumed run appends its evaluation:\n{eval}");
 
+    // `hippo time` counts both processes: the resumed one's clock starts again at zero, and its
+    // evaluation comes after the whole of the first process's time.
+    let records = learner::metrics::read_time_records(&dir.join("metrics.jsonl")).unwrap();
+    assert_eq!(records.len(), 3);
+    assert!(records[0].process.is_some() && records[0].process == records[1].process);
+    assert_ne!(records[1].process, records[2].process, "each process marks its time records");
+    let timed = cli::timing::read_run(&dir).unwrap();
+    assert_eq!(timed.len(), 3);
+    assert!((timed[2].wall_s - (records[1].wall_s + records[2].wall_s)).abs() < 1e-9, "{timed:?}");
+    let out = std::process::Command::new(tests::binary("cli", "hippo"))
+        .args(["time", "--min-return", "-1e9", "--csv"])
+        .args([&dir.join("time.csv"), &dir])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let first_eval = &timed[0].eval;
+    let expected = format!("first met at {} env steps, {} updates", first_eval.env_steps, first_eval.updates);
+    assert!(stdout.contains(&expected), "{stdout}");
+    let csv = std::fs::read_to_string(dir.join("time.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
+
     // `hippo eval --all-checkpoints --csv` evaluates each kept checkpoint into eval.csv's layout, which
     // `hippo plot` reads; an unknown checkpoint is refused by name.
     let hippo = tests::binary("cli", "hippo");
