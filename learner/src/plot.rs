@@ -255,25 +255,21 @@ fn role_colour(role: tasks::scene::Role) -> [u8; 3] {
 pub fn frame_strip(path: &Path, title: &str, frames: &[(String, tasks::scene::Scene)], per_row: usize) -> Result<()> {
     use tasks::scene::Role;
     anyhow::ensure!(!frames.is_empty() && per_row > 0, "no frames to draw");
-    let (size, gap, top, label_h) = (200usize, 10usize, 64usize, 26usize);
-    let cols = per_row.min(frames.len());
-    let rows = frames.len().div_ceil(cols);
-    let (w, h) = (gap + cols * (size + gap), top + rows * (size + label_h + gap));
-    let mut c = Canvas::sized(w.max(text_width(title, 2) + 20), h);
+    let size = 200usize;
+    let tiles = Tiles::new(frames.len(), per_row, (size, size), 64);
+    let mut c = tiles.canvas(title);
     for (k, (label, scene)) in frames.iter().enumerate() {
-        let (x0, y0) = ((gap + (k % cols) * (size + gap)) as f64, (top + (k / cols) * (size + label_h + gap)) as f64);
+        let (x0, y0) = tiles.corner(k);
         let scale = size as f64 / (2.0 * scene.extent);
         let to_px =
-            |p: [f64; 2]| (x0 + (p[0] + scene.extent) * scale, y0 + label_h as f64 + (scene.extent - p[1]) * scale);
-        let (right, bottom) = (x0 as usize + size, y0 as usize + label_h + size);
-        c.rect_outline(x0 as usize, y0 as usize + label_h, right, bottom, [150; 3]);
+            |p: [f64; 2]| (x0 as f64 + (p[0] + scene.extent) * scale, y0 as f64 + (scene.extent - p[1]) * scale);
+        c.rect_outline(x0, y0, x0 + size, y0 + size, [150; 3]);
         for s in &scene.shapes {
             let ((ax, ay), (bx, by)) = (to_px(s.a), to_px(s.b));
             c.line(ax, ay, bx, by, role_colour(s.role), (2.0 * s.radius * scale).max(1.5));
         }
-        c.text(x0 + (size as f64 - text_width(label, 2) as f64) / 2.0, y0 + 4.0, label, 2, [0; 3]);
+        tiles.label(&mut c, k, label);
     }
-    c.text((c.w as f64 - text_width(title, 2) as f64) / 2.0, 10.0, title, 2, [0; 3]);
     let present: Vec<Role> = [Role::Body, Role::Effector, Role::Object, Role::Goal, Role::GoalUnseen]
         .into_iter()
         .filter(|r| frames.iter().any(|(_, s)| s.shapes.iter().any(|sh| sh.role == *r)))
@@ -294,6 +290,50 @@ pub fn frame_strip(path: &Path, title: &str, frames: &[(String, tasks::scene::Sc
     c.save(path)
 }
 
+/// The layout of the strips: pictures of `cell` (width, height) pixels, each under its label, `cols` to
+/// a row, below a title band `top` pixels high.
+struct Tiles {
+    cols: usize,
+    rows: usize,
+    cell: (usize, usize),
+    top: usize,
+}
+
+impl Tiles {
+    const GAP: usize = 10;
+    const LABEL_H: usize = 26;
+
+    fn new(n: usize, per_row: usize, cell: (usize, usize), top: usize) -> Self {
+        let cols = per_row.min(n).max(1);
+        Tiles { cols, rows: n.div_ceil(cols), cell, top }
+    }
+
+    /// A white canvas that holds every tile and the title, with the title drawn.
+    fn canvas(&self, title: &str) -> Canvas {
+        let (cw, ch) = self.cell;
+        let w = Self::GAP + self.cols * (cw + Self::GAP);
+        let h = self.top + self.rows * (ch + Self::LABEL_H + Self::GAP);
+        let mut c = Canvas::sized(w.max(text_width(title, 2) + 20), h);
+        c.text((c.w as f64 - text_width(title, 2) as f64) / 2.0, 10.0, title, 2, [0; 3]);
+        c
+    }
+
+    /// The top-left corner of tile `k`'s picture (below its label).
+    fn corner(&self, k: usize) -> (usize, usize) {
+        let (cw, ch) = self.cell;
+        let x = Self::GAP + (k % self.cols) * (cw + Self::GAP);
+        let y = self.top + (k / self.cols) * (ch + Self::LABEL_H + Self::GAP) + Self::LABEL_H;
+        (x, y)
+    }
+
+    /// Tile `k`'s label, centred above its picture.
+    fn label(&self, c: &mut Canvas, k: usize, label: &str) {
+        let (x, y) = self.corner(k);
+        let x = x as f64 + (self.cell.0 as f64 - text_width(label, 2) as f64) / 2.0;
+        c.text(x, (y - Self::LABEL_H + 4) as f64, label, 2, [0; 3]);
+    }
+}
+
 /// A pixel task's frames side by side, `per_row` to a row, each titled by its label: every frame pixel
 /// a square block, black 0 to white 1 (values outside are clamped), as the agent saw it.
 pub fn pixel_strip(
@@ -310,13 +350,10 @@ pub fn pixel_strip(
     }
     let block = (160 / shape.height.max(shape.width)).max(1);
     let (fw, fh) = (shape.width * block, shape.height * block);
-    let (gap, top, label_h) = (10usize, 40usize, 26usize);
-    let cols = per_row.min(frames.len());
-    let rows = frames.len().div_ceil(cols);
-    let (w, h) = (gap + cols * (fw + gap), top + rows * (fh + label_h + gap));
-    let mut c = Canvas::sized(w.max(text_width(title, 2) + 20), h);
+    let tiles = Tiles::new(frames.len(), per_row, (fw, fh), 40);
+    let mut c = tiles.canvas(title);
     for (k, (label, frame)) in frames.iter().enumerate() {
-        let (x0, y0) = (gap + (k % cols) * (fw + gap), top + (k / cols) * (fh + label_h + gap) + label_h);
+        let (x0, y0) = tiles.corner(k);
         for (i, v) in frame.iter().enumerate() {
             let grey = (v.clamp(0.0, 1.0) * 255.0).round() as u8;
             let (px, py) = (x0 + (i % shape.width) * block, y0 + (i / shape.width) * block);
@@ -326,15 +363,8 @@ pub fn pixel_strip(
             }
         }
         c.rect_outline(x0 - 1, y0 - 1, x0 + fw, y0 + fh, [150; 3]);
-        c.text(
-            (x0 as f64) + (fw as f64 - text_width(label, 2) as f64) / 2.0,
-            (y0 - label_h + 4) as f64,
-            label,
-            2,
-            [0; 3],
-        );
+        tiles.label(&mut c, k, label);
     }
-    c.text((c.w as f64 - text_width(title, 2) as f64) / 2.0, 10.0, title, 2, [0; 3]);
     c.save(path)
 }
 
