@@ -28,12 +28,12 @@ plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" \
 plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" --metric success \
   --title "gripper: success rate, seed 1" --out "$out/gripper/success-search.png"
 
-# The pixel pendulum's replay ratio: the results page's preset (one update per 4 steps) against one per 10.
+# The pixel pendulum's replay ratio: one update per 4 steps (the preset's ratio, its 50 k-step runs)
+# against one per 10.
 Q=docs/experiments/pixel-pendulum
-X=results/pixel-pendulum
 ratio=()
 for s in 1 2 3; do
-  ratio+=("one update per 4 steps (the preset)=$X/pixel-pendulum-rdpg-seed$s.eval.csv")
+  ratio+=("one update per 4 steps=$Q/pixel-pendulum-rdpg-50k-seed$s.eval.csv")
 done
 for s in 1 2 3; do
   ratio+=("one update per 10 steps=$Q/pixel-pendulum-rdpg-r0.1-seed$s.eval.csv")
