@@ -614,9 +614,7 @@ fn main() -> Result<()> {
             }
             let timed = timing::read_run(&run_dir)?;
             if let Some(path) = &csv {
-                let rows: Vec<String> = timed.iter().map(timing::csv_row).collect();
-                let text = format!("{}\n{}\n", timing::CSV_HEADER, rows.join("\n"));
-                std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+                timing::write_csv(path, &timed)?;
             }
             print!("{}", timing::report(&timed, &bar));
         }

@@ -59,15 +59,6 @@ impl Bar {
     }
 }
 
-fn add(a: TimeSplit, b: TimeSplit) -> TimeSplit {
-    TimeSplit {
-        updating_s: a.updating_s + b.updating_s,
-        waiting_for_episodes_s: a.waiting_for_episodes_s + b.waiting_for_episodes_s,
-        evaluating_s: a.evaluating_s + b.evaluating_s,
-        checkpointing_s: a.checkpointing_s + b.checkpointing_s,
-    }
-}
-
 /// Joins evaluations with the time records written after them. The records are in the order written; a
 /// record of another process than its predecessor's (or, without process marks, with a lower `wall_s`)
 /// starts a new process, and every earlier process adds its last record. Where a resumed run repeated
@@ -85,9 +76,9 @@ pub fn join(evals: &[EvalResult], records: &[metrics::TimeRecord]) -> Result<Vec
             && new_process(p)
         {
             offset_s += p.wall_s;
-            offset_split = add(offset_split, p.split);
+            offset_split = offset_split + p.split;
         }
-        cumulative.push((r.env_steps, offset_s + r.wall_s, add(offset_split, r.split)));
+        cumulative.push((r.env_steps, offset_s + r.wall_s, offset_split + r.split));
         previous = Some(r);
     }
     evals
@@ -118,6 +109,13 @@ pub fn read_run(run_dir: &Path) -> Result<Vec<TimedEval>> {
 
 pub const CSV_HEADER: &str = "env_steps,updates,return_mean,return_std,success_rate,wall_s,updating_s,\
                               waiting_for_episodes_s,evaluating_s,checkpointing_s";
+
+/// Writes the rows to `path` under [`CSV_HEADER`].
+pub fn write_csv(path: &Path, timed: &[TimedEval]) -> Result<()> {
+    let rows: Vec<String> = timed.iter().map(csv_row).collect();
+    let text = format!("{CSV_HEADER}\n{}\n", rows.join("\n"));
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
 
 pub fn csv_row(t: &TimedEval) -> String {
     let e = &t.eval;

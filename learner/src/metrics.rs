@@ -226,6 +226,20 @@ pub struct TimeSplit {
     pub checkpointing_s: f64,
 }
 
+/// Two splits summed part by part (a resumed run's processes, say).
+impl std::ops::Add for TimeSplit {
+    type Output = TimeSplit;
+
+    fn add(self, o: TimeSplit) -> TimeSplit {
+        TimeSplit {
+            updating_s: self.updating_s + o.updating_s,
+            waiting_for_episodes_s: self.waiting_for_episodes_s + o.waiting_for_episodes_s,
+            evaluating_s: self.evaluating_s + o.evaluating_s,
+            checkpointing_s: self.checkpointing_s + o.checkpointing_s,
+        }
+    }
+}
+
 impl std::fmt::Display for TimeSplit {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
