@@ -90,6 +90,9 @@ pub struct AgentConfig {
     /// from saturating its `tanh` where the critic's action gradient is still noise (a saturated `tanh`
     /// passes no gradient back, and a sparse-reward task can leave the policy pinned there). Default 0.
     pub action_reg: f64,
+    /// A linear learning-rate decay over the run's updates (`[agent.lr_decay]`); absent, both learning
+    /// rates stay where they are set. Default absent.
+    pub lr_decay: Option<LrDecay>,
     /// Actor network.
     pub actor: NetConfig,
     /// Critic network.
@@ -110,13 +113,46 @@ impl Default for AgentConfig {
             target_noise_clip: 0.5,
             twin_critics: false,
             action_reg: 0.0,
+            lr_decay: None,
             actor: NetConfig::default(),
             critic: NetConfig::default(),
         }
     }
 }
 
+/// Both learning rates (actor, critic, twin critic) run at their set values up to update `from`, fall
+/// linearly to `final_factor` times those values by update `to`, and stay there.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LrDecay {
+    /// The update the decay starts at.
+    pub from: u64,
+    /// The update it ends at (> `from`).
+    pub to: u64,
+    /// The learning rates' multiplier from update `to` on, in (0, 1].
+    pub final_factor: f64,
+}
+
+impl LrDecay {
+    /// The learning rates' multiplier for an update taken after `updates` updates.
+    pub fn factor(&self, updates: u64) -> f64 {
+        if updates <= self.from {
+            1.0
+        } else if updates >= self.to {
+            self.final_factor
+        } else {
+            let done = (updates - self.from) as f64 / (self.to - self.from) as f64;
+            1.0 + done * (self.final_factor - 1.0)
+        }
+    }
+}
+
 impl AgentConfig {
+    /// The learning rates' multiplier for an update taken after `updates` updates (1 without a decay).
+    pub fn lr_factor(&self, updates: u64) -> f64 {
+        self.lr_decay.map_or(1.0, |d| d.factor(updates))
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         let positive =
             [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("rnn_lr_scale", self.rnn_lr_scale)];
@@ -138,6 +174,14 @@ impl AgentConfig {
             && self.action_reg.is_finite())
         {
             return Err("grad_clip, target_noise, target_noise_clip and action_reg must be >= 0".into());
+        }
+        if let Some(d) = self.lr_decay {
+            if d.to <= d.from {
+                return Err(format!("lr_decay: to ({}) must be after from ({})", d.to, d.from));
+            }
+            if !(d.final_factor > 0.0 && d.final_factor <= 1.0) {
+                return Err(format!("lr_decay: final_factor must be in (0, 1], got {}", d.final_factor));
+            }
         }
         for (name, net) in [("actor", &self.actor), ("critic", &self.critic)] {
             if net.obs_embed == 0 || net.head.contains(&0) {
@@ -198,6 +242,8 @@ pub struct UpdateStats {
     pub actor_grad_norm: f64,
     /// The second critic's gradient norm (before clipping) with `twin_critics`, else `None`.
     pub critic2_grad_norm: Option<f64>,
+    /// The learning rates' multiplier this update ran at (`lr_decay`; 1 without one).
+    pub lr_factor: f64,
     /// Time in forward passes and losses, in BPTT, and in clipping + Adam + soft updates, each summed over
     /// both halves of the update (with the halves side by side, their sum exceeds the wall time).
     pub forward_s: f64,
@@ -402,6 +448,12 @@ impl Agent {
         };
         // The actor's half reads a copy of the critic's head, so the critic may take its Adam step meanwhile.
         let frozen = self.critic.frozen_head();
+        let lr_factor = self.config.lr_factor(self.updates);
+        self.actor_opt.lr = self.config.actor_lr * lr_factor;
+        self.critic_opt.lr = self.config.critic_lr * lr_factor;
+        if let Some(twin) = &mut self.twin {
+            twin.opt.lr = self.config.critic_lr * lr_factor;
+        }
         self.actor_opt.zero_grad();
         self.critic_opt.zero_grad();
         if let Some(twin) = &mut self.twin {
@@ -476,6 +528,7 @@ impl Agent {
             critic_grad_norm: critic_half.grad_norm,
             actor_grad_norm: actor_half.grad_norm,
             critic2_grad_norm: critic_half.grad_norm2,
+            lr_factor,
             forward_s: cf + af,
             backward_s: cb + ab,
             optimizer_s: co + ao + lap(&mut mark),
@@ -532,15 +585,11 @@ impl Agent {
         nets::snapshot(&self.actor_vs, self.actor.arch(), version, self.updates)
     }
 
-    /// Changes both learning rates (the optimiser state is kept).
+    /// Changes both learning rates from the next update on (the optimiser state is kept; a `lr_decay`
+    /// scales them as before).
     pub fn set_learning_rates(&mut self, actor_lr: f64, critic_lr: f64) {
         self.config.actor_lr = actor_lr;
         self.config.critic_lr = critic_lr;
-        self.actor_opt.lr = actor_lr;
-        self.critic_opt.lr = critic_lr;
-        if let Some(twin) = &mut self.twin {
-            twin.opt.lr = critic_lr;
-        }
     }
 
     pub fn actor(&self) -> &Actor {
@@ -708,5 +757,20 @@ mod tests {
             move || (std::thread::current().id(), rx.try_recv().ok()),
         );
         assert_eq!((a_thread, b_thread, seen), (here, here, Some(1)));
+    }
+
+    #[test]
+    fn lr_decay_falls_linearly_between_its_updates_and_is_validated() {
+        let d = LrDecay { from: 100, to: 300, final_factor: 0.1 };
+        let f: Vec<f64> = [0, 100, 200, 300, 1000].iter().map(|&u| d.factor(u)).collect();
+        assert_eq!(f[..2], [1.0, 1.0]);
+        assert!((f[2] - 0.55).abs() < 1e-12, "{f:?}");
+        assert_eq!(f[3..], [0.1, 0.1]);
+        let mut c = AgentConfig::default();
+        assert_eq!(c.lr_factor(10_000), 1.0);
+        c.lr_decay = Some(LrDecay { from: 300, to: 300, final_factor: 0.1 });
+        assert!(c.validate().unwrap_err().contains("lr_decay: to (300) must be after from (300)"));
+        c.lr_decay = Some(LrDecay { from: 0, to: 300, final_factor: 0.0 });
+        assert!(c.validate().unwrap_err().contains("final_factor"));
     }
 }

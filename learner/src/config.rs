@@ -184,6 +184,9 @@ mod tests {
         assert!(c.with_overrides(&["run.nope=1".into()]).unwrap_err().to_string().contains("nope"));
         let skip = c.with_overrides(&["agent.actor.skip=true".into()]).unwrap();
         assert!(skip.agent.actor.skip && !skip.agent.critic.skip);
+        let decay = c.with_overrides(&["agent.lr_decay={ from = 10, to = 20, final_factor = 0.5 }".into()]).unwrap();
+        assert_eq!(decay.agent.lr_factor(15), 0.75);
+        assert!(c.with_overrides(&["agent.lr_decay={ from = 10 }".into()]).unwrap_err().to_string().contains("to"));
         let ff = c.with_overrides(&["agent.critic.core=none".into(), "agent.critic.skip=true".into()]).unwrap_err();
         assert!(ff.to_string().contains("critic: skip applies to a recurrent core"), "{ff}");
     }

@@ -104,6 +104,7 @@ impl Metrics {
             ("losses/q_mean", s.q_mean),
             ("losses/critic_grad_norm", s.critic_grad_norm),
             ("losses/actor_grad_norm", s.actor_grad_norm),
+            ("losses/lr_factor", s.lr_factor),
         ] {
             self.tb.scalar(tag, env_steps, v)?;
         }
@@ -114,7 +115,7 @@ impl Metrics {
             "kind": "update", "updates": updates, "env_steps": env_steps, "critic_loss": s.critic_loss,
             "actor_loss": s.actor_loss, "q_mean": s.q_mean, "critic_grad_norm": s.critic_grad_norm,
             "actor_grad_norm": s.actor_grad_norm, "critic2_grad_norm": s.critic2_grad_norm,
-            "sample_s": sample_s, "forward_s": s.forward_s, "backward_s": s.backward_s,
+            "lr_factor": s.lr_factor, "sample_s": sample_s, "forward_s": s.forward_s, "backward_s": s.backward_s,
             "optimizer_s": s.optimizer_s,
         });
         writeln!(self.jsonl, "{record}")?;

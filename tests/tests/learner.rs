@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use contract::Episode;
 use contract::{ConvLayer, CoreKind, OutputKind};
-use learner::agent::{Agent, AgentConfig, Algorithm};
+use learner::agent::{Agent, AgentConfig, Algorithm, LrDecay};
 use learner::batch::Batch;
 use learner::nets::{Actor, Critic, NetConfig};
 use policy::Policy;
@@ -377,6 +377,36 @@ fn an_update_changes_the_parameters_and_lowers_the_critic_loss_on_a_fixed_batch(
         assert_ne!(a.snapshot(0).tensors, before.tensors, "{algorithm:?}: actor unchanged");
         assert!(loss1 < 0.75 * loss0, "{algorithm:?}: critic loss {loss0} -> {loss1}");
     }
+}
+
+#[test]
+fn a_learning_rate_decay_scales_the_adam_steps_it_reaches() {
+    let mut rng = SplitMix64::new(5);
+    let eps: Vec<_> = (0..4).map(|i| episode(i, 20, false, &mut rng)).collect();
+    let batch = Batch::new(&eps, Device::Cpu);
+    let mut plain = agent(Algorithm::Rdpg);
+    let mut decayed = {
+        let mut config = plain.config.clone();
+        config.lr_decay = Some(LrDecay { from: 0, to: 1, final_factor: 0.25 });
+        Agent::new(config, &spec(2, 1, None), 1, Device::Cpu).unwrap()
+    };
+    let params = |a: &Agent| -> Vec<f32> { a.snapshot(0).tensors.iter().flat_map(|t| t.data.clone()).collect() };
+    // The first update runs at the set learning rates, so both agents take the same step.
+    let (s0, d0) = (plain.update(&batch), decayed.update(&batch));
+    assert_eq!((s0.lr_factor, d0.lr_factor), (1.0, 1.0));
+    assert_eq!(params(&plain), params(&decayed));
+    let start = params(&plain);
+    // From update 1 on the decayed one runs at a quarter: the same Adam moments, a quarter of the step.
+    let (s1, d1) = (plain.update(&batch), decayed.update(&batch));
+    assert_eq!((s1.lr_factor, d1.lr_factor), (1.0, 0.25));
+    let (p, d) = (params(&plain), params(&decayed));
+    let (mut full, mut quarter) = (0.0f64, 0.0f64);
+    for ((x0, xp), xd) in start.iter().zip(&p).zip(&d) {
+        full += f64::from(xp - x0).abs();
+        quarter += f64::from(xd - x0).abs();
+    }
+    assert!(full > 0.0, "the update moved nothing");
+    assert!((quarter / full - 0.25).abs() < 0.01, "step ratio {}", quarter / full);
 }
 
 #[test]

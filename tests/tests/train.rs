@@ -217,6 +217,7 @@ keep_checkpoints = 2
             let v = u[field].as_f64().unwrap_or_else(|| panic!("update record without a number in {field}: {u}"));
             assert!(v.is_finite() && v >= 0.0, "{field} = {v} in {u}");
         }
+        assert_eq!(u["lr_factor"].as_f64(), Some(1.0), "no lr_decay in this config: {u}");
         // One critic in this config: the second critic's norm is written, as null.
         assert!(u.get("critic2_grad_norm").is_some_and(|v| v.is_null()), "critic2_grad_norm in {u}");
     }
