@@ -83,6 +83,13 @@ enum Command {
         /// checkpoint's episodes.
         #[arg(long)]
         attempts_csv: Option<PathBuf>,
+        /// Also write one CSV row per evaluation episode (of the newest checkpoint with
+        /// --all-checkpoints): episode, seed, steps, return, success (empty where the task has none) and
+        /// the last step's reward, which for the reacher, the gripper and the pixel reacher is minus the
+        /// distance to the target at the end: it tells a reach that ends just outside the success radius
+        /// from one that goes elsewhere.
+        #[arg(long)]
+        episodes_csv: Option<PathBuf>,
         /// Water maze: also run the memory probe on the --episodes evaluation episodes (at least 20). It
         /// reads the platform's centre linearly from the actor's and the critics' trunk features 0, 5 and
         /// 10 steps after each relocation, before the platform is found again (fitted on half the
@@ -360,6 +367,7 @@ fn main() -> Result<()> {
             trajectories,
             trajectories_csv,
             attempts_csv,
+            episodes_csv,
             probe,
             frames,
             frame_count,
@@ -421,7 +429,7 @@ fn main() -> Result<()> {
             // The last checkpoint's evaluation episodes are kept whole: the attempts, the trajectories and
             // the probe read those same episodes (the trajectories the first six).
             let drawn = trajectories.is_some() || trajectories_csv.is_some();
-            let keep = attempts_csv.is_some() || drawn || probe;
+            let keep = attempts_csv.is_some() || drawn || probe || episodes_csv.is_some();
             let mut last = None;
             for (n, ckpt) in ckpts.iter().enumerate() {
                 let state = agent.load_checkpoint(ckpt)?;
@@ -441,6 +449,12 @@ fn main() -> Result<()> {
             }
             if let Some((_, path)) = csv_file {
                 println!("wrote {}", path.display());
+            }
+            if let (Some(path), Some((_, runs))) = (&episodes_csv, last.as_ref()) {
+                let rows = eval::episodes_csv_rows(&runs[..episodes]);
+                let text = std::iter::once(eval::EPISODES_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
+                std::fs::write(path, text.join("\n") + "\n").with_context(|| format!("writing {}", path.display()))?;
+                println!("episodes {}", path.display());
             }
             if let Some((env_steps, runs)) = last.as_ref().filter(|_| attempts_csv.is_some() || drawn) {
                 let paths = eval::watermaze_trajectories(&config.task, runs)?;

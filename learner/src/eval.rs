@@ -243,6 +243,23 @@ pub fn episode_scenes(
     Ok(out)
 }
 
+/// `--episodes-csv`'s header: one row per evaluation episode.
+pub const EPISODES_CSV_HEADER: &str = "episode,seed,steps,return,success,last_reward";
+
+/// The rows of `--episodes-csv`: each episode's index and seed, its steps, return, success (empty for a
+/// task judged by return alone) and the reward of its last step, which for the reaching tasks is minus
+/// the fingertip's distance to the target at the end (what success is judged on).
+pub fn episodes_csv_rows(runs: &[(Episode, EpisodeInfo)]) -> Vec<String> {
+    runs.iter()
+        .enumerate()
+        .map(|(i, (e, info))| {
+            let success = info.success.map_or(String::new(), |s| u8::from(s).to_string());
+            let last = e.rewards.last().map_or(String::new(), |r| r.to_string());
+            format!("{i},{},{},{},{success},{last}", info.seed, e.rewards.len(), e.total_reward())
+        })
+        .collect()
+}
+
 /// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].
 pub const ATTEMPTS_CSV_HEADER: &str = "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,straight_steps,steps,after_x,after_y,\
      heading_error";
@@ -566,6 +583,29 @@ mod tests {
         // Per-axis clipping makes a diagonal faster than an axis at the same distance.
         let d = 0.8 / 2f64.sqrt();
         assert!(straight_line_steps([0.0, 0.0], [d, d]) < straight_line_steps([0.0, 0.0], [0.8, 0.0]));
+    }
+
+    #[test]
+    fn the_episodes_csv_has_a_row_per_episode_with_its_last_reward() {
+        let episode = |rewards: Vec<f32>| Episode {
+            actor_id: 0,
+            seq: 0,
+            policy_version: 0,
+            obs_dim: 1,
+            act_dim: 1,
+            observations: vec![0.0; rewards.len() + 1],
+            actions: vec![0.0; rewards.len()],
+            rewards,
+            terminated: false,
+            truncated: true,
+        };
+        let runs = [
+            (episode(vec![-0.5, -0.25]), EpisodeInfo { seed: 7, success: Some(true), ..EpisodeInfo::default() }),
+            (episode(vec![1.0]), EpisodeInfo { seed: 8, success: None, ..EpisodeInfo::default() }),
+        ];
+        let rows = episodes_csv_rows(&runs);
+        assert_eq!(rows, ["0,7,2,-0.75,1,-0.25", "1,8,1,1,,1"]);
+        assert_eq!(EPISODES_CSV_HEADER.split(',').count(), rows[0].split(',').count());
     }
 
     #[test]

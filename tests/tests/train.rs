@@ -285,9 +285,12 @@ keep_checkpoints = 2
     // `hippo plot` reads; an unknown checkpoint is refused by name.
     let hippo = tests::binary("cli", "hippo");
     let csv = dir.join("all.csv");
+    let per_episode = dir.join("episodes.csv");
     let out = std::process::Command::new(&hippo)
         .args(["eval", "--all-checkpoints", "--episodes", "2", "--csv"])
         .args([&csv, &dir])
+        .arg("--episodes-csv")
+        .arg(&per_episode)
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -296,6 +299,14 @@ keep_checkpoints = 2
     assert_eq!(rows.len(), ckpts.len());
     assert!(rows.windows(2).all(|w| w[0].env_steps < w[1].env_steps && w[1].env_steps <= second.env_steps));
     assert!(rows.iter().all(|r| r.episodes == 2 && r.return_mean.is_finite()));
+    // --episodes-csv: the newest checkpoint's episodes, one row each, whose returns average to its row.
+    let text = std::fs::read_to_string(&per_episode).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 3, "{text}");
+    assert_eq!(lines[0], learner::eval::EPISODES_CSV_HEADER);
+    let returns: Vec<f64> = lines[1..].iter().map(|l| l.split(',').nth(3).unwrap().parse().unwrap()).collect();
+    let newest = rows.last().unwrap().return_mean;
+    assert!((returns.iter().sum::<f64>() / 2.0 - newest).abs() < 1e-9, "{returns:?} against {newest}");
     let name = ckpts[0].file_name().unwrap();
     let one = std::process::Command::new(&hippo)
         .args(["eval", "--episodes", "2", "--checkpoint"])
