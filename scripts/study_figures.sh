@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Redraws every curve of the studies in docs/experiments/ (the water maze's recipe search, the reacher's
-# and the gripper's first runs, the pixel pendulum's replay ratio) from the committed CSVs (`./hippo
+# and the gripper's first runs, the pixel pendulum's replay ratio, the pixel reacher's learning-rate decay) from the committed CSVs (`./hippo
 # figures --studies` runs it), with no training. Frame strips and the trajectories without a committed
 # CSV need the runs' checkpoints and are not redrawn here. The results page's figures are
 # scripts/figures.sh's.
@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 hippo=${1:?usage: scripts/study_figures.sh HIPPO_BINARY [OUT_DIR]}
 out=${2:-docs/experiments}
-mkdir -p "$out/watermaze" "$out/reacher" "$out/gripper" "$out/pixel-pendulum"
+mkdir -p "$out/watermaze" "$out/reacher" "$out/gripper" "$out/pixel-pendulum" "$out/pixel-reacher"
 plot() { "$hippo" plot "$@" | sed 's/^/  /'; }
 
 R=docs/experiments/reacher
@@ -44,6 +44,21 @@ plot "${ratio[@]}" --band range --title "pixel pendulum: evaluation return again
   --out "$out/pixel-pendulum/return-replay.png"
 plot "${ratio[@]}" --band range --x updates --title "pixel pendulum: evaluation return against updates" \
   --out "$out/pixel-pendulum/return-replay-updates.png"
+
+# The pixel reacher's learning rates: constant (the first recipe) against decayed to a tenth over the
+# second half of the run (the preset), three seeds each.
+Y=results/pixel-reacher
+Z=docs/experiments/pixel-reacher
+decay=()
+for s in 1 2 3; do
+  decay+=("constant learning rates=$Z/pixel-reacher-rdpg-nodecay-seed$s.eval.csv")
+done
+for s in 1 2 3; do
+  decay+=("decayed over updates 3 000-6 000=$Y/pixel-reacher-rdpg-seed$s.eval.csv")
+done
+plot "${decay[@]}" --band range --metric success --title "pixel reacher: the right target reached (100 episodes)" \
+  --out "$out/pixel-reacher/success-decay.png"
+plot "${decay[@]}" --band range --title "pixel reacher: evaluation return" --out "$out/pixel-reacher/return-decay.png"
 
 # The water maze's recipe search: W holds the runs the results page also shows, S the others.
 W=results/watermaze
