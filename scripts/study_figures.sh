@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Redraws every curve of the studies in docs/experiments/ (the water maze's recipe search, the reacher's
-# and the gripper's first runs, the pixel pendulum's replay ratio, the pixel reacher's learning-rate decay) from the committed CSVs (`./hippo
-# figures --studies` runs it), with no training. Frame strips and the trajectories without a committed
+# and the gripper's first runs, the pixel pendulum's replay ratio, the pixel reacher's learning-rate
+# decay) from the committed CSVs (`./hippo figures --studies` runs it), with no training. Frame strips and the trajectories without a committed
 # CSV need the runs' checkpoints and are not redrawn here. The results page's figures are
 # scripts/figures.sh's.
 # Usage: scripts/study_figures.sh HIPPO_BINARY [OUT_DIR]   (OUT_DIR defaults to docs/experiments/, in place)

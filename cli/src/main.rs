@@ -451,18 +451,14 @@ fn main() -> Result<()> {
                 println!("wrote {}", path.display());
             }
             if let (Some(path), Some((_, runs))) = (&episodes_csv, last.as_ref()) {
-                let rows = eval::episodes_csv_rows(&runs[..episodes]);
-                let text = std::iter::once(eval::EPISODES_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
-                std::fs::write(path, text.join("\n") + "\n").with_context(|| format!("writing {}", path.display()))?;
+                write_csv(path, eval::EPISODES_CSV_HEADER, eval::episodes_csv_rows(&runs[..episodes]))?;
                 println!("episodes {}", path.display());
             }
             if let Some((env_steps, runs)) = last.as_ref().filter(|_| attempts_csv.is_some() || drawn) {
                 let paths = eval::watermaze_trajectories(&config.task, runs)?;
                 if let Some(path) = &attempts_csv {
                     let rows = eval::attempts_csv_rows(&paths[..episodes.min(paths.len())]);
-                    let text = std::iter::once(eval::ATTEMPTS_CSV_HEADER.to_string()).chain(rows).collect::<Vec<_>>();
-                    std::fs::write(path, text.join("\n") + "\n")
-                        .with_context(|| format!("writing {}", path.display()))?;
+                    write_csv(path, eval::ATTEMPTS_CSV_HEADER, rows)?;
                     println!("attempts {}", path.display());
                 }
                 if let Some(png) = trajectories {
@@ -471,10 +467,11 @@ fn main() -> Result<()> {
                     println!("trajectories {}", png.display());
                 }
                 if let Some(path) = trajectories_csv {
-                    let rows = eval::trajectories_csv_rows(&paths[..6.min(paths.len())]);
-                    let text = std::iter::once(eval::TRAJECTORIES_CSV_HEADER.to_string()).chain(rows);
-                    std::fs::write(&path, text.collect::<Vec<_>>().join("\n") + "\n")
-                        .with_context(|| format!("writing {}", path.display()))?;
+                    write_csv(
+                        &path,
+                        eval::TRAJECTORIES_CSV_HEADER,
+                        eval::trajectories_csv_rows(&paths[..6.min(paths.len())]),
+                    )?;
                     println!("trajectories {}", path.display());
                 }
             }
@@ -694,6 +691,12 @@ fn stop_requested() -> net::CancellationToken {
         });
     });
     token
+}
+
+/// Writes `header` and `rows` to `path`, one line each.
+fn write_csv(path: &std::path::Path, header: &str, rows: Vec<String>) -> Result<()> {
+    let text = std::iter::once(header.to_string()).chain(rows).collect::<Vec<_>>().join("\n") + "\n";
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
 fn print_eval(e: &eval::EvalResult) {
