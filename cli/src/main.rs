@@ -206,6 +206,10 @@ enum Command {
         /// this.
         #[arg(long)]
         max_paired2: Option<f64>,
+        /// The bar counts as met at the first evaluation from which it holds at this many evaluations in
+        /// a row (for tasks whose evaluations swing, such as the water maze's ratio early in training).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+        hold: u32,
         /// Also write the joined rows to this CSV file.
         #[arg(long)]
         csv: Option<PathBuf>,
@@ -616,7 +620,7 @@ fn main() -> Result<()> {
             plot::curves(&out, &title, xlabel, metric.axis(), &series)?;
             println!("wrote {}", out.display());
         }
-        Command::Time { run_dir, min_return, min_success, max_paired2, csv } => {
+        Command::Time { run_dir, min_return, min_success, max_paired2, hold, csv } => {
             let bar = timing::Bar { min_return, min_success, max_paired2 };
             if let Some(s) = min_success
                 && !(0.0..=1.0).contains(&s)
@@ -627,7 +631,7 @@ fn main() -> Result<()> {
             if let Some(path) = &csv {
                 timing::write_csv(path, &timed)?;
             }
-            print!("{}", timing::report(&timed, &bar));
+            print!("{}", timing::report(&timed, &bar, hold as usize));
         }
         Command::PlotAttempts { runs, at, out, title } => {
             if runs.is_empty() {

@@ -43,6 +43,13 @@ impl Bar {
         ret && success && paired
     }
 
+    /// The first evaluation from which the bar holds at `hold` evaluations in a row (itself and the
+    /// `hold - 1` after it; `hold` 0 counts as 1). A noisy reading that meets the bar once, on a task whose
+    /// evaluations swing, is told apart from a run that has learned it.
+    pub fn first_met<'a>(&self, timed: &'a [TimedEval], hold: usize) -> Option<&'a TimedEval> {
+        timed.windows(hold.max(1)).find(|w| w.iter().all(|t| self.met_by(&t.eval))).map(|w| &w[0])
+    }
+
     /// The bar in words, e.g. `return >= -200 and success >= 0.9`.
     pub fn describe(&self) -> String {
         let mut parts = Vec::new();
@@ -148,8 +155,9 @@ pub fn describe_split(split: &TimeSplit, wall_s: f64) -> String {
 }
 
 /// The table `hippo time` prints: one line per evaluation (steps, updates, return, success, wall-clock,
-/// updates per second so far, the split), the whole run, and where the bar was first met if one is set.
-pub fn report(timed: &[TimedEval], bar: &Bar) -> String {
+/// updates per second so far, the split), the whole run, and where the bar was first met, at `hold`
+/// evaluations in a row ([`Bar::first_met`]), if one is set.
+pub fn report(timed: &[TimedEval], bar: &Bar, hold: usize) -> String {
     use std::fmt::Write;
     let per_s = |t: &TimedEval| t.eval.updates as f64 / t.wall_s.max(1e-9);
     let mut out = format!(
@@ -181,17 +189,18 @@ pub fn report(timed: &[TimedEval], bar: &Bar) -> String {
         );
     }
     if bar.is_set() {
-        let _ = match timed.iter().find(|t| bar.met_by(&t.eval)) {
+        let held = if hold > 1 { format!(", held at {hold} evaluations in a row") } else { String::new() };
+        let _ = match bar.first_met(timed, hold) {
             Some(t) => writeln!(
                 out,
-                "bar ({}): first met at {} env steps, {} updates, {:.1} s ({:.1} updates/s)",
+                "bar ({}{held}): first met at {} env steps, {} updates, {:.1} s ({:.1} updates/s)",
                 bar.describe(),
                 t.eval.env_steps,
                 t.eval.updates,
                 t.wall_s,
                 per_s(t)
             ),
-            None => writeln!(out, "bar ({}): not met at any of the {} evaluations", bar.describe(), timed.len()),
+            None => writeln!(out, "bar ({}{held}): not met at any of the {} evaluations", bar.describe(), timed.len()),
         };
     }
     out
@@ -236,11 +245,11 @@ mod tests {
         let bar = Bar { min_return: Some(-200.0), ..Default::default() };
         let first = timed.iter().find(|t| bar.met_by(&t.eval)).unwrap();
         assert_eq!((first.eval.env_steps, first.wall_s), (30, 380.0));
-        let report = report(&timed, &bar);
+        let report = report(&timed, &bar, 1);
         assert!(report.contains("bar (return >= -200): first met at 30 env steps, 3 updates, 380.0 s"), "{report}");
         assert!(report.contains("whole run: 380.0 s, 30 env steps, 3 updates; updating 90.0 %"), "{report}");
         let unmet = Bar { min_return: Some(0.0), ..Default::default() };
-        assert!(super::report(&timed, &unmet).contains("not met at any of the 3 evaluations"));
+        assert!(super::report(&timed, &unmet, 1).contains("not met at any of the 3 evaluations"));
     }
 
     #[test]
@@ -256,6 +265,22 @@ mod tests {
     fn an_evaluation_without_its_time_record_is_an_error() {
         let err = join(&[eval_at(10, 1, 0.0)], &[record(20, 1.0)]).unwrap_err();
         assert!(err.to_string().contains("no time record at 10 env steps"), "{err}");
+    }
+
+    #[test]
+    fn a_held_bar_starts_at_the_first_of_enough_evaluations_in_a_row() {
+        // Met once by a swing at 20, then from 40 on.
+        let returns = [-900.0, -150.0, -300.0, -190.0, -180.0, -170.0];
+        let evals: Vec<EvalResult> =
+            returns.iter().enumerate().map(|(i, &r)| eval_at(10 * (i as u64 + 1), i as u64, r)).collect();
+        let records: Vec<TimeRecord> = evals.iter().map(|e| record(e.env_steps, e.env_steps as f64)).collect();
+        let timed = join(&evals, &records).unwrap();
+        let bar = Bar { min_return: Some(-200.0), ..Default::default() };
+        let steps = |hold| bar.first_met(&timed, hold).map(|t| t.eval.env_steps);
+        assert_eq!((steps(0), steps(1), steps(2), steps(3), steps(4)), (Some(20), Some(20), Some(40), Some(40), None));
+        let held = report(&timed, &bar, 3);
+        assert!(held.contains("held at 3 evaluations in a row): first met at 40 env steps"), "{held}");
+        assert!(report(&timed, &bar, 4).contains("not met at any of the 6 evaluations"));
     }
 
     #[test]
