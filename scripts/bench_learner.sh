@@ -6,8 +6,10 @@
 # SGEMM peak (libtorch's own matmul, the same threads). Shared machines are noisy: alternating the
 # schedules in rounds keeps the comparison fair.
 #
-#   scripts/bench_learner.sh [ROUNDS=3] [THREADS=2] [UPDATES=40]
+#   scripts/bench_learner.sh [ROUNDS=3] [THREADS=2] [UPDATES=40] [BATCH=16]
 #
+# BATCH (episodes of 200 steps per update) other than 16 measures the batch lever: the lines then also give
+# the samples (episode steps) per second.
 # PyTorch comes from PyPI (torch==2.11.0, the libtorch that tch links, with its CUDA wheels: a few GB, once)
 # into a virtual environment under target/bench-venv.
 set -euo pipefail
@@ -15,6 +17,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 rounds=${1:-3}
 threads=${2:-2}
 updates=${3:-40}
+batch=${4:-16}
 
 venv=target/bench-venv
 if ! "$venv/bin/python" -c "import torch" 2>/dev/null; then
@@ -31,9 +34,9 @@ rate() { grep '^updates/s' | awk '{print $2}'; }
 torch_env=(env MALLOC_MMAP_THRESHOLD_=268435456 MALLOC_TRIM_THRESHOLD_=1073741824 MALLOC_TOP_PAD_=67108864)
 py=() pyo=() serial=() split=()
 for r in $(seq "$rounds"); do
-  py+=("$("${torch_env[@]}" "$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" | rate)")
-  pyo+=("$("${torch_env[@]}" "$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --overlap | rate)")
-  out=$(target/release/hippo bench-learner --threads "$threads" --updates "$updates")
+  py+=("$("${torch_env[@]}" "$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --batch "$batch" | rate)")
+  pyo+=("$("${torch_env[@]}" "$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --batch "$batch" --overlap | rate)")
+  out=$(target/release/hippo bench-learner --threads "$threads" --updates "$updates" --batch "$batch")
   rates=$(rate <<<"$out")
   serial+=("$(sed -n 1p <<<"$rates")")
   split+=("$(sed -n 2p <<<"$rates")")
@@ -54,10 +57,10 @@ for _ in range(reps):
 print(f"{2 * n**3 * reps / (time.perf_counter() - start) / 1e9:.1f}")
 PY
 )
-python3 - "${py[*]}" "${pyo[*]}" "${serial[*]}" "${split[*]}" "$peak" "$threads" <<'PY'
+python3 - "${py[*]}" "${pyo[*]}" "${serial[*]}" "${split[*]}" "$peak" "$threads" "$batch" <<'PY'
 import statistics, sys
 py, pyo, serial, split = ([float(x) for x in arg.split()] for arg in sys.argv[1:5])
-peak, threads = float(sys.argv[5]), sys.argv[6]
+peak, threads, batch = float(sys.argv[5]), sys.argv[6], int(sys.argv[7])
 m = statistics.median
 print(f"median updates/s over {len(py)} rounds:")
 print(f"  PyTorch {m(py):.1f} one half after the other, {m(pyo):.1f} halves on two threads")
@@ -65,9 +68,12 @@ print(f"  hippo   {m(serial):.1f} one half after the other" + (f", {m(split):.1f
 best_py = max(m(py), m(pyo))
 best_hippo = max([m(serial)] + ([m(split)] if split else []))
 print(f"best hippo / best PyTorch: {best_hippo / best_py:.2f}x")
+if batch != 16:
+    steps = batch * 200
+    print(f"batch {batch} x 200: samples/s hippo {best_hippo * steps:.0f}, PyTorch {best_py * steps:.0f}")
 # FLOP per update, by a count of the networks' multiply-adds (2 FLOP each; a backward pass as 2 forward
-# passes, the frozen head's as 1: only its input gradient is taken). Batch 16 x 200, LSTM-64, heads 128x128.
-rows, rows1 = 16 * 200, 16 * 201
+# passes, the frozen head's as 1: only its input gradient is taken). Batch x 200, LSTM-64, heads 128x128.
+rows, rows1 = batch * 200, batch * 201
 trunk = 2 * (2 * 32 + 1 * 8 + 40 * 256 + 64 * 256)
 actor_head = 2 * (64 * 128 + 128 * 128 + 128 * 1)
 critic_head = 2 * (65 * 128 + 128 * 128 + 128 * 1)

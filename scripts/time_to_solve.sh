@@ -4,7 +4,9 @@
 # bar met at HOLD evaluations in a row, or left to finish when it never is. Writes, per task, the report
 # of `hippo time` (every evaluation with its wall-clock, updates/s and where the time went, then the
 # first evaluation at the bar, and the first from which it held) and its CSV into OUT, with the machine's
-# CPU at the top of the report. Evaluations swing: one reading at the bar is not yet a solved task.
+# CPU at the top of the report and, at the bottom, how the machine's CPU time went while the run lasted
+# (/proc/stat: busy, idle, and stolen by the hypervisor on a virtual machine, which slows every figure).
+# Evaluations swing: one reading at the bar is not yet a solved task.
 #
 #   HOLD=3 scripts/time_to_solve.sh [OUT=results/speed/time-to-solve] [TASK...]
 #
@@ -42,9 +44,13 @@ done
 hippo=target/release/hippo
 mkdir -p "$out" runs/time-to-solve
 cpu=$(grep -m1 '^model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')
+# The machine's CPU time since boot, in ticks: busy (user, nice, system, irq, softirq), idle (with iowait),
+# steal.
+cpu_ticks() { awk '/^cpu /{print $2+$3+$4+$7+$8, $5+$6, $9}' /proc/stat; }
 for t in "${tasks[@]}"; do
   run=runs/time-to-solve/$t
   rm -rf "$run"
+  read -r busy0 idle0 steal0 < <(cpu_ticks)
   # shellcheck disable=SC2086 # the config and bar are word lists
   ./hippo train ${config[$t]} --run-dir "$run" >"$run.log" 2>&1 &
   pid=$!
@@ -59,6 +65,7 @@ for t in "${tasks[@]}"; do
     fi
   done
   wait "$pid" || true
+  read -r busy1 idle1 steal1 < <(cpu_ticks)
   {
     echo "machine: $cpu, $(nproc) cores"
     echo "command: ./hippo train ${config[$t]} --run-dir $run"
@@ -66,6 +73,8 @@ for t in "${tasks[@]}"; do
     "$hippo" time "$run" ${bar[$t]} --csv "$out/$t.csv"
     # shellcheck disable=SC2086
     "$hippo" time "$run" ${bar[$t]} --hold "$hold" | tail -n 1
+    awk -v b=$((busy1 - busy0)) -v i=$((idle1 - idle0)) -v s=$((steal1 - steal0)) 'BEGIN {
+      t = b + i + s; printf "machine during the run: busy %.1f %%, idle %.1f %%, stolen by the host %.1f %%\n", 100*b/t, 100*i/t, 100*s/t }'
   } >"$out/$t.txt"
-  tail -n 3 "$out/$t.txt" >&2
+  tail -n 4 "$out/$t.txt" >&2
 done
