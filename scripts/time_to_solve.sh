@@ -51,6 +51,7 @@ for t in "${tasks[@]}"; do
   run=runs/time-to-solve/$t
   rm -rf "$run"
   read -r busy0 idle0 steal0 < <(cpu_ticks)
+  started=$(date -u +%FT%TZ)
   # shellcheck disable=SC2086 # the config and bar are word lists
   ./hippo train ${config[$t]} --run-dir "$run" >"$run.log" 2>&1 &
   pid=$!
@@ -68,7 +69,7 @@ for t in "${tasks[@]}"; do
   read -r busy1 idle1 steal1 < <(cpu_ticks)
   {
     echo "machine: $cpu, $(nproc) cores"
-    echo "command: ./hippo train ${config[$t]} --run-dir $run"
+    echo "command: ./hippo train ${config[$t]} --run-dir $run (started $started)"
     # shellcheck disable=SC2086
     "$hippo" time "$run" ${bar[$t]} --csv "$out/$t.csv"
     # shellcheck disable=SC2086

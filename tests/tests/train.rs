@@ -280,6 +280,19 @@ keep_checkpoints = 2
     assert!(stdout.contains(&expected), "{stdout}");
     let csv = std::fs::read_to_string(dir.join("time.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
+    // A bar held at more evaluations in a row than the run has is never met; a hold of 0 is refused.
+    let time_held = |hold: &str| {
+        std::process::Command::new(tests::binary("cli", "hippo"))
+            .args(["time", "--min-return", "-1e9", "--hold", hold])
+            .arg(&dir)
+            .output()
+            .unwrap()
+    };
+    let held = time_held("4");
+    let stdout = String::from_utf8_lossy(&held.stdout);
+    assert!(stdout.contains("held at 4 evaluations in a row): not met at any of the 3 evaluations"), "{stdout}");
+    let zero = time_held("0");
+    assert!(!zero.status.success() && String::from_utf8_lossy(&zero.stderr).contains("--hold"));
 
     // `hippo eval --all-checkpoints --csv` evaluates each kept checkpoint into eval.csv's layout, which
     // `hippo plot` reads; an unknown checkpoint is refused by name.
