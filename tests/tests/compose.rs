@@ -146,7 +146,9 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
 
     // Start: health checks gate the learner on replay and the actors on both.
     run(&mut stack.compose(&["up", "-d"]));
-    let first = eventually("replay fills from the first actors", Duration::from_secs(120), || async {
+    // Once the first actor's episodes are in, the rate limiter admits one episode per 50 updates (the
+    // preset's 0.25 per step): on a slow host the second actor's first episode can wait minutes.
+    let first = eventually("replay fills from the first actors", Duration::from_secs(300), || async {
         stack.replay_info().await.filter(|i| i.episodes >= 4 && i.actor_ids.len() >= 2)
     })
     .await;
