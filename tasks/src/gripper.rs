@@ -11,6 +11,12 @@
 //!   joints, with viscous damping `0.3 N·s/m` standing in for table friction. It is grasped through real
 //!   MuJoCo contacts (friction 1, elliptic-free default pyramid cone): the fingers, palm and links collide
 //!   with it, and nothing else collides.
+//! - An adhesion holds a grasp: from the first step at which both fingers touch the payload while both
+//!   are commanded closed (action `< 0`), a MuJoCo `connect` constraint holds the payload's centre at the
+//!   grip point, until either finger is commanded open. Contact alone lets the payload creep out of the
+//!   fingers under the carry's accelerations: the scripted controller of this file's tests grasps in 181
+//!   of 200 episodes and brings the payload home in 157 with the adhesion, in 68 without it
+//!   (`cargo test -p tasks --lib scripted -- --nocapture`).
 //! - Timestep `0.005 s`, 4 substeps: control step `0.02 s`. Horizon `T = 100`.
 //! - Start: `j1 ~ U[-pi, pi]`, `j2 ~ U[-2, 2]`, `j3 ~ U[-1.5, 1.5]`, fingers open, at rest. The payload is
 //!   drawn uniformly in the annulus `0.10 .. 0.24 m` around the base, at least `0.04 m` from every link and
@@ -71,8 +77,12 @@ const MJCF: &str = r#"
       <joint name="px" type="slide" axis="1 0 0" damping="0.3"/>
       <joint name="py" type="slide" axis="0 1 0" damping="0.3"/>
       <geom name="payload" type="sphere" size="0.015" mass="0.05" contype="2" conaffinity="1"/>
+      <site name="payload"/>
     </body>
   </worldbody>
+  <equality>
+    <connect name="adhesion" site1="payload" site2="grip" active="false"/>
+  </equality>
   <actuator>
     <motor joint="j1" gear="0.3" ctrlrange="-1 1" ctrllimited="true"/>
     <motor joint="j2" gear="0.2" ctrlrange="-1 1" ctrllimited="true"/>
@@ -92,6 +102,8 @@ const ELBOW: usize = 0;
 const WRIST: usize = 1;
 const PALM: usize = 2;
 const GRIP: usize = 3;
+// Equality constraint order in the model above.
+const ADHESION: usize = 0;
 // qpos layout: j1, j2, j3, fl, fr, px, py.
 const PAYLOAD_Q: usize = 5;
 
@@ -102,6 +114,8 @@ pub struct Gripper {
     home: [f64; 2],
     finger_geoms: [i32; 2],
     payload_geom: i32,
+    /// Always on in the task; the tests turn it off to measure contact alone.
+    adhesion: bool,
 }
 
 impl Gripper {
@@ -124,7 +138,7 @@ impl Gripper {
             control_dt: sim.control_dt(),
             frame: None,
         };
-        Ok(Gripper { sim, clock: Clock::new(spec), home: [0.0; 2], finger_geoms, payload_geom })
+        Ok(Gripper { sim, clock: Clock::new(spec), home: [0.0; 2], finger_geoms, payload_geom, adhesion: true })
     }
 
     /// Where the grip point was at the start of the episode.
@@ -140,6 +154,11 @@ impl Gripper {
     pub fn payload(&self) -> [f64; 2] {
         let q = self.sim.qpos();
         [q[PAYLOAD_Q], q[PAYLOAD_Q + 1]]
+    }
+
+    /// The adhesion holds the payload at the grip point.
+    pub fn attached(&self) -> bool {
+        self.sim.data.eq_active()[ADHESION]
     }
 
     /// Both fingers are in contact with the payload.
@@ -239,6 +258,7 @@ impl Task for Gripper {
         qpos[PAYLOAD_Q] = payload[0];
         qpos[PAYLOAD_Q + 1] = payload[1];
         self.sim.set_state(&qpos, &[0.0; 7]);
+        self.sim.data.eq_active_mut()[ADHESION] = false;
         // The servos hold the fingers open until the first action arrives.
         self.sim.data.ctrl_mut().copy_from_slice(&[0.0, 0.0, 0.0, 1.0, 1.0]);
         self.observe(obs);
@@ -248,6 +268,11 @@ impl Task for Gripper {
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, TaskError> {
         let mut a = [0.0; 5];
         let a = self.clock.begin_step(action, obs, &mut a)?;
+        // The adhesion holds while both fingers are commanded closed, from the first step they both touch
+        // the payload; opening either finger lets go.
+        let closing = a[3] < 0.0 && a[4] < 0.0;
+        let attached = self.adhesion && closing && (self.attached() || self.grasped());
+        self.sim.data.eq_active_mut()[ADHESION] = attached;
         self.sim.advance(a);
         let r = self.reward();
         self.observe(obs);
@@ -356,5 +381,192 @@ mod tests {
         assert!(moved > 0.05, "payload moved only {moved}");
         assert!((after[0] - grip[0]).hypot(after[1] - grip[1]) < 0.02, "payload left the hand");
         assert!(g.grasped());
+        assert!(g.attached(), "the closed hand touching the payload holds it by the adhesion");
+        g.step(&[0.0, 0.0, 0.0, 1.0, -1.0], &mut obs).unwrap();
+        assert!(!g.attached(), "opening a finger lets go");
+        g.reset(1, &mut obs).unwrap();
+        g.step(&[0.0, 0.0, 0.0, -1.0, -1.0], &mut obs).unwrap();
+        assert!(!g.attached(), "closing on nothing holds nothing");
+    }
+}
+
+#[cfg(test)]
+mod scripted {
+    //! A scripted grasp-and-return controller with full knowledge of the simulation (the payload, the
+    //! home, the arm's mass matrix): it shows the task can be solved through its contacts within the
+    //! horizon, and what return such a policy earns. Approach a stand-off behind the payload along the
+    //! hand's axis, move in, close, and carry it back to the arm's start configuration, each target
+    //! tracked by computed torque.
+
+    use super::*;
+
+    /// Links from the base to the wrist, and from the wrist to the grip point.
+    const L1: f64 = 0.12;
+    const L2: f64 = 0.10;
+    const L3: f64 = 0.07;
+    const GEARS: [f64; 3] = [0.3, 0.2, 0.1];
+    /// How far behind the payload, along the hand's axis, the approach stops before moving in.
+    const STANDOFF: f64 = 0.065;
+    /// Joint-space gains (per unit of inertia) of the approach and of the carry.
+    const KP: f64 = 150.0;
+    const KP_CARRY: f64 = 300.0;
+
+    fn wrap(a: f64) -> f64 {
+        (a + PI).rem_euclid(2.0 * PI) - PI
+    }
+
+    fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    }
+
+    fn standoff(payload: [f64; 2], psi: f64) -> [f64; 2] {
+        [payload[0] - STANDOFF * psi.cos(), payload[1] - STANDOFF * psi.sin()]
+    }
+
+    /// The elbow's cosine that puts the grip point at `p` with the hand at angle `psi`.
+    fn elbow_cos(p: [f64; 2], psi: f64) -> f64 {
+        let w = [p[0] - L3 * psi.cos(), p[1] - L3 * psi.sin()];
+        (w[0] * w[0] + w[1] * w[1] - L1 * L1 - L2 * L2) / (2.0 * L1 * L2)
+    }
+
+    /// Joint angles that put the grip point at `p` with the hand at angle `psi`, on the elbow branch
+    /// nearer `q`, or `None` out of reach.
+    fn ik(p: [f64; 2], psi: f64, q: &[f64]) -> Option<[f64; 3]> {
+        let c2 = elbow_cos(p, psi);
+        if !(-1.0..=1.0).contains(&c2) {
+            return None;
+        }
+        let w = [p[0] - L3 * psi.cos(), p[1] - L3 * psi.sin()];
+        let branch = |q2: f64| {
+            let q1 = w[1].atan2(w[0]) - (L2 * q2.sin()).atan2(L1 + L2 * q2.cos());
+            [q1, q2, psi - q1 - q2]
+        };
+        let (a, b) = (branch(c2.acos()), branch(-c2.acos()));
+        let cost = |s: &[f64; 3]| (0..3).map(|j| wrap(s[j] - q[j]).abs()).sum::<f64>();
+        Some(if cost(&a) <= cost(&b) { a } else { b })
+    }
+
+    /// Of the hand angles around the radial one, the one whose stand-off and grasp are both in reach
+    /// (off the arm's straight and folded limits) and nearest the arm's configuration.
+    fn choose_psi(payload: [f64; 2], q: &[f64]) -> Option<f64> {
+        let phi = payload[1].atan2(payload[0]);
+        (-8..=8)
+            .map(|k| phi + f64::from(k) * PI / 8.0)
+            .filter(|&psi| elbow_cos(standoff(payload, psi), psi).abs() < 0.97 && elbow_cos(payload, psi).abs() < 0.97)
+            .filter_map(|psi| {
+                let s = ik(standoff(payload, psi), psi, q)?;
+                let cost: f64 = (0..3).map(|j| wrap(s[j] - q[j]).abs()).sum();
+                Some((cost + 0.2 * wrap(psi - phi).abs(), psi))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, psi)| psi)
+    }
+
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    enum Phase {
+        Approach,
+        Enter,
+        Close(usize),
+        Carry,
+    }
+
+    struct Script {
+        phase: Phase,
+        start: [f64; 3],
+        /// The hand's angle for the approach, chosen again whenever it goes out of reach.
+        psi: Option<f64>,
+    }
+
+    impl Script {
+        fn new(g: &Gripper) -> Self {
+            let q = g.sim.qpos();
+            Script { phase: Phase::Approach, start: [q[0], q[1], q[2]], psi: None }
+        }
+
+        fn act(&mut self, g: &mut Gripper) -> [f32; 5] {
+            let (grip, payload) = (g.grip(), g.payload());
+            let q = g.sim.qpos()[..3].to_vec();
+            let v = g.sim.qvel()[..3].to_vec();
+            let speed = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            if matches!(self.phase, Phase::Approach | Phase::Enter) {
+                let reachable = self
+                    .psi
+                    .is_some_and(|psi| ik(standoff(payload, psi), psi, &q).is_some() && ik(payload, psi, &q).is_some());
+                if !reachable {
+                    self.psi = choose_psi(payload, &q);
+                }
+            }
+            let psi = self.psi.unwrap_or_else(|| payload[1].atan2(payload[0]));
+            let standoff = standoff(payload, psi);
+            self.phase = match self.phase {
+                Phase::Approach if distance(grip, standoff) < 0.015 && speed < 2.0 => Phase::Enter,
+                Phase::Enter if distance(grip, payload) < 0.008 => Phase::Close(0),
+                Phase::Close(_) if g.attached() => Phase::Carry,
+                Phase::Close(n) if !g.adhesion && n >= 6 => Phase::Carry,
+                Phase::Close(n) if n >= 10 => Phase::Approach,
+                Phase::Close(n) => Phase::Close(n + 1),
+                p => p,
+            };
+            let (target, fingers, kp) = match self.phase {
+                Phase::Approach => (ik(standoff, psi, &q), 1.0, KP),
+                Phase::Enter => (ik(payload, psi, &q), 1.0, KP),
+                Phase::Close(_) => (ik(payload, psi, &q), -1.0, KP),
+                Phase::Carry => (Some(self.start), -1.0, KP_CARRY),
+            };
+            let target = target.unwrap_or([q[0], q[1], q[2]]);
+            // Computed torque on the arm's joints, critically damped: M (kp e - kd v) + bias - passive.
+            let kd = 2.0 * kp.sqrt();
+            g.sim.data.forward();
+            let nv = g.sim.qvel().len();
+            let mut m = vec![0.0; nv * nv];
+            g.sim.data.full_m(&mut m).unwrap();
+            let (bias, passive) = (g.sim.data.qfrc_bias(), g.sim.data.qfrc_passive());
+            let acc: Vec<f64> = (0..3).map(|j| kp * wrap(target[j] - q[j]) - kd * v[j]).collect();
+            let mut a = [fingers as f32; 5];
+            for j in 0..3 {
+                let tau: f64 = (0..3).map(|k| m[j * nv + k] * acc[k]).sum::<f64>() + bias[j] - passive[j];
+                a[j] = (tau / GEARS[j]).clamp(-1.0, 1.0) as f32;
+            }
+            a
+        }
+    }
+
+    /// Runs the controller on `episodes` seeds from `base`: (successes, episodes with a grasp, mean return).
+    fn run(base: u64, episodes: u64, adhesion: bool) -> (u64, u64, f64) {
+        let mut g = Gripper::new(false).unwrap();
+        g.adhesion = adhesion;
+        let mut obs = [0.0f32; OBS_DIM];
+        let (mut successes, mut grasps, mut total) = (0, 0, 0.0);
+        for seed in base..base + episodes {
+            g.reset(seed, &mut obs).unwrap();
+            let mut script = Script::new(&g);
+            let mut grasped = false;
+            loop {
+                let a = script.act(&mut g);
+                let out = g.step(&a, &mut obs).unwrap();
+                total += f64::from(out.reward);
+                grasped |= g.grasped();
+                if out.terminated || out.truncated {
+                    break;
+                }
+            }
+            successes += u64::from(g.success() == Some(true));
+            grasps += u64::from(grasped);
+        }
+        (successes, grasps, total / episodes as f64)
+    }
+
+    #[test]
+    fn a_scripted_controller_brings_the_payload_home_and_the_adhesion_keeps_hold_of_it() {
+        let episodes = 200;
+        let (home, grasps, mean) = run(10_000, episodes, true);
+        eprintln!("scripted gripper: {home}/{episodes} brought home, {grasps} grasped, mean return {mean:.2}");
+        let (home_contact, grasps_contact, mean_contact) = run(10_000, episodes, false);
+        eprintln!(
+            "contact alone: {home_contact}/{episodes} brought home, {grasps_contact} grasped, mean return {mean_contact:.2}"
+        );
+        assert!(home * 10 >= episodes * 7, "{home} of {episodes} brought home");
+        assert!(mean > -26.0, "mean return {mean:.2}");
+        assert!(home_contact * 3 < home * 2, "contact alone brought {home_contact} home, the adhesion {home}");
     }
 }
