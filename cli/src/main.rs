@@ -90,12 +90,14 @@ enum Command {
         /// from one that goes elsewhere.
         #[arg(long)]
         episodes_csv: Option<PathBuf>,
-        /// Water maze: also run the memory probe on the --episodes evaluation episodes (at least 20). It
-        /// reads the platform's centre linearly from the actor's and the critics' trunk features 0, 5 and
-        /// 10 steps after each relocation, before the platform is found again (fitted on half the
-        /// episodes, tested on the other half), and prints R² and the error in metres, beside the
-        /// observation alone (no memory) and a perfect memory of the first find. With --all-checkpoints:
-        /// the newest checkpoint.
+        /// Water maze, reacher and gripper: also run the memory probe on the --episodes evaluation episodes
+        /// (at least 20). It reads what the task hides linearly from the actor's and the critics' trunk
+        /// features (fitted on half the episodes, tested on the other half), and prints R² and the error in
+        /// metres beside the observation alone (no memory). The water maze: the platform's centre 0, 5 and
+        /// 10 steps after each relocation, before the platform is found again, beside a perfect memory of
+        /// the first find. The reacher and the gripper: the target (the home) that only the first
+        /// observation shows, at steps 1, T/4, T/2 and T-1; for the reacher beside where the fingertip is.
+        /// With --all-checkpoints: the newest checkpoint.
         #[arg(long)]
         probe: bool,
         /// Reacher and gripper: also draw --frame-count pictures of the first evaluation episode, evenly
@@ -409,9 +411,18 @@ fn main() -> Result<()> {
                 if attempts_csv.is_some() {
                     bail!("--attempts-csv lists water-maze attempts; this run's task is {}", spec.name);
                 }
-                if probe {
-                    bail!("--probe reads the water maze's hidden platform; this run's task is {}", spec.name);
-                }
+            }
+            if probe
+                && !matches!(
+                    spec.name,
+                    tasks::TaskName::Watermaze | tasks::TaskName::Reacher | tasks::TaskName::Gripper
+                )
+            {
+                bail!(
+                    "--probe reads the water maze's platform, the reacher's target or the gripper's home; this run's task \
+                     is {}",
+                    spec.name
+                );
             }
             let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, tch::Device::Cpu)
                 .map_err(anyhow::Error::msg)?;
@@ -506,7 +517,13 @@ fn main() -> Result<()> {
             // Last, so a probe that finds too few relocations costs none of the files above.
             if let Some((_, runs)) = last.as_ref().filter(|_| probe) {
                 // The agent still holds the last evaluated checkpoint.
-                learner::probe::memory_probe(&config.task, &agent, &runs[..episodes])?.print();
+                let runs = &runs[..episodes];
+                let probe = if spec.name == tasks::TaskName::Watermaze {
+                    learner::probe::memory_probe(&config.task, &agent, runs)?
+                } else {
+                    learner::probe::first_observation_probe(&config.task, &agent, runs)?
+                };
+                probe.print();
             }
         }
         Command::BenchLearner { config, batch, steps, updates, threads, algorithm, device } => {

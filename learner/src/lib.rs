@@ -8,7 +8,8 @@
 //! - [`checkpoint`]: atomic safetensors + JSON checkpoints;
 //! - [`eval`]: the evaluation protocol (deterministic policy, disjoint seeds, attempt statistics);
 //! - [`learn`]: the learner's loop, the same in both modes, between a batch source and a snapshot sink;
-//! - [`probe`]: the water maze's memory probe (how precisely each network's state holds the platform);
+//! - [`probe`]: the memory probes (how precisely each network's state holds the water maze's platform, the
+//!   reacher's target or the gripper's home);
 //! - [`metrics`]: a run folder's metric files (metrics.jsonl, eval.csv, TensorBoard, the learning curve);
 //! - [`service`]: the learner process: samples from the replay server, updates, publishes snapshots,
 //!   answers gRPC queries, serves Prometheus metrics;

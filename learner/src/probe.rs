@@ -1,4 +1,7 @@
-//! The water maze's memory probe: how precisely does each network hold the hidden platform?
+//! The memory probes: how precisely does each network hold what the task showed and then hid?
+//!
+//! [`memory_probe`], the water maze's: the hidden platform. [`first_observation_probe`], the reacher's and
+//! the gripper's: the target, or the home, that only the first observation shows.
 //!
 //! After a relocation the agent stands at a random place, so the observation says nothing about where
 //! the platform is; only what the recurrent state kept from the earlier attempts can. The probe takes the
@@ -59,6 +62,10 @@ pub struct ProbeLine {
 /// The probe's result: per offset the points it fitted and tested on, and its lines.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Probe {
+    /// What is read, from which features, and where (the table's first line).
+    pub what: String,
+    /// The steps the table's columns read at.
+    pub offsets: Vec<usize>,
     pub fit: Vec<usize>,
     pub test: Vec<usize>,
     pub lines: Vec<ProbeLine>,
@@ -66,12 +73,9 @@ pub struct Probe {
 
 impl Probe {
     pub fn print(&self) {
-        println!(
-            "memory probe: the platform's centre read linearly from each network's trunk features k steps after \
-             each relocation, before it finds the platform again (ridge regression fitted on the first half of \
-             the episodes, R² and error in metres on the other half)"
-        );
-        let head: String = OFFSETS.iter().map(|k| format!(" {:>8} {:>7}", format!("k={k}: R²"), "error")).collect();
+        println!("{}", self.what);
+        let head: String =
+            self.offsets.iter().map(|k| format!(" {:>8} {:>7}", format!("k={k}: R²"), "error")).collect();
         println!("  {:<52} {:>5}{head}", "features", "dims");
         let counts: String =
             self.fit.iter().zip(&self.test).map(|(f, t)| format!(" {:>16}", format!("{f} / {t}"))).collect();
@@ -195,7 +199,131 @@ pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeI
         dims: 0,
         scores: perfect,
     });
-    Ok(Probe { fit: sets.iter().map(|s| s.0.len()).collect(), test: sets.iter().map(|s| s.1.len()).collect(), lines })
+    Ok(Probe {
+        what: "memory probe: the platform's centre read linearly from each network's trunk features k steps after \
+               each relocation, before it finds the platform again (ridge regression fitted on the first half of \
+               the episodes, R² and error in metres on the other half)"
+            .to_string(),
+        offsets: OFFSETS.to_vec(),
+        fit: sets.iter().map(|s| s.0.len()).collect(),
+        test: sets.iter().map(|s| s.1.len()).collect(),
+        lines,
+    })
+}
+
+/// The reacher's target, or the gripper's home (the grip point at the start): what the first observation
+/// shows and the later ones hide, as the indices of its `x, y` in the observation and its name.
+fn shown_first(task: &TaskConfig) -> Result<(tasks::TaskName, [usize; 2], &'static str)> {
+    let task_name = task.name.parse::<tasks::TaskName>().ok();
+    let (task_name, index, name) = match task_name {
+        Some(n @ tasks::TaskName::Reacher) => (n, [11, 12], "the target"),
+        Some(n @ tasks::TaskName::Gripper) => (n, [13, 14], "the home"),
+        _ => {
+            bail!(
+                "the first-observation probe reads the reacher's target or the gripper's home; this task is {}",
+                task.name
+            )
+        }
+    };
+    if task.full {
+        bail!(
+            "the first-observation probe needs the partially observed {}; the full variant shows {name} at every step",
+            task.name
+        );
+    }
+    Ok((task_name, index, name))
+}
+
+/// The reacher's and the gripper's memory probe. On greedy evaluation episodes of the agent's actor it
+/// reads the target (the home), which the first observation shows, linearly from each network's trunk
+/// features at steps 1, `T/4`, `T/2` and `T-1` of every episode: a ridge regression fitted on the first
+/// half of the episodes, scored on the other half (R² over both coordinates and the mean error in
+/// metres), beside the observation alone (no memory). A critic that reads the first observation
+/// (`agent.critic_first_obs`) sees it at every step, so its line is the probe's ceiling. For the reacher a
+/// last line gives where the fingertip ends, the error of the policy as a whole, to set beside the
+/// actor's memory: a state that holds the target more precisely than the reach ends leaves the rest to
+/// the head.
+pub fn first_observation_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeInfo)]) -> Result<Probe> {
+    let (task_name, index, name) = shown_first(task)?;
+    let episodes = runs.len();
+    if episodes < 2 * MIN_EPISODES {
+        bail!(
+            "the memory probe needs at least {} episodes (half to fit, half to test), not {episodes}",
+            2 * MIN_EPISODES
+        );
+    }
+    let eps: Vec<Arc<Episode>> = runs.iter().map(|(episode, _)| Arc::new(episode.clone())).collect();
+    let od = eps[0].obs_dim;
+    let shown: Vec<[f64; 2]> =
+        eps.iter().map(|e| [f64::from(e.observations[index[0]]), f64::from(e.observations[index[1]])]).collect();
+    let horizon = eps.iter().map(|e| e.len()).min().unwrap_or(0);
+    if horizon < 4 {
+        bail!("the first-observation probe needs episodes of at least 4 steps, not {horizon}");
+    }
+    let offsets = vec![1, horizon / 4, horizon / 2, horizon - 1];
+    let half = episodes / 2;
+    let batch = Batch::new(&eps, Device::Cpu);
+    let steps = batch.obs.size()[1];
+    let features = tch::no_grad(|| {
+        let mut f = vec![("actor trunk".to_string(), agent.actor().features(&batch.obs, &batch.prev_action))];
+        f.push(("critic trunk".to_string(), agent.critic().features(&batch.obs, &batch.prev_action)));
+        if let Some(c2) = agent.twin_critic() {
+            f.push(("second critic trunk".to_string(), c2.features(&batch.obs, &batch.prev_action)));
+        }
+        f.push(("the observation alone (no memory)".to_string(), batch.obs.shallow_clone()));
+        f
+    });
+    let mut lines = Vec::new();
+    for (line, f) in features {
+        let dims = f.size()[2] as usize;
+        let flat = f.reshape([-1, dims as i64]);
+        let rows = |range: std::ops::Range<usize>, k: usize| -> Result<Vec<f64>> {
+            let index: Vec<i64> = range.map(|i| i as i64 * steps + k as i64).collect();
+            Ok(Vec::<f64>::try_from(
+                flat.index_select(0, &Tensor::from_slice(&index)).to_kind(Kind::Double).flatten(0, -1),
+            )?)
+        };
+        let target = |range: std::ops::Range<usize>| -> Vec<f64> { range.flat_map(|i| shown[i]).collect() };
+        let mut scores = Vec::new();
+        for &k in &offsets {
+            let (r2, error_m) = ridge_fit_test(
+                &rows(0..half, k)?,
+                &target(0..half),
+                &rows(half..episodes, k)?,
+                &target(half..episodes),
+                dims,
+            )?;
+            scores.push(Some(Score { r2, error_m }));
+        }
+        lines.push(ProbeLine { name: line, dims, scores });
+    }
+    if task_name == tasks::TaskName::Reacher {
+        // The fingertip (observation 9, 10) against the target, at the same steps of the test episodes.
+        let scores = offsets
+            .iter()
+            .map(|&k| {
+                let errs: Vec<f64> = (half..episodes)
+                    .map(|i| {
+                        let o = &eps[i].observations[k * od..];
+                        (f64::from(o[9]) - shown[i][0]).hypot(f64::from(o[10]) - shown[i][1])
+                    })
+                    .collect();
+                Some(Score { r2: None, error_m: errs.iter().sum::<f64>() / errs.len() as f64 })
+            })
+            .collect();
+        lines.push(ProbeLine { name: "where the fingertip is (the reach itself)".to_string(), dims: 0, scores });
+    }
+    Ok(Probe {
+        what: format!(
+            "memory probe: {name}, shown in the first observation only, read linearly from each network's trunk \
+             features at step k of every episode (ridge regression fitted on the first half of the episodes, R² \
+             and error in metres on the other half)"
+        ),
+        fit: vec![half; offsets.len()],
+        test: vec![episodes - half; offsets.len()],
+        offsets,
+        lines,
+    })
 }
 
 /// Fits `y ≈ x β + c` (2 outputs) by ridge regression on the fit rows and scores it on the test rows: R²
@@ -259,6 +387,37 @@ mod tests {
         let x_const: Vec<f64> = x_fit.chunks(3).flat_map(|r| [r[0], 1.0, r[2]]).collect();
         let (r2, _) = ridge_fit_test(&x_const, &map(&x_fit), &x_test[..30], &[0.1, 0.2].repeat(10), 3).unwrap();
         assert_eq!(r2, None);
+    }
+
+    #[test]
+    fn the_first_observation_probe_reads_the_target_where_the_critic_sees_it_and_refuses_other_tasks() {
+        // A critic that reads the first observation holds the target at every step: a linear read-out of
+        // its (untrained) trunk explains much of it, which it can only if the probe lines up the features
+        // with the right episodes' targets. The observation alone shows the target at step 0 only, and an
+        // untrained policy's fingertip does not follow it, so from step 1 on it explains next to nothing.
+        let reacher = TaskConfig::new(tasks::TaskName::Reacher);
+        let spec = tasks::make(&reacher).unwrap().spec().clone();
+        let config = crate::agent::AgentConfig { critic_first_obs: vec![11, 12, 13], ..Default::default() };
+        let agent = Agent::new(config, &spec, 1, Device::Cpu).unwrap();
+        let snap = Arc::new(agent.snapshot(1));
+        let runs = greedy_episodes(tasks::make(&reacher).unwrap(), &snap, 200, crate::eval::EVAL_SEED_BASE).unwrap();
+        let probe = first_observation_probe(&reacher, &agent, &runs).unwrap();
+        assert_eq!(probe.offsets, vec![1, 20, 40, 79]);
+        assert_eq!((probe.fit[0], probe.test[0]), (100, 100));
+        let line = |name: &str| probe.lines.iter().find(|l| l.name.starts_with(name)).unwrap();
+        for score in line("critic trunk").scores.iter().map(|s| s.unwrap()) {
+            assert!(score.r2.unwrap() > 0.4, "{score:?}");
+        }
+        for score in line("the observation alone").scores.iter().map(|s| s.unwrap()) {
+            assert!(score.r2.unwrap() < 0.1, "{score:?}");
+        }
+        assert!(line("where the fingertip").scores.iter().all(|s| s.unwrap().error_m > 0.0));
+        let err = first_observation_probe(&TaskConfig::new(tasks::TaskName::Pendulum), &agent, &runs).unwrap_err();
+        assert!(err.to_string().contains("pendulum"), "{err}");
+        let err = first_observation_probe(&reacher.clone().full(true), &agent, &runs).unwrap_err();
+        assert!(err.to_string().contains("full variant"), "{err}");
+        let err = first_observation_probe(&reacher, &agent, &runs[..19]).unwrap_err();
+        assert!(err.to_string().contains("at least 20 episodes"), "{err}");
     }
 
     #[test]
