@@ -19,6 +19,7 @@ reacher=("RDPG-LSTM, 0.1 updates per step=$R/reacher-a-lstm-seed1.eval.csv"
   "RDPG-LSTM, critic reads the first target, chrono 80=$R/reacher-d-lstm-first-chrono-seed1.eval.csv"
   "RDPG-LSTM, the preset (decay from 300 k)=results/reacher/reacher-lstm-seed1.eval.csv"
   "RDPG-LSTM, the preset, forget_bias 8=$R/reacher-f-lstm-fb8-seed1.eval.csv"
+  "RDPG-LSTM, the preset, actor LSTM 128=$R/reacher-g-lstm-h128-seed1.eval.csv"
   "DDPG, full state (oracle), 0.1=$R/reacher-a-full-ddpg-seed1.eval.csv")
 plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" \
   --title "reacher (target seen once): evaluation return, seed 1" --out "$out/reacher/return-search.png"
