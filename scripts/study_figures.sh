@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Redraws every curve of the studies in docs/experiments/ (the water maze's recipe search, the reacher's
-# and the gripper's first runs, the pixel pendulum's replay ratio, the pixel reacher's learning-rate
+# and the gripper's runs, the pixel pendulum's replay ratio, the pixel reacher's learning-rate
 # decay) from the committed CSVs (`./hippo figures --studies` runs it), with no training. Frame strips and the trajectories without a committed
 # CSV need the runs' checkpoints and are not redrawn here. The results page's figures are
 # scripts/figures.sh's.
@@ -27,7 +27,13 @@ plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" --metric success 
   --title "reacher: success rate, seed 1" --out "$out/reacher/success-search.png"
 
 G=docs/experiments/gripper
-gripper=("RDPG-LSTM=$G/gripper-lstm-seed1.eval.csv" "DDPG, full state (oracle)=$G/gripper-full-ddpg-seed1.eval.csv")
+gripper=("RDPG-LSTM, contact alone=$G/gripper-lstm-seed1.eval.csv"
+  "DDPG, full state (oracle), contact alone=$G/gripper-full-ddpg-seed1.eval.csv"
+  "RDPG-LSTM=$G/adhesion-lstm-seed1.eval.csv"
+  "DDPG, same observations=$G/adhesion-ddpg-seed1.eval.csv"
+  "DDPG, full state (oracle)=$G/adhesion-full-ddpg-seed1.eval.csv"
+  "the oracle, OU sigma 0.15=$G/adhesion-full-ddpg-ou015-seed1.eval.csv"
+  "the oracle, 0.25 updates per step=$G/adhesion-full-ddpg-u025-seed1.eval.csv")
 plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" \
   --title "gripper (home seen once): evaluation return, seed 1" --out "$out/gripper/return-search.png"
 plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" --metric success \
