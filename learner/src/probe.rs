@@ -108,12 +108,7 @@ pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeI
         bail!("the memory probe needs the partially observed water maze; the full variant shows the platform");
     }
     let episodes = runs.len();
-    if episodes < 2 * MIN_EPISODES {
-        bail!(
-            "the memory probe needs at least {} episodes (half to fit, half to test), not {episodes}",
-            2 * MIN_EPISODES
-        );
-    }
+    enough_episodes(episodes)?;
     let eps: Vec<Arc<Episode>> = runs.iter().map(|(episode, _)| Arc::new(episode.clone())).collect();
     let relocations: Vec<&[usize]> = runs.iter().map(|(_, info)| info.relocations.as_slice()).collect();
     let platforms: Vec<[f64; 2]> =
@@ -147,26 +142,14 @@ pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeI
     let steps = batch.obs.size()[1];
     let target = |set: &[(usize, usize)]| -> Vec<f64> { set.iter().flat_map(|&(i, _)| platforms[i]).collect() };
 
-    let features = tch::no_grad(|| {
-        let mut f = vec![("actor trunk".to_string(), agent.actor().features(&batch.obs, &batch.prev_action))];
-        f.push(("critic trunk".to_string(), agent.critic().features(&batch.obs, &batch.prev_action)));
-        if let Some(c2) = agent.twin_critic() {
-            f.push(("second critic trunk".to_string(), c2.features(&batch.obs, &batch.prev_action)));
-        }
-        f.push(("the observation alone (no memory)".to_string(), batch.obs.shallow_clone()));
-        f
-    });
+    let features = trunk_features(agent, &batch);
     let mut lines = Vec::new();
     for (name, f) in features {
         let dims = f.size()[2] as usize;
         let flat = f.reshape([-1, dims as i64]);
         // The rows at `set`'s points, as f64.
-        let rows = |set: &[(usize, usize)]| -> Result<Vec<f64>> {
-            let index: Vec<i64> = set.iter().map(|&(i, j)| i as i64 * steps + j as i64).collect();
-            Ok(Vec::<f64>::try_from(
-                flat.index_select(0, &Tensor::from_slice(&index)).to_kind(Kind::Double).flatten(0, -1),
-            )?)
-        };
+        let rows =
+            |set: &[(usize, usize)]| rows_at(&flat, set.iter().map(|&(i, j)| i as i64 * steps + j as i64).collect());
         let mut scores = Vec::new();
         for ((fit, test), &ok) in sets.iter().zip(&usable) {
             scores.push(if ok {
@@ -246,12 +229,7 @@ fn shown_first(task: &TaskConfig) -> Result<(tasks::TaskName, [usize; 2], &'stat
 pub fn first_observation_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeInfo)]) -> Result<Probe> {
     let (task_name, index, name) = shown_first(task)?;
     let episodes = runs.len();
-    if episodes < 2 * MIN_EPISODES {
-        bail!(
-            "the memory probe needs at least {} episodes (half to fit, half to test), not {episodes}",
-            2 * MIN_EPISODES
-        );
-    }
+    enough_episodes(episodes)?;
     let eps: Vec<Arc<Episode>> = runs.iter().map(|(episode, _)| Arc::new(episode.clone())).collect();
     let od = eps[0].obs_dim;
     let shown: Vec<[f64; 2]> =
@@ -264,24 +242,13 @@ pub fn first_observation_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episod
     let half = episodes / 2;
     let batch = Batch::new(&eps, Device::Cpu);
     let steps = batch.obs.size()[1];
-    let features = tch::no_grad(|| {
-        let mut f = vec![("actor trunk".to_string(), agent.actor().features(&batch.obs, &batch.prev_action))];
-        f.push(("critic trunk".to_string(), agent.critic().features(&batch.obs, &batch.prev_action)));
-        if let Some(c2) = agent.twin_critic() {
-            f.push(("second critic trunk".to_string(), c2.features(&batch.obs, &batch.prev_action)));
-        }
-        f.push(("the observation alone (no memory)".to_string(), batch.obs.shallow_clone()));
-        f
-    });
+    let features = trunk_features(agent, &batch);
     let mut lines = Vec::new();
     for (line, f) in features {
         let dims = f.size()[2] as usize;
         let flat = f.reshape([-1, dims as i64]);
-        let rows = |range: std::ops::Range<usize>, k: usize| -> Result<Vec<f64>> {
-            let index: Vec<i64> = range.map(|i| i as i64 * steps + k as i64).collect();
-            Ok(Vec::<f64>::try_from(
-                flat.index_select(0, &Tensor::from_slice(&index)).to_kind(Kind::Double).flatten(0, -1),
-            )?)
+        let rows = |range: std::ops::Range<usize>, k: usize| {
+            rows_at(&flat, range.map(|i| i as i64 * steps + k as i64).collect())
         };
         let target = |range: std::ops::Range<usize>| -> Vec<f64> { range.flat_map(|i| shown[i]).collect() };
         let mut scores = Vec::new();
@@ -324,6 +291,36 @@ pub fn first_observation_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episod
         offsets,
         lines,
     })
+}
+
+/// Both halves need at least [`MIN_EPISODES`] episodes.
+fn enough_episodes(episodes: usize) -> Result<()> {
+    if episodes < 2 * MIN_EPISODES {
+        bail!(
+            "the memory probe needs at least {} episodes (half to fit, half to test), not {episodes}",
+            2 * MIN_EPISODES
+        );
+    }
+    Ok(())
+}
+
+/// The features each probe reads, by name: the actor's and the critics' trunks over `batch`, and the
+/// observation itself.
+fn trunk_features(agent: &Agent, batch: &Batch) -> Vec<(String, Tensor)> {
+    tch::no_grad(|| {
+        let mut f = vec![("actor trunk".to_string(), agent.actor().features(&batch.obs, &batch.prev_action))];
+        f.push(("critic trunk".to_string(), agent.critic().features(&batch.obs, &batch.prev_action)));
+        if let Some(c2) = agent.twin_critic() {
+            f.push(("second critic trunk".to_string(), c2.features(&batch.obs, &batch.prev_action)));
+        }
+        f.push(("the observation alone (no memory)".to_string(), batch.obs.shallow_clone()));
+        f
+    })
+}
+
+/// The rows `index` of the features `flat` (`[N * T, F]`), as f64.
+fn rows_at(flat: &Tensor, index: Vec<i64>) -> Result<Vec<f64>> {
+    Ok(Vec::<f64>::try_from(flat.index_select(0, &Tensor::from_slice(&index)).to_kind(Kind::Double).flatten(0, -1))?)
 }
 
 /// Fits `y ≈ x β + c` (2 outputs) by ridge regression on the fit rows and scores it on the test rows: R²
