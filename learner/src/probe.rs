@@ -195,12 +195,12 @@ pub fn memory_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episode, EpisodeI
 }
 
 /// The reacher's target, or the gripper's home (the grip point at the start): what the first observation
-/// shows and the later ones hide, as the indices of its `x, y` in the observation and its name.
-fn shown_first(task: &TaskConfig) -> Result<(tasks::TaskName, [usize; 2], &'static str)> {
+/// shows and the later ones hide, as where its `x, y` start in the observation, and its name.
+fn shown_first(task: &TaskConfig) -> Result<(tasks::TaskName, usize, &'static str)> {
     let task_name = task.name.parse::<tasks::TaskName>().ok();
     let (task_name, index, name) = match task_name {
-        Some(n @ tasks::TaskName::Reacher) => (n, [11, 12], "the target"),
-        Some(n @ tasks::TaskName::Gripper) => (n, [13, 14], "the home"),
+        Some(n @ tasks::TaskName::Reacher) => (n, tasks::reacher::TARGET_OBS, "the target"),
+        Some(n @ tasks::TaskName::Gripper) => (n, tasks::gripper::GRIP_OBS, "the home"),
         _ => {
             bail!(
                 "the first-observation probe reads the reacher's target or the gripper's home; this task is {}",
@@ -233,7 +233,7 @@ pub fn first_observation_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episod
     let eps: Vec<Arc<Episode>> = runs.iter().map(|(episode, _)| Arc::new(episode.clone())).collect();
     let od = eps[0].obs_dim;
     let shown: Vec<[f64; 2]> =
-        eps.iter().map(|e| [f64::from(e.observations[index[0]]), f64::from(e.observations[index[1]])]).collect();
+        eps.iter().map(|e| [f64::from(e.observations[index]), f64::from(e.observations[index + 1])]).collect();
     let horizon = eps.iter().map(|e| e.len()).min().unwrap_or(0);
     if horizon < 4 {
         bail!("the first-observation probe needs episodes of at least 4 steps, not {horizon}");
@@ -265,14 +265,15 @@ pub fn first_observation_probe(task: &TaskConfig, agent: &Agent, runs: &[(Episod
         lines.push(ProbeLine { name: line, dims, scores });
     }
     if task_name == tasks::TaskName::Reacher {
-        // The fingertip (observation 9, 10) against the target, at the same steps of the test episodes.
+        // The fingertip against the target, at the same steps of the test episodes.
+        let tip = tasks::reacher::FINGERTIP_OBS;
         let scores = offsets
             .iter()
             .map(|&k| {
                 let errs: Vec<f64> = (half..episodes)
                     .map(|i| {
                         let o = &eps[i].observations[k * od..];
-                        (f64::from(o[9]) - shown[i][0]).hypot(f64::from(o[10]) - shown[i][1])
+                        (f64::from(o[tip]) - shown[i][0]).hypot(f64::from(o[tip + 1]) - shown[i][1])
                     })
                     .collect();
                 Some(Score { r2: None, error_m: errs.iter().sum::<f64>() / errs.len() as f64 })

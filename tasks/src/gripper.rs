@@ -95,6 +95,8 @@ const MJCF: &str = r#"
 
 pub const HORIZON: usize = 100;
 pub const OBS_DIM: usize = 19;
+/// Where the grip point's `x, y` start in the observation; in `o_1` they are the home.
+pub const GRIP_OBS: usize = 13;
 pub const FINGER_RANGE: f64 = 0.011;
 pub const SUCCESS_DISTANCE: f64 = 0.03;
 // Site order in the model above.
@@ -211,8 +213,8 @@ impl Gripper {
         }
         let g = self.grip();
         let psi = q[0] + q[1] + q[2];
-        obs[13] = g[0] as f32;
-        obs[14] = g[1] as f32;
+        obs[GRIP_OBS] = g[0] as f32;
+        obs[GRIP_OBS + 1] = g[1] as f32;
         obs[15] = psi.cos() as f32;
         obs[16] = psi.sin() as f32;
         let p = self.payload();

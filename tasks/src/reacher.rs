@@ -60,6 +60,10 @@ pub const LINKS: [f64; 3] = [0.12, 0.10, 0.08];
 pub const REACH: f64 = 0.30;
 pub const SUCCESS_DISTANCE: f64 = 0.02;
 pub const OBS_DIM: usize = 14;
+/// Where the fingertip's `x, y` start in the observation.
+pub const FINGERTIP_OBS: usize = 9;
+/// Where the target's `x, y` start in the observation (shown in `o_1` only, unless `full`).
+pub const TARGET_OBS: usize = 11;
 
 #[derive(Debug)]
 pub struct Reacher {
@@ -105,13 +109,13 @@ impl Reacher {
             obs[6 + j] = v[j] as f32;
         }
         let tip = self.fingertip();
-        obs[9] = tip[0] as f32;
-        obs[10] = tip[1] as f32;
+        obs[FINGERTIP_OBS] = tip[0] as f32;
+        obs[FINGERTIP_OBS + 1] = tip[1] as f32;
         let visible = self.clock.spec().full || self.clock.t() == 0;
         let (tx, ty, flag) = if visible { (self.target[0], self.target[1], 1.0) } else { (0.0, 0.0, 0.0) };
-        obs[11] = tx as f32;
-        obs[12] = ty as f32;
-        obs[13] = flag as f32;
+        obs[TARGET_OBS] = tx as f32;
+        obs[TARGET_OBS + 1] = ty as f32;
+        obs[TARGET_OBS + 2] = flag as f32;
     }
 }
 
