@@ -102,6 +102,12 @@ pub struct AgentConfig {
     /// critic reads the history through its core alone. Low-dimensional features only (not a pixel
     /// task's frame). Default `[]`.
     pub critic_first_obs: Vec<usize>,
+    /// One factor per observation feature, by which every network (actor, critics and their targets)
+    /// multiplies the feature before reading it, e.g. to bring the reacher's positions, within 0.3 m of
+    /// the base, to the scale of its cosines. Empty: every factor 1. Snapshots fold the factors into
+    /// the actor's observation embedding, so actors and recorded episodes keep the task's raw
+    /// observations. Low-dimensional tasks only (not a pixel task's frame). Default `[]`.
+    pub obs_scale: Vec<f64>,
     /// Actor network.
     pub actor: NetConfig,
     /// Critic network.
@@ -124,6 +130,7 @@ impl Default for AgentConfig {
             action_reg: 0.0,
             lr_decay: None,
             critic_first_obs: Vec::new(),
+            obs_scale: Vec::new(),
             actor: NetConfig::default(),
             critic: NetConfig::default(),
         }
@@ -252,6 +259,31 @@ impl AgentConfig {
         Ok(())
     }
 
+    /// Checks [`AgentConfig::obs_scale`] against the task's observation.
+    fn validate_obs_scale(&self, task: &TaskSpec) -> Result<(), String> {
+        if self.obs_scale.is_empty() {
+            return Ok(());
+        }
+        if task.frame.is_some() {
+            return Err(format!(
+                "obs_scale: {} observes pixels; obs_scale is for low-dimensional observations",
+                task.name
+            ));
+        }
+        if self.obs_scale.len() != task.obs_dim {
+            return Err(format!(
+                "obs_scale: {} factors for {}'s observation of {} features (one factor per feature)",
+                self.obs_scale.len(),
+                task.name,
+                task.obs_dim
+            ));
+        }
+        if let Some((i, s)) = self.obs_scale.iter().enumerate().find(|(_, s)| !(s.is_finite() && **s > 0.0)) {
+            return Err(format!("obs_scale: factor {i} must be positive and finite, got {s}"));
+        }
+        Ok(())
+    }
+
     /// The network config actually used: DDPG forces feed-forward cores.
     fn net(&self, net: &NetConfig) -> NetConfig {
         let mut net = net.clone();
@@ -362,10 +394,11 @@ impl Agent {
         tch::manual_seed(seed as i64);
         let actor_arch = config.net(&config.actor).actor_arch(task, config.output());
         let critic_arch = config.net(&config.critic).actor_arch(task, OutputKind::Deterministic);
-        let build_actor = |vs: &nn::VarStore| Actor::new(&vs.root(), &actor_arch);
         config.validate_first_obs(task)?;
-        let first_obs = config.critic_first_obs.clone();
-        let build_critic = |vs: &nn::VarStore| Critic::reading_first(&vs.root(), &critic_arch, &first_obs);
+        config.validate_obs_scale(task)?;
+        let (first_obs, scale) = (config.critic_first_obs.clone(), config.obs_scale.clone());
+        let build_actor = |vs: &nn::VarStore| Actor::scaled(&vs.root(), &actor_arch, &scale);
+        let build_critic = |vs: &nn::VarStore| Critic::reading_first(&vs.root(), &critic_arch, &first_obs, &scale);
         let actor_vs = nn::VarStore::new(device);
         let actor = build_actor(&actor_vs);
         let critic_vs = nn::VarStore::new(device);
@@ -618,7 +651,7 @@ impl Agent {
 
     /// The current policy as a snapshot for the actors.
     pub fn snapshot(&self, version: u64) -> PolicySnapshot {
-        nets::snapshot(&self.actor_vs, self.actor.arch(), version, self.updates)
+        self.actor.snapshot(&self.actor_vs, version, self.updates)
     }
 
     /// Changes both learning rates from the next update on (the optimiser state is kept; a `lr_decay`

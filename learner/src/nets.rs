@@ -117,10 +117,15 @@ struct Trunk {
     act_embed: Option<nn::Linear>,
     /// `[w_ih, w_hh, b_ih, b_hh]` in libtorch's flat-weights order.
     core: Vec<Tensor>,
+    /// Per input feature, the factor it is multiplied by before the embedding reads it (low-dimensional
+    /// observations only; [`crate::agent::AgentConfig::obs_scale`]), with the same values as a tensor.
+    scale: Option<(Vec<f32>, Tensor)>,
 }
 
 impl Trunk {
-    fn new(p: &nn::Path, arch: &Architecture) -> Self {
+    /// A trunk of `arch` whose observation features are multiplied by `scale` (empty: by 1) before they
+    /// are embedded; `scale` has one factor per feature of `arch.obs_dim` (the caller checks).
+    fn new(p: &nn::Path, arch: &Architecture, scale: &[f64]) -> Self {
         let mut conv = Vec::new();
         let mut in_ch = 1;
         for (i, c) in arch.conv.iter().enumerate() {
@@ -147,7 +152,12 @@ impl Trunk {
             ];
             (Some(act), weights)
         };
-        Trunk { arch: arch.clone(), conv, obs_embed, act_embed, core }
+        let scale = (!scale.is_empty()).then(|| {
+            let v: Vec<f32> = scale.iter().map(|&x| x as f32).collect();
+            let t = Tensor::from_slice(&v).to_device(p.device());
+            (v, t)
+        });
+        Trunk { arch: arch.clone(), conv, obs_embed, act_embed, core, scale }
     }
 
     /// Width of the features this trunk outputs.
@@ -158,9 +168,10 @@ impl Trunk {
     /// `obs` `[N, T, obs_dim]`, `prev_action` `[N, T, act_dim]` → features `[N, T, F]`.
     fn forward(&self, obs: &Tensor, prev_action: &Tensor) -> Tensor {
         let (n, t) = (obs.size()[0], obs.size()[1]);
-        let x = match self.arch.frame {
-            None => obs.shallow_clone(),
-            Some(f) => {
+        let x = match (self.arch.frame, &self.scale) {
+            (None, None) => obs.shallow_clone(),
+            (None, Some((_, scale))) => obs * scale,
+            (Some(f), _) => {
                 let pixels = (f.height * f.width) as i64;
                 let mut z = obs.narrow(2, 0, pixels).reshape([n * t, 1, f.height as i64, f.width as i64]);
                 for c in &self.conv {
@@ -215,7 +226,14 @@ pub struct Actor {
 
 impl Actor {
     pub fn new(p: &nn::Path, arch: &Architecture) -> Self {
-        let trunk = Trunk::new(p, arch);
+        Self::scaled(p, arch, &[])
+    }
+
+    /// An actor that multiplies each observation feature by `obs_scale` (one factor per feature of
+    /// `arch.obs_dim`, or empty for none) before reading it; its [`Actor::snapshot`] folds the factors
+    /// into the embedding's weight, so the actors' `policy::Policy` reads the raw observation.
+    pub fn scaled(p: &nn::Path, arch: &Architecture, obs_scale: &[f64]) -> Self {
+        let trunk = Trunk::new(p, arch, obs_scale);
         let head = mlp(p, trunk.features(), &arch.head);
         let last = arch.head.last().copied().unwrap_or(trunk.features());
         let out = small_linear(p / "out", last, arch.out_dim());
@@ -224,6 +242,20 @@ impl Actor {
 
     pub fn arch(&self) -> &Architecture {
         &self.trunk.arch
+    }
+
+    /// This actor's variables in `vs` as a snapshot for the actors ([`snapshot`]), with the observation
+    /// scale, if any, folded into the embedding's weight: `W (s * o) = (W diag(s)) o`.
+    pub fn snapshot(&self, vs: &nn::VarStore, version: u64, learner_step: u64) -> PolicySnapshot {
+        let mut snap = snapshot(vs, self.arch(), version, learner_step);
+        if let Some((scale, _)) = &self.trunk.scale {
+            for t in snap.tensors.iter_mut().filter(|t| t.name == "obs_embed.weight") {
+                for row in t.data.chunks_mut(scale.len()) {
+                    row.iter_mut().zip(scale).for_each(|(w, s)| *w *= s);
+                }
+            }
+        }
+        snap
     }
 
     /// History features `h_t`, what the head reads: `[N, T, F]`.
@@ -278,18 +310,24 @@ pub struct Critic {
 
 impl Critic {
     pub fn new(p: &nn::Path, arch: &Architecture) -> Self {
-        Self::reading_first(p, arch, &[])
+        Self::reading_first(p, arch, &[], &[])
     }
 
     /// A critic whose trunk reads, beside each observation `o_t`, the features `first_obs` (indices into
     /// the observation) of the episode's first observation `o_1`. `o_1` is part of every history, so this
     /// is still a critic of the history `Q(h_t, a_t)`; it is handed, at every step, what the history's
     /// first step showed, instead of having to carry it through its core. Indices must lie below
-    /// `arch.obs_dim` (the caller checks; [`crate::agent::AgentConfig::critic_first_obs`]).
-    pub fn reading_first(p: &nn::Path, arch: &Architecture, first_obs: &[usize]) -> Self {
+    /// `arch.obs_dim` (the caller checks; [`crate::agent::AgentConfig::critic_first_obs`]). Each
+    /// observation feature, and each of `o_1`'s beside it, is multiplied by its factor of `obs_scale`
+    /// (one per feature of `arch.obs_dim`, or empty for none) before the trunk reads it.
+    pub fn reading_first(p: &nn::Path, arch: &Architecture, first_obs: &[usize], obs_scale: &[f64]) -> Self {
         let mut trunk_arch = arch.clone();
         trunk_arch.obs_dim += first_obs.len();
-        let trunk = Trunk::new(p, &trunk_arch);
+        let mut scale = obs_scale.to_vec();
+        if !scale.is_empty() {
+            scale.extend(first_obs.iter().map(|&i| obs_scale[i]));
+        }
+        let trunk = Trunk::new(p, &trunk_arch, &scale);
         let head = mlp(p, trunk.features() + arch.act_dim, &arch.head);
         let last = arch.head.last().copied().unwrap_or(trunk.features() + arch.act_dim);
         let out = small_linear(p / "out", last, 1);

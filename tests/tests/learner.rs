@@ -628,3 +628,52 @@ fn a_critic_reading_the_first_observation_sees_it_at_every_step_and_bad_indices_
         assert!(err.contains("critic_first_obs") && err.contains(needle), "{err}");
     }
 }
+
+#[test]
+fn an_observation_scale_multiplies_what_every_network_reads_and_is_folded_into_the_actors_snapshot() {
+    let task = spec(2, 1, None);
+    let scale = vec![5.0, 0.5];
+    let agent = |obs_scale: Vec<f64>| {
+        let config = AgentConfig { critic_first_obs: vec![1], obs_scale, ..AgentConfig::default() };
+        Agent::new(config, &task, 4, Device::Cpu)
+    };
+    let (scaled, plain) = (agent(scale.clone()).unwrap(), agent(vec![]).unwrap());
+    let mut rng = SplitMix64::new(12);
+    let eps = [episode(0, 30, false, &mut rng)];
+    let batch = Batch::new(&eps, Device::Cpu);
+    let (obs, prev) = (batch.obs.narrow(1, 0, 30), batch.prev_action.narrow(1, 0, 30));
+    let by_hand = &obs * Tensor::from_slice(&[5.0f32, 0.5]);
+    let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+    tch::no_grad(|| {
+        // The same seed draws the same weights; the scaled agent reads `s * o` where the plain one reads `o`.
+        let actor = gap(&scaled.actor().forward(&obs, &prev), &plain.actor().forward(&by_hand, &prev));
+        assert!(actor <= 1e-6, "actor: {actor}");
+        let q = |a: &Agent, o: &Tensor| a.critic().q(&a.critic().features(o, &prev), &batch.action);
+        let critic = gap(&q(&scaled, &obs), &q(&plain, &by_hand));
+        assert!(critic <= 1e-6, "critic (o_1's feature 1 included): {critic}");
+        assert!(gap(&q(&scaled, &obs), &q(&plain, &obs)) > 1e-4, "the scale changed nothing");
+    });
+    // The actors read raw observations: the snapshot carries the scale in its embedding.
+    let mut policy = Policy::from_snapshot(&scaled.snapshot(1)).unwrap();
+    let want = tch::no_grad(|| scaled.actor().forward(&obs, &prev));
+    let want = Vec::<f32>::try_from(want.flatten(0, -1)).unwrap();
+    let (o, p) =
+        (Vec::<f32>::try_from(obs.flatten(0, -1)).unwrap(), Vec::<f32>::try_from(prev.flatten(0, -1)).unwrap());
+    let mut state = policy.initial_state();
+    let mut out = [0.0f32];
+    for t in 0..30 {
+        policy.step(&mut state, &o[2 * t..2 * t + 2], &p[t..t + 1], &mut out).unwrap();
+        assert!((out[0] - want[t]).abs() <= 1e-5, "step {t}: policy {} against the tch actor {}", out[0], want[t]);
+    }
+
+    for (bad, needle) in
+        [(vec![1.0], "1 factors"), (vec![1.0, 0.0], "factor 1 must be positive"), (vec![f64::NAN, 1.0], "factor 0")]
+    {
+        let err = agent(bad).unwrap_err();
+        assert!(err.contains("obs_scale") && err.contains(needle), "{err}");
+    }
+    let pixels = spec(16 * 16, 1, Some(FrameShape { height: 16, width: 16 }));
+    let config = AgentConfig { obs_scale: vec![1.0; 256], ..AgentConfig::default() };
+    let err = Agent::new(config, &pixels, 1, Device::Cpu).unwrap_err();
+    assert!(err.contains("obs_scale") && err.contains("pixels"), "{err}");
+}
