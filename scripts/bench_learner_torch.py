@@ -8,11 +8,12 @@ it reaches the critic; gradient clipping, Adam on both, soft target updates).
 
 Two schedules, as hippo has:
 - serial: every operation in turn on one Python thread, with --threads intra-op threads;
-- overlap (--overlap): the critic's half (the target critic, critic loss, its backward and Adam step, its
-  target update) and the actor's half (the target policy's pass, its own forward, loss, backward and Adam
-  step) on two Python threads, each with half the intra-op threads; PyTorch's eager ops and autograd
-  release the GIL, so the halves run at once. As in hippo, the actor's half hands the target policy's
-  actions to the critic's half, and the critic's half its history features to the actor's half.
+- overlap (--overlap): the critic's half (the target policy's head, the target critic, critic loss, its
+  backward and Adam step, its target update) and the actor's half (the target policy's trunk, its own
+  forward, loss, backward and Adam step) on two Python threads, each with half the intra-op threads;
+  PyTorch's eager ops and autograd release the GIL, so the halves run at once. As in hippo, the actor's
+  half runs the target policy's trunk and hands its features to the critic's half, which applies the
+  target policy's head to them; the critic's half hands its history features to the actor's half.
 
 Usage: python scripts/bench_learner_torch.py [--batch 16] [--steps 200] [--updates 50] [--threads 2] [--overlap]
 (scripts/bench_learner.sh installs PyTorch into target/bench-venv and runs this beside `hippo bench-learner`, in rounds.)
@@ -123,15 +124,16 @@ def main():
     def target_pass(obs, prev, nexts):
         t0 = time.perf_counter()
         with torch.no_grad():
-            nexts.put(target_actor(obs, prev))
+            nexts.put(target_actor.trunk(obs, prev))
         add((time.perf_counter() - t0, 0.0, 0.0))
 
     def critic_half(obs, prev, act, rew, mask, not_done, features, nexts):
         t0 = time.perf_counter()
         h = critic.trunk(obs[:, :t], prev[:, :t])
         features.put(h.detach())
-        a_next = nexts.get()
+        next_features = nexts.get()
         with torch.no_grad():
+            a_next = torch.tanh(target_actor.head(next_features))
             q_next = target_critic.q(target_critic.trunk(obs, prev), a_next)[:, 1:]
             y = rew + gamma * not_done * q_next
         q = critic.q(h, act)

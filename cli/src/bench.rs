@@ -29,6 +29,9 @@ pub struct LearnerBench {
     pub forward_s: f64,
     pub backward_s: f64,
     pub optimizer_s: f64,
+    pub critic_half_s: f64,
+    pub actor_half_s: f64,
+    pub wait_s: f64,
 }
 
 impl LearnerBench {
@@ -49,6 +52,13 @@ impl LearnerBench {
             1e3 * self.backward_s / n,
             1e3 * self.optimizer_s / n,
             1e3 * self.total_s / n
+        );
+        println!(
+            "per update (ms): critic's half {:.2}, actor's half {:.2}, of which waiting for the other {:.2} \
+             (both halves' waits summed)",
+            1e3 * self.critic_half_s / n,
+            1e3 * self.actor_half_s / n,
+            1e3 * self.wait_s / n
         );
     }
 }
@@ -123,6 +133,9 @@ pub fn learner(
         forward_s: 0.0,
         backward_s: 0.0,
         optimizer_s: 0.0,
+        critic_half_s: 0.0,
+        actor_half_s: 0.0,
+        wait_s: 0.0,
     };
     let start = Instant::now();
     for _ in 0..updates {
@@ -133,6 +146,9 @@ pub fn learner(
         r.forward_s += s.forward_s;
         r.backward_s += s.backward_s;
         r.optimizer_s += s.optimizer_s;
+        r.critic_half_s += s.critic_half_s;
+        r.actor_half_s += s.actor_half_s;
+        r.wait_s += s.wait_s;
     }
     r.total_s = start.elapsed().as_secs_f64();
     Ok(r)

@@ -22,11 +22,11 @@
 //!
 //! Because both gradients are taken under the same parameters and land on disjoint networks, the update
 //! splits into a critic half (steps 1-2) and an actor half (step 3) that run side by side on two threads
-//! when the process has two or more (`Agent::set_threads`). The target policy's pass of step 1 reads only
-//! the target actor, so it runs first on the actor's half and hands its actions over: each half then
-//! carries about the same work (in passes over the batch, counting a backward pass as two forward ones:
-//! the critic's features, the target critic and the critic's backward, 4; the target policy, the actor
-//! and its backward, 4). PyTorch can overlap the same halves on two Python threads
+//! when the process has two or more (`Agent::set_threads`). The target policy of step 1 reads only the
+//! target actor, and it is split between the halves to balance them: its trunk runs first on the actor's
+//! half and hands its features over, its head runs on the critic's half. Each half then carries about
+//! the same work, and neither waits for the other (`hippo bench-learner` prints each half's time and
+//! its waits). PyTorch can overlap the same halves on two Python threads
 //! (`scripts/bench_learner_torch.py --overlap`); `scripts/bench_learner.sh` times all four schedules.
 //!
 //! DDPG is this update with feed-forward networks (`core = none`): `h_t` is just `o_t`.
@@ -42,7 +42,7 @@ use tch::{Device, Kind, Tensor, nn};
 
 use crate::adam::{Adam, soft_update};
 use crate::batch::Batch;
-use crate::nets::{self, Actor, Critic, FrozenQ, NetConfig};
+use crate::nets::{self, Actor, ActorHead, Critic, FrozenQ, NetConfig};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -315,6 +315,13 @@ pub struct UpdateStats {
     pub forward_s: f64,
     pub backward_s: f64,
     pub optimizer_s: f64,
+    /// Each half's time from its start to its end (with the halves side by side, the update's wall time
+    /// is the larger of the two plus what runs before and after them).
+    pub critic_half_s: f64,
+    pub actor_half_s: f64,
+    /// Time the halves spent waiting for each other: the critic's for the target policy's features, the
+    /// actor's for the critic's history features (summed).
+    pub wait_s: f64,
 }
 
 /// What each half of an update hands back.
@@ -324,8 +331,16 @@ struct Half {
     grad_norm: f64,
     /// The second critic's, in the critic's half with `twin_critics`.
     grad_norm2: Option<f64>,
-    /// Seconds in forward + loss, backward, and optimizer.
+    /// Seconds in forward + loss (waits included), backward, and optimizer.
     times: [f64; 3],
+    /// Seconds waiting for the other half, and from the half's start to its end.
+    waited: f64,
+    span: f64,
+}
+
+/// Seconds since `start`.
+fn secs(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64()
 }
 
 /// Seconds since `*mark`, moving the mark to now.
@@ -492,7 +507,8 @@ impl Agent {
     /// One update on `batch`: the module docs' steps 1-4, in that order within each half. The critic's
     /// half (targets, critic loss, its Adam step and soft update) and the actor's half (actor loss, its
     /// Adam step) read the same parameters and write disjoint ones, so [`both`] may run them side by
-    /// side; the only thing that crosses over is the critic's history features `h_t`.
+    /// side; what crosses over is the target policy's trunk features (to the critic's half) and the
+    /// critic's history features `h_t` (to the actor's half).
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         // Every noise draw first, so the stream's order never depends on which thread uses it.
         let target_nu = self.target_noise(&batch.prev_action.size());
@@ -506,15 +522,15 @@ impl Agent {
         // Each half owns its handles on the batch (a tensor handle may not be shared between threads).
         let (c_batch, a_batch) = (Histories::of(batch), Histories::of(batch));
         let (features_tx, features_rx) = std::sync::mpsc::channel::<Tensor>();
-        // The target policy's actions of step 1: on the actor's half when the halves run side by side,
-        // before both otherwise (the critic's half, run first, waits for them).
+        // Step 1's target policy: its trunk's features on the actor's half when the halves run side by
+        // side, before both otherwise (the critic's half, run first, waits for them); its head on the
+        // critic's half, which balances the two halves' work.
         let (next_tx, next_rx) = std::sync::mpsc::channel::<Tensor>();
-        let target_pass_on_actor_half = if pool.is_some() {
-            Some(target_nu)
-        } else {
-            let _ = next_tx.send(next_actions(&self.target_actor, &a_batch, target_nu.as_ref()));
-            None
-        };
+        let target_trunk_on_actor_half = pool.is_some();
+        if !target_trunk_on_actor_half {
+            let _ = next_tx.send(target_features(&self.target_actor, &a_batch));
+        }
+        let target_head = self.target_actor.head().shared();
         // The actor's half reads a copy of the critic's head, so the critic may take its Adam step meanwhile.
         let frozen = self.critic.frozen_head();
         let lr_factor = self.config.lr_factor(self.updates);
@@ -539,11 +555,15 @@ impl Agent {
             move || {
                 let b = c_batch;
                 let mut mark = Instant::now();
+                let start = mark;
                 let h = critic.features(&b.obs, &b.prev);
                 let _ = features_tx.send(h.detach());
                 // 1. y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}), from the target networks.
                 let second_target = twin.as_ref().map(|tw| &tw.target);
-                let a_next = next_rx.recv().expect("the target policy's actions are sent before either half waits");
+                let wait = Instant::now();
+                let next = next_rx.recv().expect("the target policy's features are sent before either half waits");
+                let waited = wait.elapsed().as_secs_f64();
+                let a_next = tch::no_grad(|| target_policy(&target_head, &next, target_nu.as_ref()));
                 let y = critic_targets(target_critic, second_target, &b, gamma, &a_next);
                 // 2. The masked mean of (Q(h_t, a_t) - y_t)^2 (both critics' sum with twin critics).
                 let second = twin.as_ref().map(|tw| &tw.net);
@@ -563,18 +583,22 @@ impl Agent {
                     norm
                 });
                 let loss = if grad_norm2.is_some() { loss / 2.0 } else { loss };
-                Half { loss, q_mean: Some(q_mean), grad_norm, grad_norm2, times: [forward, backward, lap(&mut mark)] }
+                let times = [forward, backward, lap(&mut mark)];
+                Half { loss, q_mean: Some(q_mean), grad_norm, grad_norm2, times, waited, span: secs(start) }
             },
             move || {
                 let b = a_batch;
                 let mut mark = Instant::now();
-                // 1. (part) a'_{t+1} from the target policy, for the critic's half.
-                if let Some(noise) = target_pass_on_actor_half {
-                    let _ = next_tx.send(next_actions(target_actor, &b, noise.as_ref()));
+                let start = mark;
+                // 1. (part) the target policy's features of h_1 .. h_{T+1}, for the critic's half.
+                if target_trunk_on_actor_half {
+                    let _ = next_tx.send(target_features(target_actor, &b));
                 }
                 // 3. -Q(h_t, mu(h_t)) through the critic's fixed features and head, BPTT through the actor.
                 let (a_pi, pre) = actor.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
+                let wait = Instant::now();
                 let h = features_rx.recv().expect("the critic's half sends its features before anything else");
+                let waited = wait.elapsed().as_secs_f64();
                 let loss = actor_loss(&frozen, &h, &a_pi, &pre, &b.mask, action_reg);
                 let forward = lap(&mut mark);
                 loss.backward();
@@ -582,7 +606,8 @@ impl Agent {
                 // 4. Adam on the actor (its target moves after both halves: the critic's half reads it).
                 let grad_norm = actor_opt.clip_grad_norm(clip);
                 actor_opt.step();
-                Half { loss, q_mean: None, grad_norm, grad_norm2: None, times: [forward, backward, lap(&mut mark)] }
+                let times = [forward, backward, lap(&mut mark)];
+                Half { loss, q_mean: None, grad_norm, grad_norm2: None, times, waited, span: secs(start) }
             },
         );
         let mut mark = Instant::now();
@@ -601,6 +626,9 @@ impl Agent {
             forward_s: cf + af,
             backward_s: cb + ab,
             optimizer_s: co + ao + lap(&mut mark),
+            critic_half_s: critic_half.span,
+            actor_half_s: actor_half.span,
+            wait_s: critic_half.waited + actor_half.waited,
         }
     }
 
@@ -716,7 +744,12 @@ impl Histories {
 /// Step 1, first part: the target policy's actions `a'` over the whole histories `h_1 .. h_{T+1}`, without
 /// gradient (with `noise`, see [`target_policy`]).
 fn next_actions(target_actor: &Actor, b: &Histories, noise: Option<&Tensor>) -> Tensor {
-    tch::no_grad(|| target_policy(target_actor, &b.full_obs, &b.full_prev, noise))
+    tch::no_grad(|| target_policy(target_actor.head(), &target_features(target_actor, b), noise))
+}
+
+/// The target policy's trunk features over the whole histories `h_1 .. h_{T+1}`, without gradient.
+fn target_features(target_actor: &Actor, b: &Histories) -> Tensor {
+    tch::no_grad(|| target_actor.features(&b.full_obs, &b.full_prev))
 }
 
 /// Step 1, the critic targets `y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1})`, `[N, T]`, without
@@ -768,13 +801,13 @@ fn actor_loss(frozen: &FrozenQ, h: &Tensor, a_pi: &Tensor, pre: &Tensor, mask: &
     (per_step * mask).sum(Kind::Float) / mask.sum(Kind::Float)
 }
 
-/// The target policy's actions over whole sequences: `pi'(h, nu')` for RSVG(0) (`noise` is `nu'`),
-/// `mu'(h)` otherwise, plus the clipped smoothing noise when there is some.
-fn target_policy(target_actor: &Actor, obs: &Tensor, prev_action: &Tensor, noise: Option<&Tensor>) -> Tensor {
-    match target_actor.arch().output {
-        OutputKind::Gaussian => target_actor.act(obs, prev_action, noise),
+/// The target policy's actions over whole sequences from its trunk's `features`: `pi'(h, nu')` for
+/// RSVG(0) (`noise` is `nu'`), `mu'(h)` otherwise, plus the clipped smoothing noise when there is some.
+fn target_policy(head: &ActorHead, features: &Tensor, noise: Option<&Tensor>) -> Tensor {
+    match head.output() {
+        OutputKind::Gaussian => head.act_and_preactivation(features, noise).0,
         OutputKind::Deterministic => {
-            let a = target_actor.act(obs, prev_action, None);
+            let a = head.act_and_preactivation(features, None).0;
             match noise {
                 Some(eps) => (a + eps).clamp(-1.0, 1.0),
                 None => a,

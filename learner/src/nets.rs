@@ -216,12 +216,21 @@ fn small_linear(p: nn::Path, input: usize, output: usize) -> nn::Linear {
     nn::linear(p, input as i64, output as i64, nn::LinearConfig { ws_init: init, bs_init: Some(init), bias: true })
 }
 
-/// The policy network `mu(h_t)` (or the Gaussian `[mean, log_std](h_t)` of RSVG(0)).
+/// The policy network `mu(h_t)` (or the Gaussian `[mean, log_std](h_t)` of RSVG(0)): a trunk and an
+/// [`ActorHead`].
 #[derive(Debug)]
 pub struct Actor {
     trunk: Trunk,
-    head: Vec<nn::Linear>,
+    head: ActorHead,
+}
+
+/// The actor's head: an MLP over the history features and the output layer, with the output's form.
+#[derive(Debug)]
+pub struct ActorHead {
+    layers: Vec<nn::Linear>,
     out: nn::Linear,
+    act_dim: i64,
+    output: OutputKind,
 }
 
 impl Actor {
@@ -234,14 +243,19 @@ impl Actor {
     /// into the embedding's weight, so the actors' `policy::Policy` reads the raw observation.
     pub fn scaled(p: &nn::Path, arch: &Architecture, obs_scale: &[f64]) -> Self {
         let trunk = Trunk::new(p, arch, obs_scale);
-        let head = mlp(p, trunk.features(), &arch.head);
+        let layers = mlp(p, trunk.features(), &arch.head);
         let last = arch.head.last().copied().unwrap_or(trunk.features());
         let out = small_linear(p / "out", last, arch.out_dim());
-        Actor { trunk, head, out }
+        let head = ActorHead { layers, out, act_dim: arch.act_dim as i64, output: arch.output };
+        Actor { trunk, head }
     }
 
     pub fn arch(&self) -> &Architecture {
         &self.trunk.arch
+    }
+
+    pub fn head(&self) -> &ActorHead {
+        &self.head
     }
 
     /// This actor's variables in `vs` as a snapshot for the actors ([`snapshot`]), with the observation
@@ -265,11 +279,7 @@ impl Actor {
 
     /// The raw output layer over a whole sequence: `[N, T, out_dim]`.
     pub fn forward(&self, obs: &Tensor, prev_action: &Tensor) -> Tensor {
-        let mut z = self.features(obs, prev_action);
-        for layer in &self.head {
-            z = z.apply(layer).relu();
-        }
-        z.apply(&self.out)
+        self.head.forward(&self.features(obs, prev_action))
     }
 
     /// Actions over a whole sequence. Deterministic policies: `tanh(out)`. Gaussian: `tanh(mean + std * nu)`
@@ -281,9 +291,29 @@ impl Actor {
     /// [`Actor::act`] and the value that went into its `tanh` (`[N, T, act_dim]`): the output of a
     /// deterministic policy, the (noisy) pre-squash sample of a Gaussian one.
     pub fn act_and_preactivation(&self, obs: &Tensor, prev_action: &Tensor, nu: Option<&Tensor>) -> (Tensor, Tensor) {
-        let out = self.forward(obs, prev_action);
-        let a = self.trunk.arch.act_dim as i64;
-        let pre = match (self.trunk.arch.output, nu) {
+        self.head.act_and_preactivation(&self.features(obs, prev_action), nu)
+    }
+}
+
+impl ActorHead {
+    pub fn output(&self) -> OutputKind {
+        self.output
+    }
+
+    /// The raw output layer for features `[N, T, F]`: `[N, T, out_dim]`.
+    pub fn forward(&self, features: &Tensor) -> Tensor {
+        let mut z = features.shallow_clone();
+        for layer in &self.layers {
+            z = z.apply(layer).relu();
+        }
+        z.apply(&self.out)
+    }
+
+    /// [`Actor::act_and_preactivation`] from the trunk's features.
+    pub fn act_and_preactivation(&self, features: &Tensor, nu: Option<&Tensor>) -> (Tensor, Tensor) {
+        let out = self.forward(features);
+        let a = self.act_dim;
+        let pre = match (self.output, nu) {
             (OutputKind::Deterministic, _) => out,
             (OutputKind::Gaussian, None) => out.narrow(2, 0, a),
             (OutputKind::Gaussian, Some(nu)) => {
@@ -294,6 +324,19 @@ impl Actor {
             }
         };
         (pre.tanh(), pre)
+    }
+
+    /// The same head through handles of its own on the same weights, for another thread (a tensor
+    /// handle may not be shared between threads). It reads the weights as they are when it runs.
+    pub fn shared(&self) -> ActorHead {
+        let share =
+            |l: &nn::Linear| nn::Linear { ws: l.ws.shallow_clone(), bs: l.bs.as_ref().map(Tensor::shallow_clone) };
+        ActorHead {
+            layers: self.layers.iter().map(share).collect(),
+            out: share(&self.out),
+            act_dim: self.act_dim,
+            output: self.output,
+        }
     }
 }
 
@@ -370,7 +413,7 @@ impl Critic {
     /// A copy of the head's weights: `Q` as a constant function of its inputs, in a value of its own that
     /// another thread can use while this critic is differentiated and stepped.
     pub fn frozen_head(&self) -> FrozenQ {
-        let detach = |l: &nn::Linear| (l.ws.detach().tr().copy(), l.bs.as_ref().map(|b| b.detach().copy()));
+        let detach = |l: &nn::Linear| (l.ws.detach().copy(), l.bs.as_ref().map(|b| b.detach().copy()));
         FrozenQ { layers: self.head.iter().map(detach).collect(), out: detach(&self.out) }
     }
 }
@@ -378,20 +421,14 @@ impl Critic {
 /// A critic head with constant weights (see [`Critic::frozen_head`]).
 #[derive(Debug)]
 pub struct FrozenQ {
-    /// Per hidden layer: the transposed weight and the bias.
+    /// Per hidden layer: the weight and the bias.
     layers: Vec<(Tensor, Option<Tensor>)>,
     out: (Tensor, Option<Tensor>),
 }
 
 impl FrozenQ {
     pub fn q(&self, features: &Tensor, action: &Tensor) -> Tensor {
-        let linear = |z: &Tensor, (wt, b): &(Tensor, Option<Tensor>)| {
-            let y = z.matmul(wt);
-            match b {
-                Some(b) => y + b,
-                None => y,
-            }
-        };
+        let linear = |z: &Tensor, (w, b): &(Tensor, Option<Tensor>)| z.linear(w, b.as_ref());
         let mut z = Tensor::cat(&[features, action], 2);
         for layer in &self.layers {
             z = linear(&z, layer).relu();
