@@ -23,8 +23,18 @@ const LEFT: usize = 110;
 const RIGHT: usize = 30;
 const TOP: usize = 50;
 const BOTTOM: usize = 80;
-const COLOURS: [[u8; 3]; 6] =
-    [[31, 119, 180], [214, 39, 40], [44, 160, 44], [255, 127, 14], [148, 103, 189], [23, 190, 207]];
+const COLOURS: [[u8; 3]; 10] = [
+    [31, 119, 180],
+    [214, 39, 40],
+    [44, 160, 44],
+    [255, 127, 14],
+    [148, 103, 189],
+    [23, 190, 207],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+    [188, 189, 34],
+];
 
 /// The run's learning curve from its evaluations.
 pub fn learning_curve(path: &Path, task: &str, algorithm: &str, evals: &[EvalResult]) -> Result<()> {
