@@ -26,6 +26,19 @@ plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" \
 plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" --metric success \
   --title "reacher: success rate, seed 1" --out "$out/reacher/success-search.png"
 
+# The reacher's positions scaled in the input (run h) against the preset, three seeds each (h's seeds 2
+# and 3 stopped early), beside both oracles and the LSTM that sees the target at every step (run i).
+scale=()
+for s in 1 2 3; do scale+=("RDPG-LSTM, the preset, seed $s=results/reacher/reacher-lstm-seed$s.eval.csv"); done
+for s in 1 2 3; do scale+=("RDPG-LSTM, positions x5, seed $s=$R/reacher-h-scale5-seed$s.eval.csv"); done
+scale+=("RDPG-LSTM, target in every observation=$R/reacher-i-lstm-full-seed1.eval.csv"
+  "oracle, the preset=results/reacher/reacher-full-ddpg-seed1.eval.csv"
+  "oracle, positions x5=$R/reacher-h-scale5-full-ddpg-seed1.eval.csv")
+plot "${scale[@]}" --dashed "oracle, the preset" --dashed "oracle, positions x5" \
+  --title "reacher: the positions scaled x5 in the input, evaluation return" --out "$out/reacher/return-scale.png"
+plot "${scale[@]}" --dashed "oracle, the preset" --dashed "oracle, positions x5" --metric success \
+  --title "reacher: the positions scaled x5 in the input, success rate" --out "$out/reacher/success-scale.png"
+
 G=docs/experiments/gripper
 gripper=("RDPG-LSTM, contact alone=$G/gripper-lstm-seed1.eval.csv"
   "DDPG, full state (oracle), contact alone=$G/gripper-full-ddpg-seed1.eval.csv"
