@@ -562,7 +562,7 @@ impl Agent {
                 let second_target = twin.as_ref().map(|tw| &tw.target);
                 let wait = Instant::now();
                 let next = next_rx.recv().expect("the target policy's features are sent before either half waits");
-                let waited = wait.elapsed().as_secs_f64();
+                let waited = secs(wait);
                 let a_next = tch::no_grad(|| target_policy(&target_head, &next, target_nu.as_ref()));
                 let y = critic_targets(target_critic, second_target, &b, gamma, &a_next);
                 // 2. The masked mean of (Q(h_t, a_t) - y_t)^2 (both critics' sum with twin critics).
@@ -598,7 +598,7 @@ impl Agent {
                 let (a_pi, pre) = actor.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
                 let wait = Instant::now();
                 let h = features_rx.recv().expect("the critic's half sends its features before anything else");
-                let waited = wait.elapsed().as_secs_f64();
+                let waited = secs(wait);
                 let loss = actor_loss(&frozen, &h, &a_pi, &pre, &b.mask, action_reg);
                 let forward = lap(&mut mark);
                 loss.backward();
