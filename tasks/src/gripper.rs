@@ -13,10 +13,11 @@
 //!   with it, and nothing else collides.
 //! - An adhesion holds a grasp: from the first step at which both fingers touch the payload while both
 //!   are commanded closed (action `< 0`), a MuJoCo `connect` constraint holds the payload's centre at the
-//!   grip point, until either finger is commanded open. Contact alone lets the payload creep out of the
-//!   fingers under the carry's accelerations: the scripted controller of this file's tests grasps in 181
-//!   of 200 episodes and brings the payload home in 157 with the adhesion, in 68 without it
-//!   (`cargo test -p tasks --lib scripted -- --nocapture`).
+//!   grip point, until both fingers are commanded open (action `>= 0`). One finger alone does not let go,
+//!   so exploration noise that lifts one finger's command above zero does not drop a carried payload.
+//!   Contact alone lets the payload creep out of the fingers under the carry's accelerations: the
+//!   scripted controller of this file's tests grasps in 181 of 200 episodes and brings the payload home
+//!   in 157 with the adhesion, in 68 without it (`cargo test -p tasks --lib scripted -- --nocapture`).
 //! - Timestep `0.005 s`, 4 substeps: control step `0.02 s`. Horizon `T = 100`.
 //! - Start: `j1 ~ U[-pi, pi]`, `j2 ~ U[-2, 2]`, `j3 ~ U[-1.5, 1.5]`, fingers open, at rest. The payload is
 //!   drawn uniformly in the annulus `0.10 .. 0.24 m` around the base, at least `0.04 m` from every link and
@@ -270,10 +271,11 @@ impl Task for Gripper {
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, TaskError> {
         let mut a = [0.0; 5];
         let a = self.clock.begin_step(action, obs, &mut a)?;
-        // The adhesion holds while both fingers are commanded closed, from the first step they both touch
-        // the payload; opening either finger lets go.
+        // The adhesion takes hold at the first step both fingers are commanded closed while they both touch
+        // the payload, and lets go only when both are commanded open.
         let closing = a[3] < 0.0 && a[4] < 0.0;
-        let attached = self.adhesion && closing && (self.attached() || self.grasped());
+        let opening = a[3] >= 0.0 && a[4] >= 0.0;
+        let attached = self.adhesion && ((self.attached() && !opening) || (closing && self.grasped()));
         self.sim.data.eq_active_mut()[ADHESION] = attached;
         self.sim.advance(a);
         let r = self.reward();
@@ -385,7 +387,11 @@ mod tests {
         assert!(g.grasped());
         assert!(g.attached(), "the closed hand touching the payload holds it by the adhesion");
         g.step(&[0.0, 0.0, 0.0, 1.0, -1.0], &mut obs).unwrap();
-        assert!(!g.attached(), "opening a finger lets go");
+        assert!(g.attached(), "opening one finger keeps hold");
+        g.step(&[0.0, 0.0, 0.0, -1.0, 0.5], &mut obs).unwrap();
+        assert!(g.attached(), "opening the other finger alone keeps hold");
+        g.step(&[0.0, 0.0, 0.0, 0.0, 1.0], &mut obs).unwrap();
+        assert!(!g.attached(), "opening both fingers lets go");
         g.reset(1, &mut obs).unwrap();
         g.step(&[0.0, 0.0, 0.0, -1.0, -1.0], &mut obs).unwrap();
         assert!(!g.attached(), "closing on nothing holds nothing");
