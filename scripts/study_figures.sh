@@ -17,26 +17,26 @@ reacher=("RDPG-LSTM, 0.1 updates per step=$R/reacher-a-lstm-seed1.eval.csv"
   "RDPG-LSTM, 0.025 updates per step=$R/reacher-b-lstm-seed1.eval.csv"
   "RDPG-LSTM, critic reads the first target=$R/reacher-c-lstm-first-seed1.eval.csv"
   "RDPG-LSTM, critic reads the first target, chrono 80=$R/reacher-d-lstm-first-chrono-seed1.eval.csv"
-  "RDPG-LSTM, the preset (decay from 300 k)=results/reacher/reacher-lstm-seed1.eval.csv"
-  "RDPG-LSTM, the preset, forget_bias 8=$R/reacher-f-lstm-fb8-seed1.eval.csv"
-  "RDPG-LSTM, the preset, actor LSTM 128=$R/reacher-g-lstm-h128-seed1.eval.csv"
+  "RDPG-LSTM, run e (decay from 300 k)=$R/reacher-e-lstm-seed1.eval.csv"
+  "RDPG-LSTM, run e, forget_bias 8=$R/reacher-f-lstm-fb8-seed1.eval.csv"
+  "RDPG-LSTM, run e, actor LSTM 128=$R/reacher-g-lstm-h128-seed1.eval.csv"
   "DDPG, full state (oracle), 0.1=$R/reacher-a-full-ddpg-seed1.eval.csv")
 plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" \
   --title "reacher (target seen once): evaluation return, seed 1" --out "$out/reacher/return-search.png"
 plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" --metric success \
   --title "reacher: success rate, seed 1" --out "$out/reacher/success-search.png"
 
-# The reacher's positions scaled in the input (run h) against the preset, three seeds each (h's seeds 2
-# and 3 stopped early), beside both oracles and the LSTM that sees the target at every step (run i).
+# The reacher's positions scaled in the input (run h, the preset's runs on results/) against run e,
+# unscaled, three seeds each, beside both oracles and the LSTM that sees the target at every step (run i).
 scale=()
-for s in 1 2 3; do scale+=("RDPG-LSTM, the preset, seed $s=results/reacher/reacher-lstm-seed$s.eval.csv"); done
-for s in 1 2 3; do scale+=("RDPG-LSTM, positions x5, seed $s=$R/reacher-h-scale5-seed$s.eval.csv"); done
+for s in 1 2 3; do scale+=("RDPG-LSTM, unscaled (run e), seed $s=$R/reacher-e-lstm-seed$s.eval.csv"); done
+for s in 1 2 3; do scale+=("RDPG-LSTM, positions x5, seed $s=results/reacher/reacher-lstm-seed$s.eval.csv"); done
 scale+=("RDPG-LSTM, target in every observation=$R/reacher-i-lstm-full-seed1.eval.csv"
-  "oracle, the preset=results/reacher/reacher-full-ddpg-seed1.eval.csv"
-  "oracle, positions x5=$R/reacher-h-scale5-full-ddpg-seed1.eval.csv")
-plot "${scale[@]}" --dashed "oracle, the preset" --dashed "oracle, positions x5" \
+  "oracle, unscaled=$R/reacher-e-full-ddpg-seed1.eval.csv"
+  "oracle, positions x5=results/reacher/reacher-full-ddpg-seed1.eval.csv")
+plot "${scale[@]}" --dashed "oracle, unscaled" --dashed "oracle, positions x5" \
   --title "reacher: the positions scaled x5 in the input, evaluation return" --out "$out/reacher/return-scale.png"
-plot "${scale[@]}" --dashed "oracle, the preset" --dashed "oracle, positions x5" --metric success \
+plot "${scale[@]}" --dashed "oracle, unscaled" --dashed "oracle, positions x5" --metric success \
   --title "reacher: the positions scaled x5 in the input, success rate" --out "$out/reacher/success-scale.png"
 
 G=docs/experiments/gripper
@@ -47,7 +47,8 @@ gripper=("RDPG-LSTM, contact alone=$G/gripper-lstm-seed1.eval.csv"
   "DDPG, full state (oracle)=$G/adhesion-full-ddpg-seed1.eval.csv"
   "the oracle, OU sigma 0.15=$G/adhesion-full-ddpg-ou015-seed1.eval.csv"
   "the oracle, 0.25 updates per step=$G/adhesion-full-ddpg-u025-seed1.eval.csv"
-  "the oracle, sigma 0.15, positions x5=$G/adhesion-full-ddpg-scale5-ou015-seed1.eval.csv")
+  "the oracle, sigma 0.15, positions x5=$G/adhesion-full-ddpg-scale5-ou015-seed1.eval.csv"
+  "the oracle, held until both fingers open=$G/hold-full-ddpg-seed1.eval.csv")
 plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" \
   --title "gripper (home seen once): evaluation return, seed 1" --out "$out/gripper/return-search.png"
 plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" --metric success \
