@@ -361,10 +361,15 @@ pub fn serve<P: Send>(
             }
             if ready.is_none() {
                 let mut group = Vec::new();
-                while group.len() < MAX_GROUP
-                    && let Some(active) = server.receive().map_err(|e| format!("iceoryx2 receive: {e:?}"))?
-                {
-                    group.push(active);
+                while group.len() < MAX_GROUP {
+                    match server.receive() {
+                        Ok(Some(active)) => group.push(active),
+                        Ok(None) => break,
+                        // Every client's window of requests is held here, waiting for its commit: take
+                        // no more until those are answered.
+                        Err(iceoryx2::port::ReceiveError::ExceedsMaxBorrows) => break,
+                        Err(e) => return Err(format!("iceoryx2 receive: {e:?}")),
+                    }
                 }
                 if !group.is_empty() {
                     let (shape, work) = {
@@ -546,6 +551,39 @@ mod tests {
         assert!(widest.load(std::sync::atomic::Ordering::Relaxed) > 1);
         let wrong = IpcClient::connect(&name, "nope").unwrap();
         assert_eq!(wrong.insert(&e, Duration::from_secs(2)).unwrap(), Some(Answer::Refused("token".into())));
+        stop.cancel();
+        server.join().unwrap().unwrap();
+    }
+
+    #[test]
+    fn a_slow_commit_holding_a_clients_whole_window_holds_the_server_back_and_does_not_stop_it() {
+        let name = format!("hippo/test/ipc-window-{}", std::process::id());
+        let stop = tokio_util::sync::CancellationToken::new();
+        let (n2, s2) = (name.clone(), stop.clone());
+        let commits = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let counted = commits.clone();
+        let server = std::thread::spawn(move || {
+            let owned =
+                |requests: &[(&[u8], &[u8])]| -> Vec<Vec<u8>> { requests.iter().map(|(_, e)| e.to_vec()).collect() };
+            serve(&n2, &s2, owned, |requests| {
+                // Slow enough that the client's whole window is received while the first group commits.
+                std::thread::sleep(Duration::from_millis(300));
+                counted.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                requests
+                    .iter()
+                    .map(|bytes| {
+                        let (e, _) = Episode::decode(bytes).expect("decodes");
+                        (Answer::Stored, e.actor_id, e.seq)
+                    })
+                    .collect()
+            })
+        });
+        let client = IpcClient::connect(&name, "tok").unwrap();
+        let many: Vec<Episode> = (0..(WINDOW as u64 + 2) * BATCH as u64).map(|s| episode(5, s, 20)).collect();
+        let answers = client.insert_all(&many, Duration::from_secs(20)).unwrap();
+        assert!(answers.iter().all(|a| *a == Some(Answer::Stored)), "{answers:?}");
+        assert!(commits.load(std::sync::atomic::Ordering::Relaxed) >= 2);
+        assert!(!server.is_finished(), "the server stopped");
         stop.cancel();
         server.join().unwrap().unwrap();
     }
