@@ -31,7 +31,8 @@ plot "${reacher[@]}" --dashed "DDPG, full state (oracle), 0.1" --metric success 
 scale=()
 for s in 1 2 3; do scale+=("RDPG-LSTM, unscaled (run e), seed $s=$R/reacher-e-lstm-seed$s.eval.csv"); done
 for s in 1 2 3; do scale+=("RDPG-LSTM, positions x5, seed $s=results/reacher/reacher-lstm-seed$s.eval.csv"); done
-scale+=("RDPG-LSTM, target in every observation=$R/reacher-i-lstm-full-seed1.eval.csv"
+scale+=("RDPG-LSTM, positions x10, seed 1=$R/reacher-j-scale10-seed1.eval.csv"
+  "RDPG-LSTM, target in every observation=$R/reacher-i-lstm-full-seed1.eval.csv"
   "oracle, unscaled=$R/reacher-e-full-ddpg-seed1.eval.csv"
   "oracle, positions x5=results/reacher/reacher-full-ddpg-seed1.eval.csv")
 plot "${scale[@]}" --dashed "oracle, unscaled" --dashed "oracle, positions x5" \
