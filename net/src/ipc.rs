@@ -579,10 +579,14 @@ mod tests {
             })
         });
         let client = IpcClient::connect(&name, "tok").unwrap();
+        // Requests sent before the server's port exists go unanswered: wait for it to answer one first.
+        let probe = episode(5, 1_000_000, 20);
+        let up = (0..50).any(|_| client.insert(&probe, Duration::from_millis(500)).unwrap().is_some());
+        assert!(up, "the server never answered");
         let many: Vec<Episode> = (0..(WINDOW as u64 + 2) * BATCH as u64).map(|s| episode(5, s, 20)).collect();
         let answers = client.insert_all(&many, Duration::from_secs(20)).unwrap();
         assert!(answers.iter().all(|a| *a == Some(Answer::Stored)), "{answers:?}");
-        assert!(commits.load(std::sync::atomic::Ordering::Relaxed) >= 2);
+        assert!(commits.load(std::sync::atomic::Ordering::Relaxed) >= 3, "the probe, then at least two groups");
         assert!(!server.is_finished(), "the server stopped");
         stop.cancel();
         server.join().unwrap().unwrap();

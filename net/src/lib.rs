@@ -125,6 +125,29 @@ impl Backoff {
     }
 }
 
+/// Runs `work` until it returns `Ok` or `stop` is cancelled, starting it again after each error with a
+/// [`Backoff`] (which starts over once a run has lasted a minute). Each error is logged, naming `what`.
+/// Returns how many times `work` ran.
+pub fn restarting(what: &str, stop: &CancellationToken, mut work: impl FnMut() -> Result<(), String>) -> usize {
+    let mut backoff = Backoff::default();
+    let mut runs = 0;
+    while !stop.is_cancelled() {
+        let started = std::time::Instant::now();
+        runs += 1;
+        let Err(e) = work() else { break };
+        if started.elapsed() >= Duration::from_secs(60) {
+            backoff.reset();
+        }
+        let delay = backoff.next_delay();
+        tracing::error!(error = %e, retry_in_ms = delay.as_millis() as u64, "{what} stopped; starting it again");
+        let until = std::time::Instant::now() + delay;
+        while !stop.is_cancelled() && std::time::Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    runs
+}
+
 /// The token of `deploy/env.example`, which every reader of the repository knows.
 pub const EXAMPLE_TOKEN: &str = "change-me-to-a-long-random-string";
 
@@ -178,5 +201,29 @@ mod backoff_tests {
         assert_eq!(waits, [100, 200, 400, 800, 1600, 3200, 6400, 10_000, 10_000]);
         b.reset();
         assert_eq!(b.next_delay(), Backoff::FIRST);
+    }
+
+    #[test]
+    fn a_failing_worker_is_started_again_after_the_backoff_until_it_ends_well_or_is_stopped() {
+        let stop = CancellationToken::new();
+        let mut left = 2;
+        let t = std::time::Instant::now();
+        let runs = restarting("worker", &stop, || {
+            if left == 0 {
+                return Ok(());
+            }
+            left -= 1;
+            Err("failed".into())
+        });
+        assert_eq!(runs, 3);
+        assert!(t.elapsed() >= Duration::from_millis(300), "waited 100 + 200 ms: {:?}", t.elapsed());
+        // Stopped during a wait, it returns without running again.
+        let (stopper, t) = (stop.clone(), std::time::Instant::now());
+        let runs = restarting("worker", &stop, || {
+            stopper.cancel();
+            Err("failed".into())
+        });
+        assert_eq!(runs, 1);
+        assert!(t.elapsed() < Backoff::FIRST, "{:?}", t.elapsed());
     }
 }

@@ -503,6 +503,13 @@ impl ReplayService {
         )
     }
 
+    /// Serves iceoryx2 until `stop`, starting the ingest again after an error ([`net::restarting`]).
+    /// What an ingest had received but not answered when it failed gets no answer, and its clients
+    /// resend it; what it answered stored is already durable.
+    pub fn serve_ipc_until(&self, stop: &net::CancellationToken) {
+        net::restarting("iceoryx2 ingest", stop, || self.serve_ipc(stop));
+    }
+
     /// Stores the iceoryx2 requests `(token, episode bytes)` that arrived together as one group commit
     /// and answers each, in order. Undecodable episodes and wrong tokens are refused; the others are
     /// stored, found duplicate, refused or retried as [`Refusal`] says, or held back by the rate limiter
@@ -759,11 +766,7 @@ pub async fn run(
     let stop = net::CancellationToken::new();
     let ipc = service.config.ipc.then(|| {
         let (svc, stop) = (service.clone(), stop.clone());
-        std::thread::spawn(move || {
-            if let Err(e) = svc.serve_ipc(&stop) {
-                tracing::error!(error = %e, "iceoryx2 ingest stopped");
-            }
-        })
+        std::thread::spawn(move || svc.serve_ipc_until(&stop))
     });
     let replay = ReplayServer::new(service).max_decoding_message_size(limit).max_encoding_message_size(limit);
     let serve = router.add_service(replay).serve_with_incoming_shutdown(net::nodelay(listener), shutdown);
