@@ -49,7 +49,7 @@ gripper=("RDPG-LSTM, contact alone=$G/gripper-lstm-seed1.eval.csv"
   "the oracle, OU sigma 0.15=$G/adhesion-full-ddpg-ou015-seed1.eval.csv"
   "the oracle, 0.25 updates per step=$G/adhesion-full-ddpg-u025-seed1.eval.csv"
   "the oracle, sigma 0.15, positions x5=$G/adhesion-full-ddpg-scale5-ou015-seed1.eval.csv"
-  "the oracle, held until both fingers open=$G/hold-full-ddpg-seed1.eval.csv")
+  "the oracle, held until both fingers open=results/gripper/gripper-full-ddpg-seed1.eval.csv")
 plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" \
   --title "gripper (home seen once): evaluation return, seed 1" --out "$out/gripper/return-search.png"
 plot "${gripper[@]}" --dashed "DDPG, full state (oracle)" --metric success \

@@ -85,9 +85,10 @@ enum Command {
         attempts_csv: Option<PathBuf>,
         /// Also write one CSV row per evaluation episode (of the newest checkpoint with
         /// --all-checkpoints): episode, seed, steps, return, success (empty where the task has none) and
-        /// the last step's reward, which for the reacher, the gripper and the pixel reacher is minus the
-        /// distance to the target at the end: it tells a reach that ends just outside the success radius
-        /// from one that goes elsewhere.
+        /// the last step's reward. For the reacher and the pixel reacher that is minus the distance to the
+        /// target at the end, which tells a reach that ends just outside the success radius from one that
+        /// goes elsewhere; for the gripper it is minus the payload's distance from home and half the
+        /// hand's from the payload, plus 0.1 while the payload is held.
         #[arg(long)]
         episodes_csv: Option<PathBuf>,
         /// Water maze, reacher and gripper: also run the memory probe on the --episodes evaluation episodes
