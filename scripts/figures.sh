@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 hippo=${1:?usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]}
 out=${2:-results}
-mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/chaos" "$out/pixel-pendulum" "$out/pixel-reacher"
+mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/gripper" "$out/chaos" "$out/pixel-pendulum" "$out/pixel-reacher"
 plot() { "$hippo" plot "$@" | sed 's/^/  /'; }
 
 P=results/pendulum
@@ -39,6 +39,14 @@ plot "${reacher[@]}" --band range --dashed "DDPG, full state (oracle)" \
   --title "reacher (target seen once): evaluation return" --out "$out/reacher/return.png"
 plot "${reacher[@]}" --band range --dashed "DDPG, full state (oracle)" --metric success \
   --title "reacher: within 0.02 m of the target at the last step" --out "$out/reacher/success.png"
+
+G=results/gripper
+gripper=(RDPG-LSTM=$G/gripper-lstm-seed1.eval.csv RDPG-LSTM=$G/gripper-lstm-seed2.eval.csv
+  DDPG=$G/gripper-ddpg-seed1.eval.csv "DDPG, full state (oracle)=$G/gripper-full-ddpg-seed1.eval.csv")
+plot "${gripper[@]}" --band range --dashed "DDPG, full state (oracle)" \
+  --title "gripper (home seen once): evaluation return" --out "$out/gripper/return.png"
+plot "${gripper[@]}" --band range --dashed "DDPG, full state (oracle)" --metric success \
+  --title "gripper: the payload within 0.03 m of home at the last step" --out "$out/gripper/success.png"
 
 W=results/watermaze
 o=$out/watermaze
