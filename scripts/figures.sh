@@ -42,7 +42,8 @@ plot "${reacher[@]}" --band range --dashed "DDPG, full state (oracle)" --metric 
 
 G=results/gripper
 gripper=(RDPG-LSTM=$G/gripper-lstm-seed1.eval.csv RDPG-LSTM=$G/gripper-lstm-seed2.eval.csv
-  DDPG=$G/gripper-ddpg-seed1.eval.csv "DDPG, full state (oracle)=$G/gripper-full-ddpg-seed1.eval.csv")
+  DDPG=$G/gripper-ddpg-seed1.eval.csv DDPG=$G/gripper-ddpg-seed2.eval.csv DDPG=$G/gripper-ddpg-seed3.eval.csv
+  "DDPG, full state (oracle)=$G/gripper-full-ddpg-seed1.eval.csv")
 plot "${gripper[@]}" --band range --dashed "DDPG, full state (oracle)" \
   --title "gripper (home seen once): evaluation return" --out "$out/gripper/return.png"
 plot "${gripper[@]}" --band range --dashed "DDPG, full state (oracle)" --metric success \
