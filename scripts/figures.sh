@@ -42,6 +42,7 @@ plot "${reacher[@]}" --band range --dashed "DDPG, full state (oracle)" --metric 
 
 G=results/gripper
 gripper=(RDPG-LSTM=$G/gripper-lstm-seed1.eval.csv RDPG-LSTM=$G/gripper-lstm-seed2.eval.csv
+  RDPG-LSTM=$G/gripper-lstm-seed3.eval.csv
   DDPG=$G/gripper-ddpg-seed1.eval.csv DDPG=$G/gripper-ddpg-seed2.eval.csv DDPG=$G/gripper-ddpg-seed3.eval.csv
   "DDPG, full state (oracle)=$G/gripper-full-ddpg-seed1.eval.csv")
 plot "${gripper[@]}" --band range --dashed "DDPG, full state (oracle)" \
