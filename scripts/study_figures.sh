@@ -40,6 +40,17 @@ plot "${scale[@]}" --dashed "oracle, unscaled" --dashed "oracle, positions x5" \
 plot "${scale[@]}" --dashed "oracle, unscaled" --dashed "oracle, positions x5" --metric success \
   --title "reacher: the positions scaled x5 in the input, success rate" --out "$out/reacher/success-scale.png"
 
+# The reacher's budget: the preset's 600 k steps (run h, its seeds 2 and 3) against 1 M steps with the
+# decay over the second half (run k, the same seeds), beside the oracle.
+budget=()
+for s in 2 3; do budget+=("RDPG-LSTM, 600 k steps (run h), seed $s=results/reacher/reacher-lstm-seed$s.eval.csv"); done
+for s in 2 3; do budget+=("RDPG-LSTM, 1 M steps (run k), seed $s=$R/reacher-k-1m-lstm-seed$s.eval.csv"); done
+budget+=("oracle, 600 k steps=results/reacher/reacher-full-ddpg-seed1.eval.csv")
+plot "${budget[@]}" --dashed "oracle, 600 k steps" \
+  --title "reacher: 600 k against 1 M steps, evaluation return" --out "$out/reacher/return-budget.png"
+plot "${budget[@]}" --dashed "oracle, 600 k steps" --metric success \
+  --title "reacher: 600 k against 1 M steps, success rate" --out "$out/reacher/success-budget.png"
+
 G=docs/experiments/gripper
 gripper=("RDPG-LSTM, contact alone=$G/gripper-lstm-seed1.eval.csv"
   "DDPG, full state (oracle), contact alone=$G/gripper-full-ddpg-seed1.eval.csv"
