@@ -12,9 +12,14 @@
 //! acknowledged) is cut off at the last good record, and a header cut short (a crash while the log was
 //! created) starts an empty log. The tests cut a log at every byte and a compaction's copy at every byte. Every actor's next sequence number is recovered
 //! from all the episodes read and the marks, also for actors whose episodes were all evicted since.
-//! **Compaction.** Evicted episodes stay in the log until it is more than twice the live data (plus 1
-//! MiB); then the sequence marks and the live episodes are written to a new file, fsynced, and renamed
-//! over the old one (the directory fsynced too), so a crash leaves one or the other.
+//! **Compaction.** Evicted episodes stay in the log until they outweigh the live data (plus 1 MiB), or
+//! until the disk's free space falls below what a copy of the live data needs plus a quarter of it and 1
+//! MiB of headroom (with at least [`MIN_RECLAIM`] evicted bytes to win back); then the sequence marks
+//! and the live episodes are written to a new file, fsynced, and renamed over the old one (the directory
+//! fsynced too), so a crash leaves one or the other. The free-space rule is what lets a disk that holds
+//! less than three times the live data run for ever: without it the log grows until the disk is full,
+//! and the copy that would shrink it has no room left. A copy that fails (the disk filled meanwhile) is
+//! deleted at once, so it holds no space that appends need; a copy that cannot fit is not begun.
 
 use std::collections::BTreeMap;
 use std::fs::{self, File, OpenOptions};
@@ -31,6 +36,8 @@ const KIND_EPISODE: u8 = 0;
 const KIND_MARKS: u8 = 1;
 const HEADER: u64 = 12;
 const FILE: &str = "episodes.log";
+/// Evicted bytes below which a low disk is not worth a rewrite of the live data.
+pub const MIN_RECLAIM: u64 = 1 << 20;
 
 #[derive(Debug)]
 pub struct EpisodeLog {
@@ -143,23 +150,38 @@ impl EpisodeLog {
         self.len
     }
 
-    /// Rewrites the log with `next_seq`'s marks and just `buffer`'s episodes when it has grown past twice
-    /// their size (+1 MiB). Returns whether it compacted.
-    pub fn maybe_compact(&mut self, buffer: &EpisodeBuffer, next_seq: &BTreeMap<u64, u64>) -> std::io::Result<bool> {
+    /// Rewrites the log with `next_seq`'s marks and just `buffer`'s episodes when [`compaction_due`] says
+    /// so for the disk's free space now. Returns what it found, and did.
+    pub fn maybe_compact(
+        &mut self,
+        buffer: &EpisodeBuffer,
+        next_seq: &BTreeMap<u64, u64>,
+    ) -> std::io::Result<Compaction> {
         let live: u64 =
             buffer.iter().map(|e| 9 + e.encoded_len() as u64).sum::<u64>() + HEADER + 13 + 16 * next_seq.len() as u64;
-        if self.len <= 2 * live + (1 << 20) {
-            return Ok(false);
+        // The free space is asked only where it can matter: with enough evicted bytes to win back.
+        let free = if self.len >= live + MIN_RECLAIM { Some(available_bytes(&self.file)?) } else { None };
+        let due = compaction_due(self.len, live, free);
+        if due == Compaction::Done {
+            self.rewrite(buffer, next_seq)?;
         }
-        self.rewrite(buffer, next_seq)?;
-        Ok(true)
+        Ok(due)
     }
 
     /// Writes the marks and `buffer`'s episodes to a new file in the current format, fsyncs it and renames
-    /// it over the log.
+    /// it over the log. A copy that fails is deleted, so that it holds no disk space.
     fn rewrite(&mut self, buffer: &EpisodeBuffer, next_seq: &BTreeMap<u64, u64>) -> std::io::Result<()> {
         let tmp = self.dir.join(format!("{FILE}.compact"));
-        let mut out = OpenOptions::new().read(true).write(true).create(true).truncate(true).open(&tmp)?;
+        self.write_copy(&tmp, buffer, next_seq).inspect_err(|_| {
+            let _ = fs::remove_file(&tmp);
+        })?;
+        // The directory's fsync: the rename is made durable (appends already go to the new file).
+        sync_dir(&self.dir)
+    }
+
+    /// [`Self::rewrite`] up to the directory's fsync.
+    fn write_copy(&mut self, tmp: &Path, buffer: &EpisodeBuffer, next_seq: &BTreeMap<u64, u64>) -> std::io::Result<()> {
+        let mut out = OpenOptions::new().read(true).write(true).create(true).truncate(true).open(tmp)?;
         let mut bytes = header(VERSION).to_vec();
         let mut payload = vec![KIND_MARKS];
         payload.extend_from_slice(&(next_seq.len() as u32).to_le_bytes());
@@ -173,13 +195,55 @@ impl EpisodeLog {
         }
         out.write_all(&bytes)?;
         out.sync_all()?;
-        fs::rename(&tmp, self.dir.join(FILE))?;
+        fs::rename(tmp, self.dir.join(FILE))?;
         // From the rename on, appends must go to the new file: keep its handle (`out`, at its end) even
-        // if the directory's fsync fails below.
+        // if the directory's fsync fails after this.
         self.file = out;
         self.len = bytes.len() as u64;
-        sync_dir(&self.dir)
+        Ok(())
     }
+}
+
+/// What [`EpisodeLog::maybe_compact`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compaction {
+    /// Not due: the evicted bytes are few, or the disk has room to spare.
+    NotDue,
+    /// The log was rewritten with the live data only.
+    Done,
+    /// Due, but the disk's free space cannot hold the copy of the live data: `free` bytes free, `needed`
+    /// for the copy. Appends go on until the disk is full; then inserts are refused until space is freed
+    /// (or the capacity lowered).
+    NoRoom { free: u64, needed: u64 },
+}
+
+/// Whether a log of `len` bytes, of which `live` are what a rewrite would write, is due for one with `free`
+/// bytes free on its disk (`None`: not asked, as there is too little to win back): when the evicted bytes
+/// outweigh the live ones by 1 MiB, or when at least [`MIN_RECLAIM`] evicted bytes sit on a disk whose free
+/// space is under the copy's size plus a quarter of it and 1 MiB. A copy that would not fit is not begun.
+pub fn compaction_due(len: u64, live: u64, free: Option<u64>) -> Compaction {
+    let dead = len.saturating_sub(live);
+    let Some(free) = free else { return Compaction::NotDue };
+    let low_disk = dead >= MIN_RECLAIM && free < live + live / 4 + (1 << 20);
+    if dead <= live + (1 << 20) && !low_disk {
+        return Compaction::NotDue;
+    }
+    // The copy and the directory entry's block, with a little slack for the filesystem's own accounting.
+    let needed = live + (64 << 10);
+    if free < needed { Compaction::NoRoom { free, needed } } else { Compaction::Done }
+}
+
+/// Bytes that an unprivileged writer can still use on the filesystem that holds `file`.
+fn available_bytes(file: &File) -> std::io::Result<u64> {
+    use std::os::fd::AsRawFd;
+    // SAFETY: `statvfs` is plain data, for which all zeros is a valid value.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: the descriptor is open for the whole call (borrowed from `file`), and `st` is a valid,
+    // writable `statvfs` that the call only writes.
+    if unsafe { libc::fstatvfs(file.as_raw_fd(), &mut st) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(st.f_bavail.saturating_mul(st.f_frsize))
 }
 
 /// What a log in `dir` holds, read without changing it (`hippo-replay audit`; a running server may be
@@ -385,11 +449,42 @@ mod tests {
             log.append(&e, false).unwrap();
             b.insert(e).unwrap();
         }
-        assert!(log.maybe_compact(&b, &BTreeMap::from([(1, 2500), (2, 1)])).unwrap());
+        assert_eq!(log.maybe_compact(&b, &BTreeMap::from([(1, 2500), (2, 1)])).unwrap(), Compaction::Done);
         let c = read_contents(&d).unwrap();
         assert!(c.compacted);
         assert_eq!(c.marks, BTreeMap::from([(1, 2500), (2, 1)]));
         assert_eq!(c.episodes, vec![(1, 2498), (1, 2499)]);
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn compaction_is_due_before_the_disk_is_too_full_for_its_copy_and_never_begun_without_room() {
+        const MIB: u64 = 1 << 20;
+        let live = 12 * MIB;
+        // Plenty of room: due only once the evicted bytes outweigh the live ones (+1 MiB).
+        assert_eq!(compaction_due(live + 13 * MIB, live, Some(1000 * MIB)), Compaction::NotDue);
+        assert_eq!(compaction_due(2 * live + 2 * MIB, live, Some(1000 * MIB)), Compaction::Done);
+        // Too little evicted to win back: not even asked about the disk.
+        assert_eq!(compaction_due(live + MIB / 2, live, None), Compaction::NotDue);
+        // A low disk: due with a copy's room and a quarter more still free, before the copy stops fitting.
+        assert_eq!(compaction_due(live + 2 * MIB, live, Some(live + live / 4 + 2 * MIB)), Compaction::NotDue);
+        assert_eq!(compaction_due(live + 2 * MIB, live, Some(live + live / 4)), Compaction::Done);
+        assert_eq!(compaction_due(live + 2 * MIB, live, Some(live + MIB)), Compaction::Done);
+        // Too late for a copy: none is begun, and the answer says what it needs.
+        let free = live - MIB;
+        assert_eq!(
+            compaction_due(live + 5 * MIB, live, Some(free)),
+            Compaction::NoRoom { free, needed: live + (64 << 10) }
+        );
+        assert_eq!(compaction_due(3 * live, live, Some(free)), Compaction::NoRoom { free, needed: live + (64 << 10) });
+    }
+
+    #[test]
+    fn the_free_space_of_the_logs_disk_is_read() {
+        let d = dir("free");
+        let (log, _) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(10)).unwrap();
+        let free = available_bytes(&log.file).unwrap();
+        assert!(free > 0 && free < 1 << 60, "{free}");
         fs::remove_dir_all(&d).unwrap();
     }
 
@@ -404,8 +499,8 @@ mod tests {
             b.insert(e).unwrap();
         }
         let marks = BTreeMap::from([(2, 2000)]);
-        assert!(log.maybe_compact(&b, &marks).unwrap());
-        assert!(!log.maybe_compact(&b, &marks).unwrap());
+        assert_eq!(log.maybe_compact(&b, &marks).unwrap(), Compaction::Done);
+        assert_eq!(log.maybe_compact(&b, &marks).unwrap(), Compaction::NotDue);
         log.append(&episode(2, 5000, 30), true).unwrap();
         drop(log);
         // What a crash in the middle of a rewrite leaves: removed when the log is next opened.
@@ -440,7 +535,7 @@ mod tests {
         drop(log);
         let (mut log, rec) = EpisodeLog::open(&d, &mut EpisodeBuffer::new(60)).unwrap();
         assert_eq!(rec.next_seq, BTreeMap::from([(7, 5), (8, 2000)]));
-        assert!(log.maybe_compact(&b, &next_seq).unwrap());
+        assert_eq!(log.maybe_compact(&b, &next_seq).unwrap(), Compaction::Done);
         drop(log);
         let mut again = EpisodeBuffer::new(60);
         let (_, rec) = EpisodeLog::open(&d, &mut again).unwrap();

@@ -31,7 +31,7 @@ use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::log::EpisodeLog;
+use crate::log::{Compaction, EpisodeLog};
 use crate::{Episode, EpisodeBuffer, EpisodeError, Inserted, Sampling};
 
 /// The replay server's config (`[replay]`-less TOML file, flags and `HIPPO_*` environment override it).
@@ -224,6 +224,8 @@ struct StorageHealth {
     /// succeed).
     refused: u64,
     warned: Option<std::time::Instant>,
+    /// When a compaction with no room for its copy was last logged.
+    no_room_warned: Option<std::time::Instant>,
 }
 
 impl StorageHealth {
@@ -236,10 +238,24 @@ impl StorageHealth {
         }
     }
 
+    /// A compaction that is due but whose copy the disk has no room for.
+    fn no_room(&mut self, free: u64, needed: u64) {
+        if self.no_room_warned.is_none_or(|t| t.elapsed() >= Duration::from_secs(10)) {
+            tracing::warn!(
+                free_bytes = free,
+                needed_bytes = needed,
+                "the episode log is due for compaction, but its disk has no room for the copy of the live episodes: \
+                 once the disk is full, inserts are refused until space is freed or --capacity-steps is lowered"
+            );
+            self.no_room_warned = Some(std::time::Instant::now());
+        }
+    }
+
     fn succeeded(&mut self) {
         if self.warned.is_some() {
             tracing::info!(refused_episodes = self.refused, "the episode log is written again");
-            *self = StorageHealth::default();
+            self.refused = 0;
+            self.warned = None;
         }
     }
 }
@@ -441,7 +457,9 @@ impl ReplayService {
             answers.push(verdict);
         }
         let rest = episodes.split_off(rest_from);
-        if !take.is_empty() {
+        // Whether the log was written to (or tried): then it may be due for compaction.
+        let wrote = !take.is_empty();
+        if wrote {
             let batch: Vec<&Episode> = take.iter().map(|&i| &episodes[i]).collect();
             if let Err(e) = st.log.append_all(&batch, self.config.fsync) {
                 let msg = e.to_string();
@@ -454,7 +472,6 @@ impl ReplayService {
                 st.storage.succeeded();
             }
         }
-        let mut evicted_any = false;
         let mut episodes: Vec<Option<Episode>> = episodes.into_iter().map(Some).collect();
         for &i in &take {
             let Some(episode) = episodes[i].take() else { continue };
@@ -462,7 +479,6 @@ impl ReplayService {
             answers[i] = Some(match st.buffer.insert(episode) {
                 Ok(outcome) => {
                     st.stored_seq(actor_id, seq);
-                    evicted_any |= matches!(outcome, Inserted::Stored { evicted } if evicted > 0);
                     Ok(InsertAck { actor_id, seq, duplicate: outcome == Inserted::Duplicate })
                 }
                 Err(e) => Err(Refusal::Invalid { actor_id, seq, source: e }),
@@ -475,12 +491,15 @@ impl ReplayService {
                 None => None,
             };
         }
-        if evicted_any {
-            let State { log, buffer, next_seq, .. } = &mut *st;
+        // Also after a failed write: a full disk may be one whose evicted episodes a compaction frees.
+        if wrote {
+            let State { log, buffer, next_seq, storage, .. } = &mut *st;
             match log.maybe_compact(buffer, next_seq) {
-                Ok(true) => tracing::info!(bytes = log.len_bytes(), "episode log compacted"),
-                Ok(false) => {}
-                // The episodes are durable in the old log; the next eviction tries again.
+                Ok(Compaction::Done) => tracing::info!(bytes = log.len_bytes(), "episode log compacted"),
+                Ok(Compaction::NotDue) => {}
+                Ok(Compaction::NoRoom { free, needed }) => storage.no_room(free, needed),
+                // The episodes are durable in the old log (the failed copy is deleted); the next write
+                // tries again.
                 Err(e) => tracing::error!(error = %e, "episode log compaction failed"),
             }
         }

@@ -6,6 +6,12 @@
 //! actors' episodes flow again without a restart of anything; after `kill -9` and a restart replay holds
 //! every episode it stored.
 //!
+//! Replay's capacity is set so that its live episodes take more than a third of the disk: a log that
+//! grew until its evicted episodes outweighed the live ones would leave no room for the copy that
+//! compacts it, and a failed copy left behind would hold the space that appends need. After the ballast
+//! is deleted, the actors go on until they have stored more than 1.5 times the disk's size, which only a
+//! log compacted while its copy still fits can take; no compaction's copy is ever left on the disk.
+//!
 //! Mounting needs root or CAP_SYS_ADMIN; where the mount fails, the test says so and passes.
 
 use std::path::{Path, PathBuf};
@@ -45,8 +51,17 @@ impl Drop for Tmpfs {
     }
 }
 
+/// The disk's size, and replay's capacity in steps: 1 875 pendulum episodes, about 6.1 MB of the disk's
+/// 16.8 MB, so that a log compacted only once its evicted episodes outweigh the live ones (at 13.3 MB)
+/// has no room left for the copy.
+const DISK: &str = "16m";
+const DISK_BYTES: u64 = 16 << 20;
+const CAPACITY_STEPS: &str = "375000";
+
 fn replay(data: &Path, ipc: &str) -> Proc {
-    let args = ["--listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap(), "--min-episodes", "1"];
+    let data = data.to_str().unwrap();
+    let args =
+        ["--listen", "127.0.0.1:0", "--data-dir", data, "--min-episodes", "1", "--capacity-steps", CAPACITY_STEPS];
     Proc::start(
         &binary("replay", "hippo-replay"),
         &args,
@@ -92,6 +107,16 @@ fn fill(path: &Path, bytes: usize) {
     }
 }
 
+/// Episodes inserted into replay so far (evicted ones included).
+async fn inserted(c: &mut ReplayClient<Channel>) -> u64 {
+    c.info(proto::v1::InfoRequest::default()).await.expect("info").into_inner().inserted_episodes
+}
+
+/// A compaction's copy on the disk (there is one only while a compaction writes it).
+fn leftover_copy(data: &Path) -> bool {
+    data.join("episodes.log.compact").exists()
+}
+
 /// Inserts one episode; whether replay already had it, or the refusal.
 async fn insert(c: &mut ReplayClient<Channel>, e: Episode) -> Result<bool, tonic::Status> {
     let acks = replay::insert(c, vec![e], Some(TOKEN)).await?;
@@ -101,7 +126,7 @@ async fn insert(c: &mut ReplayClient<Channel>, e: Episode) -> Result<bool, tonic
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_disk_refuses_inserts_clearly_loses_nothing_and_ingest_resumes_when_space_is_freed() {
     let dir = temp_dir("full-disk");
-    let disk = match Tmpfs::mount(&dir.join("disk"), "32m") {
+    let disk = match Tmpfs::mount(&dir.join("disk"), DISK) {
         Ok(m) => m,
         Err(e) => {
             eprintln!("SKIPPED: cannot mount a tmpfs here (needs root or CAP_SYS_ADMIN): {e}");
@@ -152,6 +177,7 @@ async fn a_full_disk_refuses_inserts_clearly_loses_nothing_and_ingest_resumes_wh
     for a in &mut actors {
         assert!(a.child.try_wait().unwrap().is_none(), "an actor exited on a full disk");
     }
+    assert!(!leftover_copy(&data), "a compaction's copy holds space on the full disk");
 
     // Space freed: both actors' episodes are stored again, with no restart.
     std::fs::remove_file(&ballast).unwrap();
@@ -163,6 +189,28 @@ async fn a_full_disk_refuses_inserts_clearly_loses_nothing_and_ingest_resumes_wh
     assert!(!insert(&mut c, episode(77, probe)).await.expect("the refused probe is stored once space is free"));
     assert_eq!(next_seq(&mut c, 77).await, probe + 1);
 
+    // And ingest goes on past 1.5 times the disk's size: the log is compacted while its copy fits.
+    let episode_bytes = 9 + contract::Episode::from(episode(0, 0)).encoded_len() as u64;
+    let (freed_at, goal) = (inserted(&mut c).await, 3 * DISK_BYTES / 2 / episode_bytes);
+    let start = Instant::now();
+    let mut last = (freed_at, Instant::now());
+    while inserted(&mut c).await < freed_at + goal {
+        let now = inserted(&mut c).await;
+        if now > last.0 {
+            last = (now, Instant::now());
+        }
+        assert!(
+            last.1.elapsed() < Duration::from_secs(30),
+            "ingest stopped for 30 s at {} of {goal} episodes past the freed disk ({} MiB of log, copy left: {})",
+            now - freed_at,
+            std::fs::metadata(data.join("episodes.log")).map_or(0, |m| m.len() >> 20),
+            leftover_copy(&data)
+        );
+        assert!(start.elapsed() < Duration::from_secs(300), "{} of {goal} episodes in 300 s", now - freed_at);
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    assert!(!insert(&mut c, episode(77, probe + 1)).await.expect("an insert after the disk's size was written"));
+
     // Nothing stored is lost: stop the actors, kill -9 replay, restart it on the same folder.
     for a in &mut actors {
         a.kill9();
@@ -172,8 +220,9 @@ async fn a_full_disk_refuses_inserts_clearly_loses_nothing_and_ingest_resumes_wh
     let server = replay(&data, &ipc);
     let mut c = client(&server).await;
     assert_eq!(stored(&mut c).await, before, "episodes lost over kill -9 after the disk was full");
-    assert_eq!(next_seq(&mut c, 77).await, probe + 1);
-    assert!(insert(&mut c, episode(77, probe)).await.unwrap(), "the probe is still there: its resend is a duplicate");
+    assert_eq!(next_seq(&mut c, 77).await, probe + 2);
+    let last = insert(&mut c, episode(77, probe + 1)).await.unwrap();
+    assert!(last, "the last probe is still there: its resend is a duplicate");
     drop(server);
     drop(disk);
     std::fs::remove_dir_all(&dir).ok();

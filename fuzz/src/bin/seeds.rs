@@ -16,7 +16,7 @@ use learner::nets::NetConfig;
 use prost::Message;
 use proto::v1;
 use replay::EpisodeBuffer;
-use replay::log::EpisodeLog;
+use replay::log::{Compaction, EpisodeLog};
 use tasks::{TaskConfig, TaskName};
 
 fn episode(actor_id: u64, seq: u64, steps: usize, obs_dim: usize, act_dim: usize, terminated: bool) -> Episode {
@@ -109,7 +109,7 @@ fn write_seeds() {
     for _ in 0..(1 << 20) / 64 {
         log.append(&episodes()[0], false).unwrap();
     }
-    assert!(log.maybe_compact(&live, &recovery.next_seq).unwrap());
+    assert_eq!(log.maybe_compact(&live, &recovery.next_seq).unwrap(), Compaction::Done);
     drop(log);
     let bytes = std::fs::read(log_dir.join("episodes.log")).unwrap();
     write(&corpus.join("replay_log"), "compacted", &[[1].as_slice(), &bytes].concat());
