@@ -390,7 +390,7 @@ fn main() -> Result<()> {
                     bail!("--checkpoint {}: neither a folder nor a checkpoint in {}", c.display(), ckpt_dir.display())
                 }
                 None if all_checkpoints => checkpoint::list(&ckpt_dir),
-                None => checkpoint::latest(&ckpt_dir).into_iter().collect(),
+                None => checkpoint::newest_sound(&ckpt_dir).into_iter().collect(),
             };
             if ckpts.is_empty() {
                 bail!("no checkpoint in {}", ckpt_dir.display());
@@ -785,6 +785,8 @@ async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) 
                 "episodes": i.episodes, "steps": i.steps, "capacity_steps": i.capacity_steps,
                 "inserted_episodes": i.inserted_episodes, "inserted_steps": i.inserted_steps,
                 "sampled_batches": i.sampled_batches, "actor_ids": i.actor_ids,
+                "damaged_records": i.damaged_records, "damaged_bytes": i.damaged_bytes,
+                "damaged_keys": i.damaged_keys.iter().map(|k| [k.actor_id, k.seq]).collect::<Vec<_>>(),
             })),
         });
         println!("{value}");
@@ -819,6 +821,15 @@ async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) 
             i.sampled_batches,
             i.actor_ids.len()
         );
+        if i.damaged_records > 0 {
+            let keys: Vec<String> = i.damaged_keys.iter().map(|k| format!("{}/{}", k.actor_id, k.seq)).collect();
+            println!(
+                "  its start found {} damaged records ({} bytes) in the log, moved to side files; episodes lost: {}",
+                i.damaged_records,
+                i.damaged_bytes,
+                if keys.is_empty() { "none readable".to_owned() } else { keys.join(" ") }
+            );
+        }
     }
     Ok(())
 }

@@ -99,7 +99,7 @@ pub fn train_until(
     };
     let mut buffer = EpisodeBuffer::new(run.replay_capacity_steps);
     if resume {
-        if let Some(latest) = checkpoint::latest(&ckpt_dir) {
+        if let Some(latest) = checkpoint::newest_sound(&ckpt_dir) {
             let saved = agent.load_checkpoint(&latest)?;
             state = saved.run;
             state.actor_seqs.resize(run.actors, 0);

@@ -1,9 +1,9 @@
 //! The replay server's recovery of its episode log (`replay::log::EpisodeLog::open`): the input is
 //! written as `episodes.log` into an empty folder and opened. The first byte picks how: odd, the
-//! records' checksums are set right first, so that the parsing behind the checksum is reached; even,
-//! the bytes are written as they are. Checks: a log that opens takes the next append and opens again
-//! with that episode, every episode recovered before and no bytes cut; a log that is refused is left
-//! exactly as it was.
+//! records' sync markers and checksums are set right first (version 3's frames), so that the parsing
+//! behind the checksums is reached; even, the bytes are written as they are. Checks: a log that opens
+//! takes the next append and opens again with that episode, every episode recovered before, no bytes cut
+//! and no damage found; a log that is refused is left exactly as it was.
 #![no_main]
 
 use std::path::PathBuf;
@@ -16,14 +16,19 @@ use replay::log::EpisodeLog;
 
 static DIR: LazyLock<PathBuf> = LazyLock::new(|| hippo_fuzz::scratch("replay-log"));
 
-/// Rewrites each whole record's CRC32C (`u32 length | u32 crc | payload` after the 12-byte header).
+/// Sets each whole record's sync marker and checksums right (`u32 sync | u32 length | u32 crc | u64
+/// actor_id | u64 seq | u32 header crc | payload` after the 12-byte header).
 fn fix_checksums(bytes: &mut [u8]) {
+    const SYNC: [u8; 4] = [0xE7, 0x1C, 0xA5, 0x3B];
     let mut pos = 12;
-    while pos + 8 <= bytes.len() {
-        let len = u32::from_le_bytes(bytes[pos..pos + 4].try_into().unwrap()) as usize;
-        let Some(end) = (pos + 8).checked_add(len).filter(|&e| e <= bytes.len()) else { break };
-        let crc = crc32c::crc32c(&bytes[pos + 8..end]);
-        bytes[pos + 4..pos + 8].copy_from_slice(&crc.to_le_bytes());
+    while pos + 32 <= bytes.len() {
+        let len = u32::from_le_bytes(bytes[pos + 4..pos + 8].try_into().unwrap()) as usize;
+        let Some(end) = (pos + 32).checked_add(len).filter(|&e| e <= bytes.len()) else { break };
+        bytes[pos..pos + 4].copy_from_slice(&SYNC);
+        let crc = crc32c::crc32c(&bytes[pos + 32..end]);
+        bytes[pos + 8..pos + 12].copy_from_slice(&crc.to_le_bytes());
+        let header = crc32c::crc32c(&bytes[pos..pos + 28]);
+        bytes[pos + 28..pos + 32].copy_from_slice(&header.to_le_bytes());
         pos = end;
     }
 }
@@ -36,7 +41,10 @@ fuzz_target!(|data: &[u8]| {
     }
     let dir = &*DIR;
     let file = dir.join("episodes.log");
-    let _ = std::fs::remove_file(dir.join("episodes.log.compact"));
+    // The last input's files: its log, an unfinished compaction's copy, the side files of its damage.
+    for entry in std::fs::read_dir(dir).expect("listing the scratch folder").flatten() {
+        let _ = std::fs::remove_file(entry.path());
+    }
     std::fs::write(&file, &bytes).expect("writing the log");
     let mut buffer = EpisodeBuffer::new(5_000);
     match EpisodeLog::open(dir, &mut buffer) {
@@ -65,6 +73,7 @@ fuzz_target!(|data: &[u8]| {
             let mut again = EpisodeBuffer::new(5_000);
             let (_, second) = EpisodeLog::open(dir, &mut again).expect("a recovered log opens again");
             assert_eq!(second.discarded_bytes, 0, "nothing to cut the second time");
+            assert!(second.damage.is_empty(), "no damage the second time: {:?}", second.damage);
             let _ = buffer.insert(next.clone());
             let ours: Vec<_> = buffer.iter().map(|e| (e.actor_id, e.seq)).collect();
             let theirs: Vec<_> = again.iter().map(|e| (e.actor_id, e.seq)).collect();

@@ -5,6 +5,14 @@
 //! A checkpoint is a directory `ckpt-<updates, 10 digits>` under the run's `checkpoints/`. It is written as
 //! `<name>.tmp`, every file fsynced, then renamed into place (and the parent fsynced): a half-written
 //! checkpoint never has the final name, so it is never loaded. The newest `keep` checkpoints are kept.
+//!
+//! **Damage.** The last file written into a checkpoint is `manifest.json`: the size and CRC32C of every
+//! other file in it (the weights and optimiser moments, the counters and RNG states, and whatever the
+//! writer added, such as the embedded trainer's replay buffer). Loading checks them first, so a flipped
+//! byte is refused by name instead of loading as other weights. A resume (and `hippo eval`) takes the
+//! newest checkpoint that passes ([`newest_sound`]); each newer one that fails is renamed
+//! `<name>.damaged`, kept for inspection, with a warning that names it and what failed. A checkpoint
+//! without a manifest (written before there was one) is loaded unchecked, as it always was.
 
 use std::fs;
 use std::io::Write;
@@ -20,6 +28,9 @@ use crate::agent::{Agent, AgentConfig};
 pub const FORMAT_VERSION: u32 = 1;
 const WEIGHTS: &str = "weights.safetensors";
 const STATE: &str = "state.json";
+const MANIFEST: &str = "manifest.json";
+/// The suffix a checkpoint that failed its checks is renamed with.
+pub const DAMAGED: &str = ".damaged";
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -159,6 +170,7 @@ impl Agent {
         f.sync_all().map_err(io(&state_path))?;
         fs::File::open(&weights).and_then(|f| f.sync_all()).map_err(io(&weights))?;
         write_more(&tmp).map_err(io(&tmp))?;
+        write_manifest(&tmp)?;
         if final_dir.exists() {
             fs::remove_dir_all(&final_dir).map_err(io(&final_dir))?;
         }
@@ -169,6 +181,7 @@ impl Agent {
 
     /// Restores the state saved by [`Agent::save_checkpoint`] into this agent (built with the same config).
     pub fn load_checkpoint(&mut self, ckpt: &Path) -> Result<CheckpointState, CheckpointError> {
+        verify(ckpt)?;
         let invalid = |message: String| CheckpointError::Invalid { path: ckpt.to_owned(), message };
         let state_path = ckpt.join(STATE);
         let text = fs::read_to_string(&state_path).map_err(io(&state_path))?;
@@ -222,6 +235,93 @@ impl Agent {
     }
 }
 
+/// One file of a checkpoint, as its manifest records it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+struct FileSum {
+    bytes: u64,
+    crc32c: u32,
+}
+
+/// Writes `manifest.json` into the checkpoint folder `dir`: every other file's size and CRC32C (fsynced).
+fn write_manifest(dir: &Path) -> Result<(), CheckpointError> {
+    let mut files = std::collections::BTreeMap::new();
+    for entry in fs::read_dir(dir).map_err(io(dir))? {
+        let path = entry.map_err(io(dir))?.path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_owned();
+        if path.is_file() && name != MANIFEST {
+            let bytes = fs::read(&path).map_err(io(&path))?;
+            files.insert(name, FileSum { bytes: bytes.len() as u64, crc32c: crc32c::crc32c(&bytes) });
+        }
+    }
+    let path = dir.join(MANIFEST);
+    let text = serde_json::to_string_pretty(&serde_json::json!({ "files": files })).unwrap_or_default();
+    let mut f = fs::File::create(&path).map_err(io(&path))?;
+    f.write_all(text.as_bytes()).and_then(|()| f.sync_all()).map_err(io(&path))
+}
+
+/// Checks the checkpoint `ckpt` against its manifest: every file it lists is there, of its size and
+/// checksum, and so are the weights and the state. A checkpoint without a manifest passes unchecked.
+pub fn verify(ckpt: &Path) -> Result<(), CheckpointError> {
+    let invalid = |message: String| CheckpointError::Invalid { path: ckpt.to_owned(), message };
+    let path = ckpt.join(MANIFEST);
+    let text = match fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(io(&path)(e)),
+    };
+    #[derive(Deserialize)]
+    struct Manifest {
+        files: std::collections::BTreeMap<String, FileSum>,
+    }
+    let manifest: Manifest =
+        serde_json::from_str(&text).map_err(|e| invalid(format!("{MANIFEST} is malformed: {e}")))?;
+    for needed in [WEIGHTS, STATE] {
+        if !manifest.files.contains_key(needed) {
+            return Err(invalid(format!("{MANIFEST} does not list {needed}")));
+        }
+    }
+    for (name, want) in &manifest.files {
+        let file = ckpt.join(name);
+        let bytes = fs::read(&file).map_err(|e| invalid(format!("{name} cannot be read: {e}")))?;
+        let got = FileSum { bytes: bytes.len() as u64, crc32c: crc32c::crc32c(&bytes) };
+        if got.bytes != want.bytes {
+            return Err(invalid(format!("{name} holds {} bytes, its manifest {}", got.bytes, want.bytes)));
+        }
+        if got.crc32c != want.crc32c {
+            return Err(invalid(format!(
+                "{name} fails its checksum (CRC32C {:08x}, its manifest {:08x}): the file is damaged",
+                got.crc32c, want.crc32c
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The newest checkpoint under `dir` that passes [`verify`]. Each newer one that fails is renamed with
+/// [`DAMAGED`] (so no later resume tries it again) and named in a warning with what failed.
+pub fn newest_sound(dir: &Path) -> Option<PathBuf> {
+    for ckpt in list(dir).into_iter().rev() {
+        match verify(&ckpt) {
+            Ok(()) => return Some(ckpt),
+            Err(e) => {
+                let aside = ckpt.with_file_name(format!(
+                    "{}{DAMAGED}",
+                    ckpt.file_name().and_then(|n| n.to_str()).unwrap_or("ckpt")
+                ));
+                let moved = fs::rename(&ckpt, &aside);
+                tracing::warn!(
+                    checkpoint = %ckpt.display(),
+                    set_aside_as = %aside.display(),
+                    moved = moved.is_ok(),
+                    error = %e,
+                    "a checkpoint fails its checks; resuming from the newest one before it that passes"
+                );
+            }
+        }
+    }
+    None
+}
+
 /// Whether every element of `t` is finite (tensors of other kinds than floats are).
 fn finite(t: &Tensor) -> bool {
     !t.is_floating_point() || t.f_isfinite().and_then(|f| f.f_all()).map(|a| a.int64_value(&[]) != 0).unwrap_or(false)
@@ -247,7 +347,8 @@ pub fn list(dir: &Path) -> Vec<PathBuf> {
     found.into_iter().map(|(_, p)| p).collect()
 }
 
-/// Deletes all but the newest `keep` checkpoints (and stale `.tmp` directories).
+/// Deletes all but the newest `keep` checkpoints (and stale `.tmp` directories; those set aside as
+/// damaged stay).
 pub fn prune(dir: &Path, keep: usize) -> Result<(), CheckpointError> {
     let all = list(dir);
     let excess = all.len().saturating_sub(keep.max(1));

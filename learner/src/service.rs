@@ -233,7 +233,7 @@ pub async fn run(
     let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, device).map_err(anyhow::Error::msg)?;
     agent.set_threads(tch::get_num_threads().max(1) as usize).map_err(anyhow::Error::msg)?;
     let mut state = RunState::default();
-    if let Some(latest) = checkpoint::latest(&ckpt_dir) {
+    if let Some(latest) = checkpoint::newest_sound(&ckpt_dir) {
         state = agent.load_checkpoint(&latest)?.run;
         tracing::info!(checkpoint = %latest.display(), updates = agent.updates, version = state.snapshot_version, "resumed");
     }

@@ -7,6 +7,10 @@
 //! only if the FIFO could have dropped it: an actor's episodes are stored in its sequence order, so an
 //! evicted one is older than every episode of that actor still kept, and the compaction's marks show the
 //! actor's numbering got past it. A missing episode newer than a kept one of the same actor is lost.
+//!
+//! Damage: an acknowledged episode whose key is readable in damaged bytes (in the log, or in the side
+//! files that replay's recovery moved them to) is reported apart, as lost to that damage: the bytes that
+//! held it are known, and nothing else was lost with them.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -33,10 +37,16 @@ pub struct Audit {
     pub duplicates: Vec<(u64, u64, usize)>,
     /// The log was compacted.
     pub compacted: bool,
+    /// Spans of damaged bytes found (in the log and in its side files), their records and bytes.
+    pub damaged_spans: usize,
+    pub damaged_records: usize,
+    pub damaged_bytes: u64,
+    /// Acknowledged, not in the log, and readable in damaged bytes: lost to that damage, each reported.
+    pub lost_to_damage: Vec<(u64, u64)>,
 }
 
 impl Audit {
-    /// Nothing acknowledged is lost and nothing is stored twice.
+    /// Nothing acknowledged is lost, but for what damaged bytes held, and nothing is stored twice.
     pub fn clean(&self) -> bool {
         self.lost.is_empty() && self.duplicates.is_empty()
     }
@@ -62,9 +72,16 @@ pub fn audit(log: &Contents, acked: &BTreeSet<(u64, u64)>) -> Audit {
         duplicates: counts.iter().filter(|(_, n)| **n > 1).map(|(&(actor, seq), &n)| (actor, seq, n)).collect(),
         ..Audit::default()
     };
+    let damage: Vec<_> = log.damage.iter().chain(&log.saved_damage).collect();
+    a.damaged_spans = damage.len();
+    a.damaged_records = damage.iter().map(|d| d.records).sum();
+    a.damaged_bytes = damage.iter().map(|d| d.bytes).sum();
+    let damaged_keys: BTreeSet<(u64, u64)> = damage.iter().flat_map(|d| d.keys.iter().copied()).collect();
     for &(actor, seq) in acked {
         if counts.contains_key(&(actor, seq)) {
             a.acknowledged_logged += 1;
+        } else if damaged_keys.contains(&(actor, seq)) {
+            a.lost_to_damage.push((actor, seq));
         } else if log.compacted
             && oldest_kept.get(&actor).is_none_or(|&oldest| seq < oldest)
             && log.marks.get(&actor).is_some_and(|&next| seq < next)
@@ -122,7 +139,7 @@ mod tests {
             episodes: episodes.to_vec(),
             marks: marks.iter().copied().collect(),
             compacted: !marks.is_empty(),
-            unread_bytes: 0,
+            ..Contents::default()
         }
     }
 
@@ -151,6 +168,25 @@ mod tests {
         // Compacted, every episode of the actor gone: evicted only below the actor's mark.
         let a = audit(&contents(&[], &[(3, 2)]), &keys(&[(3, 1), (3, 2)]));
         assert_eq!((a.evicted, a.lost.clone()), (1, vec![(3, 2)]));
+    }
+
+    #[test]
+    fn an_acknowledged_episode_readable_in_damaged_bytes_is_lost_to_them_and_reported_apart() {
+        let mut log = contents(&[(1, 0), (1, 2)], &[]);
+        log.saved_damage.push(crate::log::Damage {
+            offset: 40,
+            bytes: 90,
+            records: 1,
+            keys: vec![(1, 1)],
+            saved_to: None,
+        });
+        let a = audit(&log, &keys(&[(1, 0), (1, 1), (1, 2)]));
+        assert_eq!((a.lost_to_damage.clone(), a.lost.clone()), (vec![(1, 1)], vec![]));
+        assert_eq!((a.damaged_spans, a.damaged_records, a.damaged_bytes), (1, 1, 90));
+        assert!(a.clean());
+        // Missing and in no damaged bytes: lost.
+        let a = audit(&log, &keys(&[(1, 3), (1, 2)]));
+        assert_eq!(a.lost, vec![(1, 3)]);
     }
 
     #[test]

@@ -215,6 +215,8 @@ struct State {
     next_seq: BTreeMap<u64, u64>,
     rng: u64,
     storage: StorageHealth,
+    /// What this start's recovery found damaged in the log.
+    damage: Vec<crate::log::Damage>,
 }
 
 /// Failed log writes, logged as they begin, at most every 10 s while they go on, and when they end.
@@ -300,11 +302,24 @@ impl ReplayService {
             steps = buffer.steps(),
             "episode log recovered"
         );
+        for d in &recovery.damage {
+            let keys: Vec<String> = d.keys.iter().map(|(a, s)| format!("{a}/{s}")).collect();
+            tracing::warn!(
+                offset = d.offset,
+                bytes = d.bytes,
+                records = d.records,
+                lost_episodes = %keys.join(" "),
+                saved_to = %d.saved_to.as_deref().map(|p| p.display().to_string()).unwrap_or_default(),
+                "damaged bytes in the episode log: the records they held are lost (the episodes named by actor/seq), \
+                 every record after them was recovered, and the bytes moved to the side file"
+            );
+        }
         if recovery.upgraded {
             tracing::info!("episode log rewritten in the current format");
         }
         // Every actor that ever stored here, also those whose episodes were all evicted since.
         let next_seq = recovery.next_seq;
+        let damage = recovery.damage;
         // The rate limiter balances what arrives from this start on: the recovered episodes count as
         // sampled at the ratio already. (Counting none as sampled would hold every insert back after a
         // restart until the learner had drawn `samples_per_insert` times the whole log again.)
@@ -317,6 +332,7 @@ impl ReplayService {
             next_seq,
             rng: 0x9E37_79B9,
             storage: StorageHealth::default(),
+            damage,
         };
         Ok(ReplayService {
             config: Arc::new(config),
@@ -759,6 +775,14 @@ impl Replay for ReplayService {
             sampled_batches: st.sampled_batches,
             actor_ids: st.next_seq.keys().copied().collect(),
             next_seq: asked.and_then(|id| st.next_seq.get(&id).copied()).unwrap_or(0),
+            damaged_records: st.damage.iter().map(|d| d.records as u64).sum(),
+            damaged_bytes: st.damage.iter().map(|d| d.bytes).sum(),
+            damaged_keys: st
+                .damage
+                .iter()
+                .flat_map(|d| &d.keys)
+                .map(|&(actor_id, seq)| proto::v1::EpisodeKey { actor_id, seq })
+                .collect(),
         }))
     }
 }

@@ -190,7 +190,7 @@ async fn a_full_disk_refuses_inserts_clearly_loses_nothing_and_ingest_resumes_wh
     assert_eq!(next_seq(&mut c, 77).await, probe + 1);
 
     // And ingest goes on past 1.5 times the disk's size: the log is compacted while its copy fits.
-    let episode_bytes = 9 + contract::Episode::from(episode(0, 0)).encoded_len() as u64;
+    let episode_bytes = ::replay::log::record_len(&contract::Episode::from(episode(0, 0)));
     let (freed_at, goal) = (inserted(&mut c).await, 3 * DISK_BYTES / 2 / episode_bytes);
     let start = Instant::now();
     let mut last = (freed_at, Instant::now());

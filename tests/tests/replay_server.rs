@@ -58,6 +58,51 @@ async fn kill_9_and_restart_keeps_every_acknowledged_episode() {
 }
 
 #[tokio::test]
+async fn a_byte_flipped_in_the_middle_of_the_log_loses_only_its_episode_and_says_which() {
+    // 200 episodes acknowledged, replay stopped, one byte flipped in the payload of the 101st record.
+    let data = temp_dir("replay-flip");
+    let mut p = server(&data, &[]);
+    let mut c = client(&p).await;
+    for s in 0..200 {
+        insert(&mut c, vec![episode(1, s, 50)], Some(TOKEN)).await.unwrap();
+    }
+    p.kill9();
+    let log = data.join("episodes.log");
+    let mut bytes = std::fs::read(&log).unwrap();
+    let record = (bytes.len() - 12) / 200;
+    bytes[12 + 100 * record + record / 2] ^= 0x08;
+    std::fs::write(&log, &bytes).unwrap();
+    let p = server(&data, &[]);
+    let mut c = client(&p).await;
+    let info = c.info(InfoRequest { actor_id: Some(1) }).await.unwrap().into_inner();
+    assert_eq!((info.episodes, info.next_seq), (199, 200), "every other episode kept, the numbering too");
+    assert_eq!((info.damaged_records, info.damaged_bytes), (1, record as u64));
+    assert_eq!(info.damaged_keys.iter().map(|k| (k.actor_id, k.seq)).collect::<Vec<_>>(), vec![(1, 100)]);
+    // The damaged bytes sit in a side file, and the log holds all the rest.
+    let side: Vec<_> = std::fs::read_dir(&data)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("episodes.log.damaged-"))
+        .collect();
+    assert_eq!(side.len(), 1, "{side:?}");
+    assert_eq!(std::fs::read(&side[0]).unwrap(), bytes[12 + 100 * record..12 + 101 * record]);
+    assert!(insert(&mut c, vec![episode(1, 101, 50)], Some(TOKEN)).await.unwrap()[0], "a later one is still stored");
+    assert!(!insert(&mut c, vec![episode(1, 100, 50)], Some(TOKEN)).await.unwrap()[0], "the lost one is taken again");
+    drop(p);
+    // The audit names the acknowledged episode the damage took, apart from anything lost.
+    let acks = data.join("acks-1.log");
+    std::fs::write(&acks, (0..200).map(|s| format!("1 {s}\n")).collect::<String>()).unwrap();
+    let out = std::process::Command::new(binary("replay", "hippo-replay"))
+        .args(["audit", "--data-dir", data.to_str().unwrap(), "--json", "--acks", acks.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let audit: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(out.status.success(), "{audit}");
+    assert_eq!((audit["lost"].as_array().unwrap().len(), audit["damaged_records"].as_u64()), (0, Some(1)), "{audit}");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test]
 async fn bad_input_is_refused_with_the_matching_status_and_nothing_is_stored() {
     let data = temp_dir("replay-bad");
     let p = server(&data, &["--max-message-bytes", "1048576"]);

@@ -480,3 +480,78 @@ print(json.dumps({"tags": tags, "eval": [[s.step, s.value] for s in acc.Scalars(
         );
     }
 }
+
+/// Flips one byte of `file`, at `at` (counted from the end where negative).
+fn flip(file: &std::path::Path, at: i64) {
+    let mut bytes = std::fs::read(file).unwrap();
+    let i = if at < 0 { bytes.len() as i64 + at } else { at } as usize;
+    bytes[i] ^= 0x40;
+    std::fs::write(file, bytes).unwrap();
+}
+
+/// Where the first tensor whose name starts with `prefix` lies in a safetensors file.
+fn tensor_offset(file: &std::path::Path, prefix: &str) -> i64 {
+    let bytes = std::fs::read(file).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let (_, t) = header.as_object().unwrap().iter().find(|(k, _)| k.starts_with(prefix)).unwrap();
+    (8 + n as u64 + t["data_offsets"][0].as_u64().unwrap()) as i64 + 2
+}
+
+#[test]
+fn a_damaged_newest_checkpoint_is_set_aside_and_the_run_resumes_from_the_one_before() {
+    let dir = temp_dir("damaged-ckpt");
+    let run = r#"
+[run]
+env_steps = 900
+actors = 1
+warmup_episodes = 1
+batch_episodes = 2
+updates_per_env_step = 0.05
+eval_every_env_steps = 900
+eval_episodes = 1
+checkpoint_every_env_steps = 300
+keep_checkpoints = 3
+"#;
+    let config = TrainConfig::parse(&format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
+    cli::train::train(&config, &dir, false, Device::Cpu).unwrap();
+    let ckpts = checkpoint::list(&dir.join("checkpoints"));
+    assert_eq!(ckpts.len(), 3);
+    let name = |p: &std::path::Path| p.file_name().unwrap().to_string_lossy().into_owned();
+    let (second, newest) = (name(&ckpts[1]), name(&ckpts[2]));
+    let weights = ckpts[2].join("weights.safetensors");
+    // Each of the newest checkpoint's files in turn: the weights, the optimiser's moments (in the same
+    // file), the counters and RNG states, and the embedded trainer's replay buffer.
+    let damage: [(&str, &str, i64); 4] = [
+        ("weights", "weights.safetensors", tensor_offset(&weights, "actor.")),
+        ("optimiser state", "weights.safetensors", tensor_offset(&weights, "opt_critic.")),
+        ("RNG and run state", "state.json", -3),
+        ("replay buffer", "replay.bin", -9),
+    ];
+    for (what, file, at) in damage {
+        let copy = temp_dir(&format!("damaged-ckpt-{}", what.replace(' ', "-")));
+        let out = std::process::Command::new("cp").arg("-a").arg(dir.join(".")).arg(&copy).status().unwrap();
+        assert!(out.success());
+        let ckpt_dir = copy.join("checkpoints");
+        flip(&ckpt_dir.join(&newest).join(file), at);
+        let mut agent =
+            Agent::new(config.agent.clone(), &tasks::make(&config.task).unwrap().spec().clone(), 0, Device::Cpu)
+                .unwrap();
+        let err = agent.load_checkpoint(&ckpt_dir.join(&newest)).unwrap_err().to_string();
+        assert!(err.contains(file) && err.contains(&newest), "{what}: {err}");
+        assert_eq!(checkpoint::newest_sound(&ckpt_dir).map(|p| name(&p)), Some(second.clone()), "{what}");
+        assert!(ckpt_dir.join(format!("{newest}{}", checkpoint::DAMAGED)).is_dir(), "{what}: set aside");
+        assert!(!ckpt_dir.join(&newest).exists(), "{what}");
+        std::fs::remove_dir_all(&copy).unwrap();
+    }
+    // The embedded trainer resumes past a damaged replay buffer from the second checkpoint, and trains
+    // the last 300 steps again.
+    flip(&ckpts[2].join("replay.bin"), -9);
+    let again = cli::train::train(&config, &dir, true, Device::Cpu).unwrap();
+    assert!(again.env_steps >= 900);
+    let ckpt_dir = dir.join("checkpoints");
+    assert!(ckpt_dir.join(format!("{newest}{}", checkpoint::DAMAGED)).is_dir());
+    let sound: Vec<String> = checkpoint::list(&ckpt_dir).iter().map(|p| name(p)).collect();
+    assert!(sound.contains(&second) && sound.len() >= 2, "{sound:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -121,6 +121,18 @@ fn audit(data_dir: &std::path::Path, acks: &[PathBuf], json: bool) -> Result<()>
             a.lost.len(),
             a.duplicates.len()
         );
+        if a.damaged_spans > 0 {
+            println!(
+                "damaged: {} spans, {} records, {} bytes (in the log and its side files); acknowledged and lost to the damage {}",
+                a.damaged_spans,
+                a.damaged_records,
+                a.damaged_bytes,
+                a.lost_to_damage.len()
+            );
+        }
+        for (actor, seq) in a.lost_to_damage.iter().take(20) {
+            println!("  lost to damage: actor {actor} seq {seq}");
+        }
         for (actor, seq) in a.lost.iter().take(20) {
             println!("  lost: actor {actor} seq {seq}");
         }
