@@ -260,6 +260,9 @@ summary = {
     "seed": seed, "minutes": minutes, "faults": len(faults), "by_kind": kinds,
     "acknowledged": audit["acknowledged"], "actors": audit["actors"], "stored": audit["acknowledged_logged"],
     "evicted": audit["evicted"], "lost": len(audit["lost"]), "duplicates": len(audit["duplicates"]),
+    "lost_to_damage": len(audit.get("lost_to_damage", [])), "damaged_records": audit.get("damaged_records", 0),
+    "resends_stored_once": (final.get("replay") or {}).get("resends_stored_once"),
+    "refused": (final.get("replay") or {}).get("refused"),
     "learner_updates": final.get("learner", {}).get("updates"),
     "snapshot_version": final.get("learner", {}).get("snapshot_version"),
     "failures": failures,
@@ -271,7 +274,9 @@ for name, k in sorted(kinds.items()):
     mx = "-" if k["max_recovery_s"] is None else f'{k["max_recovery_s"]:.1f}'
     print(f"  {name:<13} {k['count']:>3}  recovered {k['recovered']}/{k['count']}, median {med} s, max {mx} s")
 print(f"acknowledged {summary['acknowledged']} episodes from {summary['actors']} actors; stored {summary['stored']}, "
-      f"evicted {summary['evicted']}, lost {summary['lost']}, stored twice {summary['duplicates']}")
+      f"evicted {summary['evicted']}, lost {summary['lost']}, stored twice {summary['duplicates']}, "
+      f"lost to damage {summary['lost_to_damage']} ({summary['damaged_records']} damaged records)")
+print(f"replay stored {summary['resends_stored_once']} resends once and refused {summary['refused']}")
 print("PASS" if failures == 0 else f"FAIL: {failures} check(s) failed (faults.csv, audit.txt)")
 EOF
 python3 scripts/chaos_timeline.py "$out" >/dev/null

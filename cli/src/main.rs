@@ -786,6 +786,9 @@ async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) 
                 "inserted_episodes": i.inserted_episodes, "inserted_steps": i.inserted_steps,
                 "sampled_batches": i.sampled_batches, "actor_ids": i.actor_ids,
                 "damaged_records": i.damaged_records, "damaged_bytes": i.damaged_bytes,
+                "resends_stored_once": i.resends_stored_once,
+                "refused": { "shape": i.refused_shape, "values": i.refused_values, "token": i.refused_token,
+                             "size": i.refused_size },
                 "damaged_keys": i.damaged_keys.iter().map(|k| [k.actor_id, k.seq]).collect::<Vec<_>>(),
             })),
         });
@@ -820,6 +823,10 @@ async fn status(learner: &str, replay: &str, json: bool, tls_ca: Option<&Path>) 
             i.inserted_episodes,
             i.sampled_batches,
             i.actor_ids.len()
+        );
+        println!(
+            "  {} resends stored once; refused: {} for their shape, {} for values, {} for the token, {} for size",
+            i.resends_stored_once, i.refused_shape, i.refused_values, i.refused_token, i.refused_size
         );
         if i.damaged_records > 0 {
             let keys: Vec<String> = i.damaged_keys.iter().map(|k| format!("{}/{}", k.actor_id, k.seq)).collect();

@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -269,6 +270,46 @@ impl State {
     }
 }
 
+/// The resends replay stored once and the episodes it refused, by reason, since it started: for
+/// `Info`, `hippo status` and the chaos audit.
+#[derive(Debug, Default)]
+struct Counters {
+    /// Episodes it already held, answered as duplicates (an actor's resend, or a repeat within a group).
+    resends: AtomicU64,
+    /// Refused for their shape or structure (dimensions, lengths, ends, an undecodable request).
+    shape: AtomicU64,
+    /// Refused for a value that is not finite.
+    values: AtomicU64,
+    /// Refused for a missing or wrong token (per request: a gRPC stream, an iceoryx2 request).
+    token: AtomicU64,
+    /// Refused for their size (past the largest episode, the buffer's capacity or the message limit).
+    size: AtomicU64,
+}
+
+impl Counters {
+    fn refused(&self, e: &EpisodeError) {
+        let counter = match e {
+            EpisodeError::NonFinite { .. } => &self.values,
+            EpisodeError::TooLarge { .. } | EpisodeError::TooLong { .. } => &self.size,
+            _ => &self.shape,
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts the answers of one group.
+    fn answered(&self, answers: &[Option<Result<InsertAck, Refusal>>]) {
+        for answer in answers.iter().flatten() {
+            match answer {
+                Ok(ack) if ack.duplicate => {
+                    self.resends.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(Refusal::Invalid { source, .. }) => self.refused(source),
+                _ => {}
+            }
+        }
+    }
+}
+
 /// The gRPC service over the shared state.
 #[derive(Clone)]
 pub struct ReplayService {
@@ -280,6 +321,7 @@ pub struct ReplayService {
     /// True once the server begins to shut down: held-back inserts give up and insert streams end, so
     /// the graceful shutdown does not wait for actors' endless streams.
     closing: Arc<tokio::sync::watch::Sender<bool>>,
+    counters: Arc<Counters>,
 }
 
 impl std::fmt::Debug for ReplayService {
@@ -339,11 +381,20 @@ impl ReplayService {
             state: Arc::new(Mutex::new(state)),
             inserted: Arc::new(Notify::new()),
             sampled: Arc::new(std::sync::Condvar::new()),
+            counters: Arc::new(Counters::default()),
             closing: Arc::new(tokio::sync::watch::Sender::new(false)),
         })
     }
 
     fn authorized<T>(&self, req: &Request<T>) -> Result<(), Refusal> {
+        let allowed = self.token_holds(req);
+        if allowed.is_err() {
+            self.counters.token.fetch_add(1, Ordering::Relaxed);
+        }
+        allowed
+    }
+
+    fn token_holds<T>(&self, req: &Request<T>) -> Result<(), Refusal> {
         let Some(token) = self.config.token.as_deref().filter(|t| !t.is_empty()) else {
             return if self.config.allow_unauthenticated { Ok(()) } else { Err(Refusal::Unauthenticated) };
         };
@@ -523,6 +574,7 @@ impl ReplayService {
         if !take.is_empty() {
             self.inserted.notify_waiters();
         }
+        self.counters.answered(&answers);
         (answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect(), rest)
     }
 
@@ -566,8 +618,12 @@ impl ReplayService {
                 None => self.config.allow_unauthenticated,
             };
             match Episode::decode(bytes) {
-                Err(e) => answers.push(Some((Answer::Refused(format!("undecodable episode: {e}")), 0, 0))),
+                Err(e) => {
+                    self.counters.shape.fetch_add(1, Ordering::Relaxed);
+                    answers.push(Some((Answer::Refused(format!("undecodable episode: {e}")), 0, 0)))
+                }
                 Ok((e, _)) if !allowed => {
+                    self.counters.token.fetch_add(1, Ordering::Relaxed);
                     answers.push(Some((Answer::Refused(Refusal::Unauthenticated.to_string()), e.actor_id, e.seq)))
                 }
                 Ok((e, _)) => {
@@ -673,6 +729,10 @@ impl Replay for ReplayService {
                     Ok(Some(msg)) => msg,
                     Ok(None) => return,
                     Err(status) => {
+                        // tonic's answer to a message past the decode limit.
+                        if status.code() == tonic::Code::OutOfRange {
+                            service.counters.size.fetch_add(1, Ordering::Relaxed);
+                        }
                         let _ = tx.send(Err(status)).await;
                         return;
                     }
@@ -783,6 +843,11 @@ impl Replay for ReplayService {
                 .flat_map(|d| &d.keys)
                 .map(|&(actor_id, seq)| proto::v1::EpisodeKey { actor_id, seq })
                 .collect(),
+            resends_stored_once: self.counters.resends.load(Ordering::Relaxed),
+            refused_shape: self.counters.shape.load(Ordering::Relaxed),
+            refused_values: self.counters.values.load(Ordering::Relaxed),
+            refused_token: self.counters.token.load(Ordering::Relaxed),
+            refused_size: self.counters.size.load(Ordering::Relaxed),
         }))
     }
 }

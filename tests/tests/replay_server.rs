@@ -148,6 +148,12 @@ async fn bad_input_is_refused_with_the_matching_status_and_nothing_is_stored() {
     assert_eq!(stored(&mut c).await, 1, "nothing refused was stored");
     let fresh = client(&p).await.info(InfoRequest::default()).await.unwrap().into_inner();
     assert_eq!(fresh.episodes, 1);
+    // Each refusal counted by its reason: two token, four shape (a length, both ends, the shape, no
+    // steps), one value, one size; and the first episode's resend stored once.
+    assert!(insert(&mut c, vec![episode(1, 0, 10)], Some(TOKEN)).await.unwrap()[0]);
+    let info = c.info(InfoRequest::default()).await.unwrap().into_inner();
+    let counts = (info.refused_token, info.refused_shape, info.refused_values, info.refused_size);
+    assert_eq!((counts, info.resends_stored_once), ((2, 4, 1, 1), 1), "{info:?}");
     std::fs::remove_dir_all(&data).ok();
 }
 
