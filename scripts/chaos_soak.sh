@@ -15,7 +15,9 @@
 #
 # Faults, in turns drawn from a shuffled deck so that each kind comes up equally often: kill -9 of an
 # actor's, replay's or the learner's process (docker restarts the container), a paused container (10 to
-# 40 s), and every actor cut off the backend network (20 to 60 s). After each, the time to recover is
+# 40 s), every actor cut off the backend network (20 to 60 s), and one byte flipped in the middle of
+# replay's log while replay is stopped (it must come back with every episode but the one that byte
+# held, and report that one). After each, the time to recover is
 # measured: every container running, every actor acknowledged an episode again, and the learner's updates
 # rising again. At the end the actors are stopped (they send what they hold), and `hippo-replay audit` checks
 # replay's log against the ack logs: every acknowledged (actor_id, seq) stored or evicted by the FIFO,
@@ -74,8 +76,6 @@ HIPPO_REPLAY_PORT=$RP
 HIPPO_LEARNER_PORT=$LP
 HIPPO_METRICS_PORT=$MP
 HIPPO_REPLAY_CAPACITY_STEPS=20000000
-HIPPO_REPLAY_SAMPLES_PER_INSERT=16
-HIPPO_REPLAY_SPI_TOLERANCE=1000
 HIPPO_CHECKPOINT_EVERY_UPDATES=200
 EOF
 # The files the soak ran, kept with its results (and safe from edits to deploy/ while it runs).
@@ -157,7 +157,7 @@ sampler_loop >"$out/timeline.csv" &
 sampler=$!
 
 echo "seconds,fault,target,held_s,recovered_s,detail" >"$out/faults.csv"
-kinds=(kill-actor kill-replay kill-learner pause netcut)
+kinds=(kill-actor kill-replay kill-learner pause netcut flip-log)
 deck=()
 failures=0
 end=$((SECONDS + minutes * 60))
@@ -193,6 +193,17 @@ while ((SECONDS + 60 < end)); do
       held=$(between 10 40)
       docker pause "$c" >/dev/null && sleep "$held" && docker unpause "$c" >/dev/null
       t_end=$(now) ;;
+    flip-log)
+      # Stopped as an operator would (SIGTERM; the restart policy leaves a stopped container alone),
+      # one byte flipped halfway through the log, started again.
+      c=$(containers replay) target=replay
+      docker stop -t 30 "$c" >/dev/null
+      log=$out/replay/replay/episodes.log
+      byte=$(($(stat -c %s "$log") / 2))
+      python3 -c 'import sys; f = open(sys.argv[1], "r+b"); f.seek(int(sys.argv[2])); b = f.read(1); f.seek(int(sys.argv[2])); f.write(bytes([b[0] ^ 0x10]))' "$log" "$byte"
+      docker start "$c" >/dev/null
+      detail="byte $byte of $(stat -c %s "$log")"
+      t_end=$(now) ;;
     netcut)
       net=${project//-/}_backend
       docker network inspect "$net" >/dev/null 2>&1 || net=${project}_backend
@@ -223,6 +234,14 @@ while ((SECONDS + 60 < end)); do
       detail="held ${held_before:-?} episodes before, ${held_after:-?} after the restart"
       if [[ -z $held_before || -z $held_after ]] || ((held_after < held_before)); then
         detail="$detail: EPISODES MISSING" failures=$((failures + 1))
+      fi ;;
+    flip-log)
+      # The damaged record's episode is the one loss allowed, and it must be reported by its key.
+      held_before=$(jq '.replay.episodes // empty' <<<"$before") held_after=$(jq '.replay.episodes // empty' <<<"$after")
+      damaged=$(jq '.replay.damaged_records // 0' <<<"$after") keys=$(jq -c '.replay.damaged_keys // []' <<<"$after")
+      detail="$detail: held ${held_before:-?} episodes before, ${held_after:-?} after; $damaged damaged records, lost $keys"
+      if [[ -z $held_before || -z $held_after ]] || ((held_after + damaged < held_before || damaged < 1)); then
+        detail="$detail: EPISODES MISSING OR DAMAGE UNREPORTED" failures=$((failures + 1))
       fi ;;
   esac
   echo "$at,$kind,$target,$held,${recovered:-never},\"$detail\"" >>"$out/faults.csv"

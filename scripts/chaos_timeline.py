@@ -13,7 +13,7 @@ from pathlib import Path
 
 W, H, LEFT, RIGHT, TOP, BOTTOM = 900, 420, 70, 70, 30, 60
 COLORS = {"kill-actor": "#d62728", "kill-replay": "#9467bd", "kill-learner": "#8c564b", "pause": "#ff7f0e",
-          "netcut": "#17becf"}
+          "netcut": "#17becf", "flip-log": "#2ca02c"}
 
 
 def main() -> None:

@@ -100,23 +100,16 @@ fn rss(pid: u32) -> u64 {
     kb.and_then(|k| k.parse::<u64>().ok()).unwrap_or(0) * 1024
 }
 
-/// How many times each `(actor_id, seq)` was written to replay's episode log (`replay::log`'s format:
-/// `HIPPOLOG`, a version, then `u32 length | u32 crc | kind byte | body` records).
-fn logged(path: &Path) -> BTreeMap<(u64, u64), usize> {
-    let bytes = std::fs::read(path).unwrap();
-    assert_eq!(&bytes[..8], b"HIPPOLOG");
-    let mut pos = 12;
+/// How many times each `(actor_id, seq)` was written to replay's episode log in `dir`, read as
+/// `hippo-replay audit` reads it (`replay::log::read_contents`): every byte a whole record, none damaged.
+fn logged(dir: &Path) -> BTreeMap<(u64, u64), usize> {
+    let contents = replay::log::read_contents(dir).expect("replay's log reads");
+    assert_eq!(contents.unread_bytes, 0, "the log ends at a record's end");
+    assert!(contents.damage.is_empty(), "damage in the log: {:?}", contents.damage);
     let mut counts = BTreeMap::new();
-    while pos + 8 <= bytes.len() {
-        let len = u32::from_le_bytes(bytes[pos..pos + 4].try_into().unwrap()) as usize;
-        let payload = &bytes[pos + 8..pos + 8 + len];
-        if payload[0] == 0 {
-            let (e, _) = contract::Episode::decode(&payload[1..]).expect("a logged episode decodes");
-            *counts.entry((e.actor_id, e.seq)).or_insert(0) += 1;
-        }
-        pos += 8 + len;
+    for key in contents.episodes {
+        *counts.entry(key).or_insert(0) += 1;
     }
-    assert_eq!(pos, bytes.len(), "the log ends at a record's end");
     counts
 }
 
@@ -304,7 +297,7 @@ async fn run(hosts: &Hosts) {
     }
     learner.terminate(Duration::from_secs(10));
     replay.terminate(Duration::from_secs(10));
-    let counts = logged(&data.join("episodes.log"));
+    let counts = logged(&data);
     let twice: Vec<_> = counts.iter().filter(|(_, n)| **n > 1).collect();
     assert!(twice.is_empty(), "episodes written to the log more than once: {twice:?}");
     for (i, id) in ACTORS.iter().enumerate() {
