@@ -2,7 +2,7 @@
 # The chaos soak: the compose stack (deploy/docker-compose.yml with deploy/chaos.yml) under a random
 # fault every 1 to 2 minutes, then an audit of everything the actors were told was stored.
 #
-#   scripts/chaos_soak.sh [--minutes M] [--out DIR] [--seed S] [--tag TAG] [--keep]
+#   scripts/chaos_soak.sh [--minutes M] [--out DIR] [--seed S] [--samples-per-insert R] [--tag TAG] [--keep]
 #
 #   --minutes  length of the fault phase (default 30)
 #   --out      folder for the run (default runs/chaos-soak); it must not exist yet. It ends up holding
@@ -10,6 +10,9 @@
 #              fault, with its time to recover), timeline.csv (the service every 5 s) and its drawing
 #              timeline.svg, logs/, audit.txt and summary.json
 #   --seed     seeds the choice and timing of the faults (default: random, printed)
+#   --samples-per-insert  replay's rate limiter (default: the stack's own, 800 with a tolerance of 1 600;
+#              a lower ratio, with a tolerance of 1 000 episodes, lets more episodes through, so that
+#              every actor is acknowledged again soon after a fault)
 #   --tag      image tag (default local: build the images first with ./hippo images)
 #   --keep     leave the stack running at the end (default: stopped and removed; the folder stays)
 #
@@ -29,15 +32,16 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 root=$PWD
 
-minutes=30 out=runs/chaos-soak seed=$((RANDOM * 32768 + RANDOM)) tag=local keep=0
+minutes=30 out=runs/chaos-soak seed=$((RANDOM * 32768 + RANDOM)) tag=local keep=0 spi=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --minutes) minutes=${2:?--minutes needs a value}; shift 2 ;;
     --out) out=${2:?--out needs a value}; shift 2 ;;
     --seed) seed=${2:?--seed needs a value}; shift 2 ;;
+    --samples-per-insert) spi=${2:?--samples-per-insert needs a value}; shift 2 ;;
     --tag) tag=${2:?--tag needs a value}; shift 2 ;;
     --keep) keep=1; shift ;;
-    -h|--help) sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,32p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "chaos_soak: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -78,6 +82,9 @@ HIPPO_METRICS_PORT=$MP
 HIPPO_REPLAY_CAPACITY_STEPS=20000000
 HIPPO_CHECKPOINT_EVERY_UPDATES=200
 EOF
+if [[ -n $spi ]]; then
+  printf 'HIPPO_REPLAY_SAMPLES_PER_INSERT=%s\nHIPPO_REPLAY_SPI_TOLERANCE=1000\n' "$spi" >>"$env_file"
+fi
 # The files the soak ran, kept with its results (and safe from edits to deploy/ while it runs).
 cp deploy/docker-compose.yml deploy/chaos.yml "$out/"
 compose() { docker-compose -p "$project" -f "$out/docker-compose.yml" -f "$out/chaos.yml" --env-file "$env_file" "$@"; }
@@ -238,7 +245,9 @@ while ((SECONDS + 60 < end)); do
     flip-log)
       # The damaged record's episode is the one loss allowed, and it must be reported by its key.
       held_before=$(jq '.replay.episodes // empty' <<<"$before") held_after=$(jq '.replay.episodes // empty' <<<"$after")
-      damaged=$(jq '.replay.damaged_records // 0' <<<"$after") keys=$(jq -c '.replay.damaged_keys // []' <<<"$after")
+      damaged=$(jq '.replay.damaged_records // 0' <<<"$after")
+      # (Python, not jq: jq reads numbers as doubles, and actor ids are 64-bit.)
+      keys=$(python3 -c 'import json, sys; print(json.dumps((json.loads(sys.stdin.read() or "{}").get("replay") or {}).get("damaged_keys", [])))' <<<"$after")
       detail="$detail: held ${held_before:-?} episodes before, ${held_after:-?} after; $damaged damaged records, lost $keys"
       if [[ -z $held_before || -z $held_after ]] || ((held_after + damaged < held_before || damaged < 1)); then
         detail="$detail: EPISODES MISSING OR DAMAGE UNREPORTED" failures=$((failures + 1))
