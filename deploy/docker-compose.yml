@@ -36,6 +36,7 @@ services:
     image: hippo/replay:${HIPPO_TAG:-local}
     command:
       - --listen=0.0.0.0:50051
+      - --metrics-listen=0.0.0.0:9091
       - --data-dir=/data/replay
       - --capacity-steps=${HIPPO_REPLAY_CAPACITY_STEPS:-1000000}
       - --min-episodes=${HIPPO_REPLAY_MIN_EPISODES:-10}
@@ -49,10 +50,11 @@ services:
     volumes:
       - replay-data:/data         # the fsynced episode log: survives restarts and `down` (not `down -v`)
       - iceoryx2:/tmp/iceoryx2
-      - shm:/dev/shm
+      - {type: volume, source: shm, target: /dev/shm, volume: {nocopy: true}}
     networks: [backend, frontend]
     ports:
       - "127.0.0.1:${HIPPO_REPLAY_PORT:-50051}:50051"
+      - "127.0.0.1:${HIPPO_REPLAY_METRICS_PORT:-9091}:9091"
     healthcheck:
       test: ["CMD", "/usr/local/bin/hippo-health", "127.0.0.1:50051"]
       interval: 5s
@@ -106,7 +108,7 @@ services:
       HIPPO_LEARNER_URL: http://learner:50052
     volumes:
       - iceoryx2:/tmp/iceoryx2
-      - shm:/dev/shm
+      - {type: volume, source: shm, target: /dev/shm, volume: {nocopy: true}}
 
   actor-grpc:
     <<: *actor
@@ -129,7 +131,9 @@ volumes:
   # iceoryx2's shared memory, one tmpfs mounted at /dev/shm in replay and in every same-host actor: it
   # outlives a restart of any of them (a container's own /dev/shm is made anew when it restarts, and
   # actors holding the old one could never reach a restarted replay). About 21 MB per same-host actor;
-  # an actor past the size dies of SIGBUS (exit 135).
+  # an actor past the size dies of SIGBUS (exit 135). Mounted with `nocopy`: otherwise Docker may copy the
+  # image's /dev/shm (root's, mode 0755) onto the empty volume, and iceoryx2, running as the images'
+  # unprivileged user, could then make no node ("UnableToGenerateUniqueNodeId").
   shm:
     driver_opts:
       type: tmpfs

@@ -6,14 +6,14 @@
 #   docker swarm init                                   # once, if this engine is not in a swarm yet
 #   set -a; . deploy/.env; set +a                       # stack deploy reads variables from the shell only
 #   docker stack deploy -c deploy/stack.yml hippo
-#   docker service scale hippo_actor=3
+#   docker service scale hippo_actor=3 hippo_actor-grpc=2
 #   ./hippo status                                      # through the published ports
 #   docker stack rm hippo
 #
-# Placement: replay and the learner run on a manager node. Replay's log and the
-# learner's checkpoints are on volumes local to the node that runs them, and iceoryx2 needs replay's
-# shared memory (the `shm` tmpfs volume) on the same node. The actors (gRPC) run anywhere.
-# With more than one manager, give the node a label and constrain these three to it instead.
+# Placement: replay, the learner and the iceoryx2 actors (`actor`) run on a manager node. Replay's log
+# and the learner's checkpoints are on volumes local to the node that runs them, and iceoryx2 needs
+# replay's shared memory (the `shm` tmpfs volume) on the same node. gRPC actors (`actor-grpc`) run
+# anywhere. With more than one manager, give the node a label and constrain these three to it instead.
 # Networking needs no IPVS (kernels without ip_vs, this project's CI host among them, cannot run swarm's
 # virtual IPs and routing mesh): services resolve by DNS round robin (endpoint_mode: dnsrr) and replay's
 # and the learner's ports are published in host mode, on the node that runs them, on all its addresses
@@ -42,6 +42,7 @@ services:
     image: ${HIPPO_REGISTRY:-}hippo/replay:${HIPPO_TAG:-local}
     command:
       - --listen=0.0.0.0:50051
+      - --metrics-listen=0.0.0.0:9091
       - --data-dir=/data/replay
       - --capacity-steps=${HIPPO_REPLAY_CAPACITY_STEPS:-1000000}
       - --min-episodes=${HIPPO_REPLAY_MIN_EPISODES:-10}
@@ -53,10 +54,11 @@ services:
     volumes:
       - replay-data:/data
       - iceoryx2:/tmp/iceoryx2
-      - shm:/dev/shm
+      - {type: volume, source: shm, target: /dev/shm, volume: {nocopy: true}}
     networks: [backend, frontend]
     ports:
       - {target: 50051, published: "${HIPPO_REPLAY_PORT:-50051}", protocol: tcp, mode: host}
+      - {target: 9091, published: "${HIPPO_REPLAY_METRICS_PORT:-9091}", protocol: tcp, mode: host}
     healthcheck:
       test: ["CMD", "/usr/local/bin/hippo-health", "127.0.0.1:50051"]
       interval: 5s
@@ -98,9 +100,30 @@ services:
     deploy:
       <<: *on-manager
 
-  # Actors send over gRPC: iceoryx2 across swarm tasks fails to make its node (UnableToGenerateUniqueNodeId,
-  # tasks started at once in PID namespaces of their own), so the stack has no iceoryx2 actors.
+  # Same-host actors: episodes over iceoryx2 through replay's shared memory, on replay's node.
   actor:
+    <<: *service
+    image: ${HIPPO_REGISTRY:-}hippo/actor:${HIPPO_TAG:-local}
+    command: ["run"]
+    environment:
+      RUST_LOG: ${RUST_LOG:-info}
+      HIPPO_TASK: ${HIPPO_TASK:-pendulum}
+      HIPPO_TRANSPORT: ipc
+      HIPPO_REPLAY_URL: http://replay:50051
+      HIPPO_LEARNER_URL: http://learner:50052
+    volumes:
+      - iceoryx2:/tmp/iceoryx2
+      - {type: volume, source: shm, target: /dev/shm, volume: {nocopy: true}}
+    networks: [backend]
+    deploy:
+      <<: *on-manager
+      replicas: 1
+      resources:
+        limits:
+          cpus: "${HIPPO_ACTOR_CPUS:-0.5}"
+
+  # Actors on any node: episodes over gRPC.
+  actor-grpc:
     <<: *service
     image: ${HIPPO_REGISTRY:-}hippo/actor:${HIPPO_TAG:-local}
     command: ["run"]
@@ -132,7 +155,9 @@ volumes:
   replay-data: {}
   learner-runs: {}
   iceoryx2: {}
-  # iceoryx2's shared memory, as in docker-compose.yml.
+  # iceoryx2's shared memory, as in docker-compose.yml (mounted with `nocopy`, as there: a swarm task that
+  # copied its image's /dev/shm, root's with mode 0755, onto the empty volume left it unwritable for the
+  # unprivileged user, and no process could make an iceoryx2 node).
   shm:
     driver_opts:
       type: tmpfs

@@ -68,7 +68,7 @@ out=$(cd "$out" && pwd)
 chown 10001:10001 "$out"/{replay,learner,acks}
 
 free_port() { python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
-RP=$(free_port) LP=$(free_port) MP=$(free_port)
+RP=$(free_port) LP=$(free_port) MP=$(free_port) RMP=$(free_port)
 project=hippo-chaos-$$
 env_file=$out/compose.env
 cat >"$env_file" <<EOF
@@ -79,6 +79,7 @@ HIPPO_CHAOS_DIR=$out
 HIPPO_REPLAY_PORT=$RP
 HIPPO_LEARNER_PORT=$LP
 HIPPO_METRICS_PORT=$MP
+HIPPO_REPLAY_METRICS_PORT=$RMP
 HIPPO_REPLAY_CAPACITY_STEPS=20000000
 HIPPO_CHECKPOINT_EVERY_UPDATES=200
 EOF

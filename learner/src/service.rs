@@ -533,36 +533,16 @@ async fn prefetch(
     Ok(())
 }
 
-/// Prometheus metrics at `GET /metrics` (OpenMetrics text from `prometheus-client`), served by axum
-/// until `stop`; other paths are 404, other methods 405.
+/// Prometheus metrics at `GET /metrics` ([`net::metrics::serve`]), until `stop`.
 async fn serve_metrics(
     listener: TcpListener,
     stats: Arc<Mutex<Stats>>,
     evals: Arc<Mutex<Vec<EvalResult>>>,
     stop: CancellationToken,
 ) {
-    use axum::http::{StatusCode, header};
-    use axum::response::IntoResponse;
     let mut registry = prometheus_client::registry::Registry::with_prefix("hippo_learner");
     registry.register_collector(Box::new(LearnerMetrics { stats, evals }));
-    let registry = Arc::new(registry);
-    let scrape = move || {
-        let registry = Arc::clone(&registry);
-        async move {
-            let mut body = String::new();
-            match prometheus_client::encoding::text::encode(&mut body, &registry) {
-                Ok(()) => {
-                    ([(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")], body)
-                        .into_response()
-                }
-                Err(_) => StatusCode::INTERNAL_SERVER_ERROR.into_response(),
-            }
-        }
-    };
-    let app = axum::Router::new().route("/metrics", axum::routing::get(scrape));
-    if let Err(e) = axum::serve(listener, app).with_graceful_shutdown(stop.cancelled_owned()).await {
-        tracing::warn!(error = %e, "the metrics server stopped");
-    }
+    net::metrics::serve(listener, registry, stop).await;
 }
 
 /// The learner's figures as Prometheus reads them, taken from the shared stats at each scrape.
@@ -574,9 +554,6 @@ struct LearnerMetrics {
 
 impl prometheus_client::collector::Collector for LearnerMetrics {
     fn encode(&self, mut encoder: prometheus_client::encoding::DescriptorEncoder) -> Result<(), std::fmt::Error> {
-        use prometheus_client::encoding::EncodeMetric;
-        use prometheus_client::metrics::counter::ConstCounter;
-        use prometheus_client::metrics::gauge::ConstGauge;
         let s = self.stats.lock().map(|s| s.clone()).unwrap_or_default();
         // NaN until the first evaluation (a restarted learner reports its run folder's last one).
         let last_eval = self.evals.lock().ok().and_then(|e| e.last().map(|r| r.return_mean)).unwrap_or(f64::NAN);
@@ -584,10 +561,6 @@ impl prometheus_client::collector::Collector for LearnerMetrics {
             ("updates", "Learner updates done.", s.updates),
             ("sampled_steps", "Environment steps in sampled batches.", s.sampled_steps),
         ];
-        for (name, help, value) in counters {
-            let c = ConstCounter::new(value);
-            c.encode(encoder.encode_descriptor(name, help, None, c.metric_type())?)?;
-        }
         let gauges = [
             ("snapshot_version", "Newest published policy snapshot.", s.snapshot_version as f64),
             ("env_steps", "Environment steps replay had taken in at the newest batch.", s.env_steps as f64),
@@ -596,10 +569,6 @@ impl prometheus_client::collector::Collector for LearnerMetrics {
             ("updates_per_second", "Recent update rate.", s.updates_per_second),
             ("eval_return_mean", "Mean return of the newest evaluation.", last_eval),
         ];
-        for (name, help, value) in gauges {
-            let g = ConstGauge::new(value);
-            g.encode(encoder.encode_descriptor(name, help, None, g.metric_type())?)?;
-        }
-        Ok(())
+        net::metrics::encode_values(&mut encoder, &counters, &gauges)
     }
 }

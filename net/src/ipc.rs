@@ -194,7 +194,7 @@ impl std::fmt::Debug for IpcClient {
 
 impl IpcClient {
     pub fn connect(service: &str, token: &str) -> Result<Self, String> {
-        let node = node_builder().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+        let node = create_node()?;
         let factory = open_service(&node, service)?;
         let client = factory
             .client_builder()
@@ -290,6 +290,24 @@ fn node_builder() -> NodeBuilder {
     NodeBuilder::new().signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
 }
 
+/// This process's iceoryx2 node. A node's id is the host's process id, the time, and a counter in a
+/// management segment that every node of the host shares in `/dev/shm`: ids stay unique across
+/// containers whose processes have the same id in PID namespaces of their own, as long as they share
+/// that `/dev/shm`. When the segment can be neither opened nor created (most often a `/dev/shm` that this
+/// user may not write), iceoryx2 says `UnableToGenerateUniqueNodeId`; the error says where to look.
+fn create_node() -> Result<Node<ipc::Service>, String> {
+    node_builder().create::<ipc::Service>().map_err(|e| match e {
+        iceoryx2::node::NodeCreationFailure::UnableToGenerateUniqueNodeId => format!(
+            "iceoryx2 node: {e:?}: its management segment in /dev/shm could not be opened or created; \
+             /dev/shm must be writable for this user (uid {}) and shared with replay (with Docker, a tmpfs volume \
+             mounted with nocopy, as deploy/docker-compose.yml does); IOX2_LOG_LEVEL=Debug says more",
+            // SAFETY: getuid has no preconditions and cannot fail.
+            unsafe { libc::getuid() }
+        ),
+        e => format!("iceoryx2 node: {e:?}"),
+    })
+}
+
 /// A request the server holds until it answers it.
 type Active = iceoryx2::active_request::ActiveRequest<ipc::Service, [u8], (), [u8], ()>;
 /// A request's token and episodes, read from its payload ([`decode_request`]).
@@ -311,7 +329,7 @@ pub fn serve<P: Send>(
     mut prepare: impl FnMut(&[(&[u8], &[u8])]) -> P,
     mut commit: impl FnMut(P) -> Vec<(Answer, u64, u64)> + Send,
 ) -> Result<(), String> {
-    let node = node_builder().create::<ipc::Service>().map_err(|e| format!("iceoryx2 node: {e:?}"))?;
+    let node = create_node()?;
     let factory = open_service(&node, service)?;
     let server = factory
         .server_builder()

@@ -6,13 +6,16 @@
 //! - [`log`]: the durable episode log (append, group commit with fsync, CRC-checked recovery,
 //!   compaction) that makes an acknowledgement mean "stored".
 //! - [`server`]: the replay server: gRPC ingest and sampling, the iceoryx2 ingest loop, rate limiting
-//!   (minimum size, samples per insert), the admin RPCs.
+//!   (minimum size, samples per insert), the admin RPCs, Prometheus metrics.
+//! - [`turns`]: which actor's insert the samples-per-insert limiter lets through next (first come, first
+//!   served), so that no actor starves.
 //!
 //! Replay knows episodes only as [`contract::Episode`]: it links neither MuJoCo nor libtorch.
 
 pub mod audit;
 pub mod log;
 pub mod server;
+pub mod turns;
 
 use std::collections::{HashSet, VecDeque};
 use std::sync::Arc;

@@ -231,6 +231,11 @@ impl EpisodeLog {
         self.len
     }
 
+    /// Bytes an unprivileged writer can still use on the log's filesystem (`None` where it cannot be read).
+    pub fn free_bytes(&self) -> Option<u64> {
+        available_bytes(&self.file).ok()
+    }
+
     /// Rewrites the log with `next_seq`'s marks and just `buffer`'s episodes when [`compaction_due`] says
     /// so for the disk's free space now. Returns what it found, and did.
     pub fn maybe_compact(

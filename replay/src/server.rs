@@ -33,6 +33,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::log::{Compaction, EpisodeLog};
+use crate::turns::Turns;
 use crate::{Episode, EpisodeBuffer, EpisodeError, Inserted, Sampling};
 
 /// The replay server's config (`[replay]`-less TOML file, flags and `HIPPO_*` environment override it).
@@ -75,6 +76,8 @@ pub struct ReplayConfig {
     pub tls_cert: Option<PathBuf>,
     /// The TLS certificate's private key (PEM).
     pub tls_key: Option<PathBuf>,
+    /// Serve Prometheus metrics (HTTP, `GET /metrics`) on this address. Default none: no metrics server.
+    pub metrics_listen: Option<SocketAddr>,
 }
 
 impl Default for ReplayConfig {
@@ -96,6 +99,7 @@ impl Default for ReplayConfig {
             ipc_service: net::ipc::SERVICE.to_owned(),
             tls_cert: None,
             tls_key: None,
+            metrics_listen: None,
         }
     }
 }
@@ -218,6 +222,8 @@ struct State {
     storage: StorageHealth,
     /// What this start's recovery found damaged in the log.
     damage: Vec<crate::log::Damage>,
+    /// Which actor's insert the rate limiter lets through next.
+    turns: Turns,
 }
 
 /// Failed log writes, logged as they begin, at most every 10 s while they go on, and when they end.
@@ -375,6 +381,7 @@ impl ReplayService {
             rng: 0x9E37_79B9,
             storage: StorageHealth::default(),
             damage,
+            turns: Turns::default(),
         };
         Ok(ReplayService {
             config: Arc::new(config),
@@ -449,6 +456,20 @@ impl ReplayService {
                 && (st.buffer.inserted_episodes() + pending as u64 + 1) as f64 * spi - st.sampled_episodes as f64
                     > self.config.spi_tolerance
         };
+        // Whether `actor`'s episode must wait: the limiter is closed, or it is open but another actor
+        // that is waiting has the turn ([`Turns`]). A waiting actor is noted in line.
+        let held = |st: &mut State, pending: usize, actor: u64| {
+            if spi <= 0.0 {
+                return false;
+            }
+            let now = std::time::Instant::now();
+            let closed = behind(st, pending);
+            let turn = st.turns.may_go(actor, now);
+            if closed {
+                st.turns.waits(actor, now);
+            }
+            closed || !turn
+        };
         let mut rest_from = episodes.len();
         // Episodes of this group that repeat one taken before them in it, `(i, j)`: answered as `j` is,
         // once it is committed (a duplicate of an episode that then fails is not stored either).
@@ -483,16 +504,17 @@ impl ReplayService {
                 answers.push(Some(Err(invalid(e))));
                 continue;
             }
-            // The samples-per-insert limiter: while the sampler lags too far behind, wait (unlocked) —
-            // but first let the episodes before this one be committed and answered.
-            if behind(&st, take.len()) && !answers.is_empty() {
+            // The samples-per-insert limiter: while the sampler lags too far behind, or another actor
+            // has the turn, wait (unlocked) — but first let the episodes before this one be committed
+            // and answered.
+            if held(&mut st, take.len(), actor_id) && !answers.is_empty() {
                 rest_from = i;
                 break;
             }
             let mut verdict = None;
             let start = std::time::Instant::now();
             let timeout = hold;
-            while behind(&st, take.len()) {
+            while held(&mut st, take.len(), actor_id) {
                 if *self.closing.borrow() {
                     verdict = Some(Err(Refusal::RateLimited("replay is shutting down".into())));
                     break;
@@ -519,6 +541,9 @@ impl ReplayService {
                 }
             }
             if verdict.is_none() {
+                if spi > 0.0 {
+                    st.turns.went(actor_id);
+                }
                 take.push(i);
             }
             answers.push(verdict);
@@ -573,6 +598,10 @@ impl ReplayService {
         drop(st);
         if !take.is_empty() {
             self.inserted.notify_waiters();
+            // The actor next in line may go now, if the limiter is open.
+            if spi > 0.0 {
+                self.sampled.notify_all();
+            }
         }
         self.counters.answered(&answers);
         (answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect(), rest)
@@ -852,12 +881,79 @@ impl Replay for ReplayService {
     }
 }
 
+/// Replay's figures as Prometheus reads them (prefix `hippo_replay_`), read at each scrape: what it holds,
+/// what it took in and sampled, the resends it stored once and what it refused by reason since it
+/// started, and what its start found damaged in the log.
+#[derive(Debug)]
+pub struct ReplayMetrics {
+    service: ReplayService,
+}
+
+impl prometheus_client::collector::Collector for ReplayMetrics {
+    fn encode(&self, mut encoder: prometheus_client::encoding::DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        use prometheus_client::encoding::EncodeMetric;
+        use prometheus_client::metrics::family::Family;
+        let c = &self.service.counters;
+        let (held, inserted, sampled, damage, (log_bytes, free)) = {
+            let Ok(st) = self.service.state.lock() else { return Ok(()) };
+            let damaged_records: u64 = st.damage.iter().map(|d| d.records as u64).sum();
+            let damaged_bytes: u64 = st.damage.iter().map(|d| d.bytes).sum();
+            let held = (st.buffer.len() as f64, st.buffer.steps() as f64, st.buffer.capacity_steps() as f64);
+            let inserted = (st.buffer.inserted_episodes(), st.buffer.inserted_steps());
+            (
+                held,
+                inserted,
+                st.sampled_batches,
+                (damaged_records, damaged_bytes),
+                (st.log.len_bytes(), st.log.free_bytes()),
+            )
+        };
+        let counters = [
+            ("inserted_episodes", "Episodes stored, over the log's life (evicted ones included).", inserted.0),
+            ("inserted_steps", "Steps stored, over the log's life.", inserted.1),
+            ("sampled_batches", "Batches sampled since this start.", sampled),
+            (
+                "resends_stored_once",
+                "Episodes already held, answered as duplicates, since this start.",
+                c.resends.load(Ordering::Relaxed),
+            ),
+        ];
+        let gauges = [
+            ("episodes", "Episodes held.", held.0),
+            ("steps", "Steps held.", held.1),
+            ("capacity_steps", "Capacity in steps.", held.2),
+            ("damaged_records", "Records this start found damaged in the log (moved to side files).", damage.0 as f64),
+            ("damaged_bytes", "Bytes this start found damaged in the log (moved to side files).", damage.1 as f64),
+            ("log_bytes", "Bytes in the episode log.", log_bytes as f64),
+            (
+                "disk_free_bytes",
+                "Free bytes on the log's file system (NaN where unknown).",
+                free.map_or(f64::NAN, |b| b as f64),
+            ),
+        ];
+        net::metrics::encode_values(&mut encoder, &counters, &gauges)?;
+        let refused =
+            Family::<[(&'static str, &'static str); 1], prometheus_client::metrics::counter::Counter>::default();
+        for (reason, counter) in [("shape", &c.shape), ("values", &c.values), ("token", &c.token), ("size", &c.size)] {
+            refused.get_or_create(&[("reason", reason)]).inc_by(counter.load(Ordering::Relaxed));
+        }
+        refused.encode(encoder.encode_descriptor(
+            "refused_episodes",
+            "Episodes refused since this start, by reason: shape or structure, a value that is not finite, a missing or wrong token, their size.",
+            None,
+            refused.metric_type(),
+        )?)
+    }
+}
+
 /// How long a shutting-down server waits for open connections to finish.
 pub const DRAIN: Duration = Duration::from_secs(5);
 
-/// Serves replay, health and reflection on an already bound `listener` until `shutdown` resolves.
+/// Serves replay, health and reflection on an already bound `listener` until `shutdown` resolves, and
+/// Prometheus metrics ([`ReplayMetrics`]) on `metrics` when given.
 pub async fn run(
     listener: TcpListener,
+    metrics: Option<TcpListener>,
     service: ReplayService,
     shutdown: impl std::future::Future<Output = ()> + Send,
 ) -> Result<(), String> {
@@ -872,6 +968,11 @@ pub async fn run(
     let mut builder = net::server(tls)?;
     let router = net::with_health_and_reflection::<ReplayServer<ReplayService>>(&mut builder).await?;
     let stop = net::CancellationToken::new();
+    if let Some(listener) = metrics {
+        let mut registry = prometheus_client::registry::Registry::with_prefix("hippo_replay");
+        registry.register_collector(Box::new(ReplayMetrics { service: service.clone() }));
+        tokio::spawn(net::metrics::serve(listener, registry, stop.clone()));
+    }
     let ipc = service.config.ipc.then(|| {
         let (svc, stop) = (service.clone(), stop.clone());
         std::thread::spawn(move || svc.serve_ipc_until(&stop))
@@ -1029,6 +1130,64 @@ mod tests {
             waited >= net::ipc::HOLD && waited < net::ipc::HOLD * 2,
             "held {waited:?}, not the 60 s insert timeout"
         );
+        drop(service);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Two actors at a closed limiter, each sample letting one insert through: one waits in its insert
+    /// (as a gRPC insert waits up to its timeout), the other asks again every millisecond and gives up at
+    /// once when held back (as requests that come in anew). Without turns the waiter, woken inside the
+    /// lock as each sample ends, took 37 and 39 of the 40 openings in two runs; with them the two
+    /// alternate.
+    #[test]
+    fn at_a_closed_limiter_actors_take_turns_and_one_that_waits_in_its_insert_is_not_starved() {
+        let dir = std::env::temp_dir().join(format!("hippo-turns-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let config = ReplayConfig {
+            data_dir: dir.clone(),
+            token: Some("t".into()),
+            min_episodes: 1,
+            samples_per_insert: 4.0,
+            spi_tolerance: 4.0,
+            insert_timeout_ms: 2_000,
+            fsync: false,
+            ..ReplayConfig::default()
+        };
+        let service = ReplayService::open(config).expect("replay opens");
+        // Fill to the limit first.
+        let (first, _) = service.insert_durable_all(vec![crate::tests::episode(9, 0, 5)]);
+        assert!(first[0].is_ok());
+        let done = std::sync::atomic::AtomicBool::new(false);
+        let stored = [AtomicU64::new(0), AtomicU64::new(0)];
+        std::thread::scope(|scope| {
+            // (hold, pause after each answer) in ms: the waiter, and the one that asks again.
+            for (k, (hold, pause)) in [(0usize, (1_000u64, 0u64)), (1, (0, 1))] {
+                let (service, done, stored) = (&service, &done, &stored);
+                scope.spawn(move || {
+                    let mut seq = 0;
+                    while !done.load(Ordering::Relaxed) {
+                        let episode = crate::tests::episode(k as u64 + 1, seq, 5);
+                        let (answers, _) = service.insert_durable_within(vec![episode], Duration::from_millis(hold));
+                        if answers[0].is_ok() {
+                            stored[k].fetch_add(1, Ordering::Relaxed);
+                            seq += 1;
+                        }
+                        std::thread::sleep(Duration::from_millis(pause));
+                    }
+                });
+            }
+            // The learner: one batch of 4 episodes (one insert's worth) every 30 ms, 40 times.
+            for _ in 0..40 {
+                std::thread::sleep(Duration::from_millis(30));
+                while service.try_sample(4).unwrap().is_none() {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            }
+            done.store(true, Ordering::Relaxed);
+        });
+        let counts = stored.each_ref().map(|c| c.load(Ordering::Relaxed));
+        assert!(counts[0] + counts[1] >= 30, "the limiter let {counts:?} through for 40 samples");
+        assert!(counts.iter().all(|&c| c >= 16), "an actor took few of 40 openings: {counts:?}");
         drop(service);
         let _ = std::fs::remove_dir_all(&dir);
     }

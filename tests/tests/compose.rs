@@ -124,13 +124,19 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
     let dir = temp_dir("compose");
     let env_file = dir.join("test.env");
     std::fs::write(&env_file, format!("HIPPO_TOKEN={TOKEN}\nRUST_LOG=info\n")).unwrap();
-    let ports = BTreeMap::from([("replay", free_port()), ("learner", free_port()), ("metrics", free_port())]);
+    let ports = BTreeMap::from([
+        ("replay", free_port()),
+        ("learner", free_port()),
+        ("metrics", free_port()),
+        ("replay-metrics", free_port()),
+    ]);
     let env = vec![
         ("HIPPO_TAG", IMAGE_TAG.to_owned()),
         ("HIPPO_ENV_FILE", env_file.display().to_string()),
         ("HIPPO_REPLAY_PORT", ports["replay"].to_string()),
         ("HIPPO_LEARNER_PORT", ports["learner"].to_string()),
         ("HIPPO_METRICS_PORT", ports["metrics"].to_string()),
+        ("HIPPO_REPLAY_METRICS_PORT", ports["replay-metrics"].to_string()),
         // The stack's own defaults otherwise: the rate limiter at the pendulum preset's replay ratio.
         ("HIPPO_CHECKPOINT_EVERY_UPDATES", "100".to_owned()),
         ("HIPPO_EVAL_EVERY_UPDATES", "500".to_owned()),
@@ -244,6 +250,12 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
     );
     let metrics = http_get(&format!("127.0.0.1:{}", stack.ports["metrics"]), "/metrics");
     assert!(metrics.contains("hippo_learner_updates_total"), "metrics: {metrics}");
+    let metrics = http_get(&format!("127.0.0.1:{}", stack.ports["replay-metrics"]), "/metrics");
+    assert!(
+        metrics.contains("hippo_replay_inserted_episodes_total")
+            && metrics.contains("hippo_replay_refused_episodes_total"),
+        "replay's metrics: {metrics}"
+    );
     drop(stack);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -17,6 +17,29 @@ fn server(data: &std::path::Path, extra: &[&str]) -> Proc {
     Proc::start(&bin, &args, &[("HIPPO_TOKEN", TOKEN), ("RUST_LOG", "warn")])
 }
 
+/// A server that also serves /metrics, and the metrics address.
+fn server_with_metrics(data: &std::path::Path, extra: &[&str]) -> (Proc, String) {
+    let mut args =
+        vec!["--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0", "--data-dir", data.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let p = Proc::start_reading(
+        &binary("replay", "hippo-replay"),
+        &args,
+        &[("HIPPO_TOKEN", TOKEN), ("RUST_LOG", "warn")],
+        2,
+    );
+    let metrics = p.lines[1].strip_prefix("metrics on ").expect("the metrics line").to_owned();
+    (p, metrics)
+}
+
+/// The value of one series (`name`, with its labels) that replay's /metrics at `addr` gives now.
+fn metric(addr: &str, name: &str) -> f64 {
+    let text = tests::docker::http_get(addr, "/metrics");
+    let line = text.lines().find(|l| l.rsplit_once(' ').is_some_and(|(n, _)| n == name));
+    let line = line.unwrap_or_else(|| panic!("/metrics lacks {name}:\n{text}"));
+    line.rsplit_once(' ').unwrap().1.parse().unwrap_or_else(|e| panic!("{line}: {e}"))
+}
+
 #[tokio::test]
 async fn inserts_are_acknowledged_deduplicated_and_sampled() {
     let data = temp_dir("replay-basic");
@@ -72,11 +95,13 @@ async fn a_byte_flipped_in_the_middle_of_the_log_loses_only_its_episode_and_says
     let record = (bytes.len() - 12) / 200;
     bytes[12 + 100 * record + record / 2] ^= 0x08;
     std::fs::write(&log, &bytes).unwrap();
-    let p = server(&data, &[]);
+    let (p, metrics) = server_with_metrics(&data, &[]);
     let mut c = client(&p).await;
     let info = c.info(InfoRequest { actor_id: Some(1) }).await.unwrap().into_inner();
     assert_eq!((info.episodes, info.next_seq), (199, 200), "every other episode kept, the numbering too");
     assert_eq!((info.damaged_records, info.damaged_bytes), (1, record as u64));
+    let damaged = (metric(&metrics, "hippo_replay_damaged_records"), metric(&metrics, "hippo_replay_damaged_bytes"));
+    assert_eq!(damaged, (1.0, record as f64), "/metrics reports the damage as Info does");
     assert_eq!(info.damaged_keys.iter().map(|k| (k.actor_id, k.seq)).collect::<Vec<_>>(), vec![(1, 100)]);
     // The damaged bytes sit in a side file, and the log holds all the rest.
     let side: Vec<_> = std::fs::read_dir(&data)
@@ -105,7 +130,7 @@ async fn a_byte_flipped_in_the_middle_of_the_log_loses_only_its_episode_and_says
 #[tokio::test]
 async fn bad_input_is_refused_with_the_matching_status_and_nothing_is_stored() {
     let data = temp_dir("replay-bad");
-    let p = server(&data, &["--max-message-bytes", "1048576"]);
+    let (p, metrics) = server_with_metrics(&data, &["--max-message-bytes", "1048576"]);
     let mut c = client(&p).await;
     insert(&mut c, vec![episode(1, 0, 10)], Some(TOKEN)).await.unwrap();
 
@@ -154,6 +179,12 @@ async fn bad_input_is_refused_with_the_matching_status_and_nothing_is_stored() {
     let info = c.info(InfoRequest::default()).await.unwrap().into_inner();
     let counts = (info.refused_token, info.refused_shape, info.refused_values, info.refused_size);
     assert_eq!((counts, info.resends_stored_once), ((2, 4, 1, 1), 1), "{info:?}");
+    // /metrics says the same, in Prometheus' text format.
+    let by_reason = ["token", "shape", "values", "size"]
+        .map(|r| metric(&metrics, &format!("hippo_replay_refused_episodes_total{{reason=\"{r}\"}}")));
+    assert_eq!(by_reason, [2.0, 4.0, 1.0, 1.0]);
+    assert_eq!(metric(&metrics, "hippo_replay_resends_stored_once_total"), 1.0);
+    assert_eq!(metric(&metrics, "hippo_replay_episodes"), 1.0);
     std::fs::remove_dir_all(&data).ok();
 }
 

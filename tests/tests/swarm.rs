@@ -1,11 +1,14 @@
 //! The Docker Swarm deployment against a real single-node swarm: the test initialises a swarm when the
 //! engine is in none (and leaves it again at the end, only then), builds the images from the debug
 //! binaries, and deploys `deploy/stack.yml` as a stack of its own. It waits for replay and the learner to
-//! answer through the published ports and for the learner's step to rise, scales the iceoryx2 actors to
-//! 3 and sees their ids in replay, kills one actor task's container and sees the swarm replace it while
-//! replay's inserts keep rising, kills replay with SIGKILL and finds every episode it held under every
-//! actor's numbering once the swarm has restarted it, queries the learner with `hippo status`, and
-//! removes the stack, its volumes and the images, also when an assertion fails.
+//! answer through the published ports, for the learner's step to rise and for the iceoryx2 actor and the
+//! gRPC actor each to store episodes. It scales the iceoryx2 actors to 3 (tasks started at once, each in
+//! a PID namespace of its own, all on replay's shared memory) and sees each new one store episodes, kills
+//! one actor task's container and sees the swarm replace it while replay's inserts keep rising, kills
+//! replay with SIGKILL and finds every episode it held under every actor's numbering once the swarm has
+//! restarted it, sees both transports deliver again, queries the learner and replay with `hippo status`
+//! and replay's /metrics, and removes the stack, its volumes and the images, also when an assertion
+//! fails.
 //!
 //! Docker is required: without it the test fails and says so. `HIPPO_SKIP_SWARM=1` skips it, loudly.
 
@@ -93,6 +96,37 @@ impl Stack {
         tests::docker::next_seqs(self.url("replay"), ids).await
     }
 
+    /// The actor ids a service's tasks started with (from their "actor starting" log lines).
+    fn actor_ids(&self, s: &str) -> BTreeSet<u64> {
+        let out = self.docker(&["service", "logs", "--raw", "--no-trunc", &self.service(s)]).output();
+        let Ok(out) = out else { return BTreeSet::new() };
+        let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+        text.lines()
+            .filter(|l| l.contains("actor starting"))
+            .filter_map(|l| l.split_whitespace().find_map(|w| w.strip_prefix("actor_id=")?.parse().ok()))
+            .collect()
+    }
+
+    /// Waits until actors of `service` (at least `count` of them, none of `not`) have stored episodes
+    /// past `since`'s numbering; returns their ids.
+    async fn deliver(
+        &self,
+        what: &str,
+        service: &str,
+        count: usize,
+        since: &BTreeMap<u64, u64>,
+        not: &BTreeSet<u64>,
+    ) -> BTreeSet<u64> {
+        eventually(what, Duration::from_secs(240), || async {
+            let ids: Vec<u64> = self.actor_ids(service).difference(not).copied().collect();
+            let now = self.next_seqs(&ids).await?;
+            let rose: BTreeSet<u64> =
+                now.iter().filter(|(id, n)| **n > since.get(*id).copied().unwrap_or(0)).map(|(id, _)| *id).collect();
+            (rose.len() >= count).then_some(rose)
+        })
+        .await
+    }
+
     async fn learner_updates(&self) -> Option<u64> {
         tests::docker::learner_updates(self.url("learner")).await
     }
@@ -112,7 +146,7 @@ impl Stack {
 impl Drop for Stack {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            for s in ["replay", "learner", "actor"] {
+            for s in ["replay", "learner", "actor", "actor-grpc"] {
                 if let Ok(out) =
                     self.docker(&["service", "logs", "--no-trunc", "--tail", "30", &self.service(s)]).output()
                 {
@@ -160,13 +194,19 @@ async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_repla
     let dir = temp_dir("swarm");
     let env_file = dir.join("test.env");
     std::fs::write(&env_file, format!("HIPPO_TOKEN={TOKEN}\nRUST_LOG=info\n")).unwrap();
-    let ports = BTreeMap::from([("replay", free_port()), ("learner", free_port()), ("metrics", free_port())]);
+    let ports = BTreeMap::from([
+        ("replay", free_port()),
+        ("learner", free_port()),
+        ("metrics", free_port()),
+        ("replay-metrics", free_port()),
+    ]);
     let env = [
         ("HIPPO_TAG", IMAGE_TAG.to_owned()),
         ("HIPPO_ENV_FILE", env_file.display().to_string()),
         ("HIPPO_REPLAY_PORT", ports["replay"].to_string()),
         ("HIPPO_LEARNER_PORT", ports["learner"].to_string()),
         ("HIPPO_METRICS_PORT", ports["metrics"].to_string()),
+        ("HIPPO_REPLAY_METRICS_PORT", ports["replay-metrics"].to_string()),
         ("HIPPO_CHECKPOINT_EVERY_UPDATES", "100".to_owned()),
         ("HIPPO_PUBLISH_EVERY_UPDATES", "10".to_owned()),
         ("HIPPO_ACTOR_CPUS", "0.25".to_owned()),
@@ -178,19 +218,17 @@ async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_repla
     };
     run(&mut stack.docker(&["stack", "deploy", "-c", "deploy/stack.yml", &stack.name]));
 
-    // Health: replay and the learner answer through the routing mesh, and the first actors deliver.
-    let first = eventually("replay fills from the first actor", Duration::from_secs(240), || async {
-        stack.replay_info().await.filter(|i| i.episodes >= 4 && !i.actor_ids.is_empty())
-    })
-    .await;
+    // Health: replay and the learner answer through the published ports, and both transports deliver.
+    let none = BTreeMap::new();
+    let nobody = BTreeSet::new();
+    let ipc = stack.deliver("the iceoryx2 actor stores episodes", "actor", 1, &none, &nobody).await;
+    stack.deliver("the gRPC actor stores episodes", "actor-grpc", 1, &none, &nobody).await;
     stack.updates_rise("after the deploy").await;
 
-    // Scale the (gRPC) actors to 3: replay sees their ids.
+    // Scale the iceoryx2 actors to 3, two tasks started at once: each makes its iceoryx2 node and stores.
     run(&mut stack.docker(&["service", "scale", "--detach", &format!("{}=3", stack.service("actor"))]));
-    let scaled = eventually("replay sees 3 actors", Duration::from_secs(240), || async {
-        stack.replay_info().await.filter(|i| i.actor_ids.len() >= first.actor_ids.len() + 2)
-    })
-    .await;
+    stack.deliver("the 2 new iceoryx2 actors store episodes", "actor", 2, &none, &ipc).await;
+    let scaled = stack.replay_info().await.expect("replay answers");
 
     // Kill one actor task's container: the swarm starts a new task in its place, and inserts go on.
     let before_kill: BTreeSet<String> = stack.containers("actor").into_iter().collect();
@@ -233,8 +271,13 @@ async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_repla
         );
     }
     stack.updates_rise("after the replay restart").await;
+    // Both transports deliver again: the iceoryx2 actors (on replay's shared memory, which outlives the
+    // restart) and the gRPC actor.
+    let restarted = stack.next_seqs(&after.actor_ids).await.expect("replay answers");
+    stack.deliver("an iceoryx2 actor stores after the replay restart", "actor", 1, &restarted, &nobody).await;
+    stack.deliver("the gRPC actor stores after the replay restart", "actor-grpc", 1, &restarted, &nobody).await;
 
-    // Query the learner from the host through the published port.
+    // Query the learner and replay from the host through the published ports.
     let out = run(Command::new(binary("cli", "hippo")).args([
         "status",
         "--json",
@@ -247,6 +290,8 @@ async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_repla
     assert_eq!(status["learner"]["task"], "pendulum", "{status}");
     assert!(status["learner"]["updates"].as_u64().unwrap() > 0, "{status}");
     assert!(status["replay"]["episodes"].as_u64().unwrap() >= after.episodes, "{status}");
+    let metrics = tests::docker::http_get(&format!("127.0.0.1:{}", stack.ports["replay-metrics"]), "/metrics");
+    assert!(metrics.contains("hippo_replay_inserted_episodes_total"), "replay's metrics: {metrics}");
     println!(
         "swarm: {} actor ids, {} episodes stored ({} before the replay kill), learner at update {}",
         status["replay"]["actor_ids"].as_array().map_or(0, Vec::len),

@@ -1,5 +1,6 @@
 # The replay server: one pod, its fsynced episode log under /data on a volume that outlives the pod, so
-# a restarted replay serves every episode it acknowledged. gRPC on 50051 (Service `hippo-replay`).
+# a restarted replay serves every episode it acknowledged. gRPC on 50051, Prometheus /metrics on 9091
+# (Service `hippo-replay`).
 apiVersion: v1
 kind: Service
 metadata:
@@ -14,6 +15,9 @@ spec:
       port: 50051
       targetPort: grpc
       appProtocol: grpc
+    - name: metrics
+      port: 9091
+      targetPort: metrics
 ---
 # The StatefulSet's governing Service (stable pod DNS names); clients use `hippo-replay`.
 apiVersion: v1
@@ -47,6 +51,10 @@ spec:
     metadata:
       labels:
         app.kubernetes.io/name: hippo-replay
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9091"
+        prometheus.io/path: /metrics
     spec:
       terminationGracePeriodSeconds: 20
       securityContext:
@@ -58,6 +66,7 @@ spec:
           image: hippo/replay:local
           args:
             - --listen=0.0.0.0:50051
+            - --metrics-listen=0.0.0.0:9091
             - --data-dir=/data/replay
             - --capacity-steps=1000000
             - --min-episodes=10
@@ -73,6 +82,8 @@ spec:
           ports:
             - name: grpc
               containerPort: 50051
+            - name: metrics
+              containerPort: 9091
           # grpc.health.v1, which replay serves (kubelet's gRPC probe speaks plaintext; the TLS overlay
           # probes with hippo-health instead).
           readinessProbe:

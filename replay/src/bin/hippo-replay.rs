@@ -70,6 +70,10 @@ struct Cli {
     #[arg(long, env = "HIPPO_TLS_KEY")]
     #[serde(skip_serializing_if = "Option::is_none")]
     tls_key: Option<PathBuf>,
+    /// Serve Prometheus metrics (HTTP, GET /metrics) on this address (default: none; port 0 picks a free one).
+    #[arg(long, env = "HIPPO_REPLAY_METRICS_LISTEN")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    metrics_listen: Option<SocketAddr>,
     /// Do not ingest over iceoryx2 (gRPC only).
     #[arg(long)]
     #[serde(skip)]
@@ -164,12 +168,22 @@ async fn main() -> Result<()> {
     let listener =
         tokio::net::TcpListener::bind(config.listen).await.with_context(|| format!("binding {}", config.listen))?;
     let addr = listener.local_addr()?;
-    // The first stdout line is the bound address: scripts and tests read it (port 0 picks one).
+    // The first stdout line is the bound address: scripts and tests read it (port 0 picks one); the
+    // metrics address, when there is one, is the second.
     println!("listening on {addr}");
+    let metrics = match config.metrics_listen {
+        Some(at) => {
+            let metrics =
+                tokio::net::TcpListener::bind(at).await.with_context(|| format!("binding {at} for metrics"))?;
+            println!("metrics on {}", metrics.local_addr()?);
+            Some(metrics)
+        }
+        None => None,
+    };
     tracing::info!(%addr, data_dir = %config.data_dir.display(), "replay server up");
     let shutdown = async {
         net::stop_signal().await;
         tracing::info!("shutting down: no new requests, draining");
     };
-    server::run(listener, service, shutdown).await.map_err(anyhow::Error::msg)
+    server::run(listener, metrics, service, shutdown).await.map_err(anyhow::Error::msg)
 }

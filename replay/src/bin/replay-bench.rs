@@ -133,7 +133,7 @@ async fn ingest(cli: &Cli, fsync: bool, transport: &str, steps: usize, obs: usiz
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let url = format!("http://{}", listener.local_addr()?);
     let stop = net::CancellationToken::new();
-    let server = tokio::spawn(replay::server::run(listener, service, stop.clone().cancelled_owned()));
+    let server = tokio::spawn(replay::server::run(listener, None, service, stop.clone().cancelled_owned()));
     // Actor k sends episodes k, k + actors, ...: the same total whatever the number of actors.
     let shares: Vec<Vec<Episode>> = (0..cli.actors)
         .map(|k| (0..cli.episodes).filter(|s| s % cli.actors == k).map(|s| episode(k + 1, s, steps, obs)).collect())
