@@ -6,8 +6,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Result;
+use contract::EpisodeBuffer;
 use contract::{Episode, Sampling};
-use replay::EpisodeBuffer;
 use tasks::rng::SplitMix64;
 use tasks::{TaskName, TaskSpec};
 use tch::Device;

@@ -11,7 +11,6 @@ use learner::agent::Agent;
 use learner::config::TrainConfig;
 use learner::device::{self, DeviceChoice};
 use learner::{checkpoint, eval, plot};
-use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser)]
 #[command(name = "hippo", version, about = "Memory-based control: RDPG, RSVG(0) and DDPG on partially observed tasks")]
@@ -330,11 +329,7 @@ fn end_on_closed_stdout() {
 
 fn main() -> Result<()> {
     learner::alloc::keep_freed_memory();
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    net::init_tracing();
     let cli = Cli::parse();
     if !matches!(cli.command, Command::Status { .. }) {
         end_on_closed_stdout();

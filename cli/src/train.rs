@@ -23,10 +23,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use contract::EpisodeBuffer;
 use contract::{Episode, PolicyError, PolicySnapshot};
 use net::CancellationToken;
 use policy::rollout::{EpisodeInfo, Runner, Wiring, act};
-use replay::EpisodeBuffer;
 use tasks::rng::SplitMix64;
 use tasks::{self};
 use tch::Device;

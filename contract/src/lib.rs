@@ -7,12 +7,16 @@
 //!   [`Architecture`] and named `f32` tensors, checked against each other by [`Architecture::tensor_shapes`].
 //! - [`Sampling`]: how replay draws episodes; [`FrameShape`]: the frame at the front of a pixel
 //!   observation.
+//! - [`EpisodeBuffer`] ([`buffer`]): whole episodes in memory, capacity in steps, FIFO eviction, resends
+//!   stored once, sampling: the replay server's store and the embedded trainer's.
 //!
 //! Nothing here knows a wire format (that is `proto`), a task's physics (`tasks`) or a network library.
 
+pub mod buffer;
 pub mod episode;
 pub mod snapshot;
 
+pub use buffer::{EpisodeBuffer, Inserted};
 pub use episode::{DecodeError, Episode, EpisodeError, MAX_ACT_DIM, MAX_OBS_DIM, MAX_STEPS, Sampling};
 pub use snapshot::{
     Architecture, ConvLayer, CoreKind, LOG_STD_MAX, LOG_STD_MIN, NamedTensor, OutputKind, PolicyError, PolicySnapshot,

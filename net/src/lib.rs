@@ -18,6 +18,17 @@ pub mod settings;
 
 pub use tokio_util::sync::CancellationToken;
 
+/// The log setup of every hippo binary: tracing's text lines on stderr, at `RUST_LOG`'s levels (`info`
+/// when it is unset or unreadable), in colour only when stderr is a terminal.
+pub fn init_tracing() {
+    use tracing_subscriber::EnvFilter;
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+}
+
 use std::path::Path;
 use std::time::Duration;
 

@@ -17,7 +17,7 @@ use std::f64::consts::PI;
 
 use super::mj::Sim;
 use super::rng::SplitMix64;
-use super::{Clock, StepOutcome, Task, TaskError, TaskName, TaskSpec, wrap_angle};
+use super::{Clock, FrameShape, StepOutcome, Task, TaskError, TaskName, TaskSpec, wrap_angle};
 
 pub const MJCF: &str = r#"
 <mujoco model="pendulum">
@@ -48,7 +48,7 @@ pub fn reward(theta: f64, theta_dot: f64, torque: f64) -> f64 {
     -(th * th + 0.1 * theta_dot * theta_dot + 0.001 * torque * torque)
 }
 
-/// The pendulum's physics and bookkeeping, shared with `pixel-pendulum`.
+/// The pendulum's physics, shared with `pixel-pendulum`.
 #[derive(Debug)]
 pub(crate) struct PendulumCore {
     sim: Sim,
@@ -90,26 +90,35 @@ impl PendulumCore {
     }
 }
 
-/// The angle-only pendulum (see the module docs for every constant).
-#[derive(Debug)]
-pub struct Pendulum {
-    core: PendulumCore,
-    clock: Clock,
+/// What a pendulum task shows of the pendulum: the one thing `pendulum` and `pixel-pendulum` differ in.
+pub trait View: Send + std::fmt::Debug {
+    /// Writes the observation of the angle `theta` and speed `theta_dot` into `obs` (the `full` variant's
+    /// when `full`).
+    fn observe(&self, theta: f64, theta_dot: f64, full: bool, obs: &mut [f32]);
 }
 
-impl Pendulum {
-    pub fn new(full: bool) -> Result<Self, TaskError> {
-        let core = PendulumCore::new(TaskName::Pendulum)?;
-        let spec = TaskSpec {
-            name: TaskName::Pendulum,
-            full,
-            obs_dim: if full { 3 } else { 2 },
-            act_dim: 1,
-            horizon: HORIZON,
-            control_dt: core.control_dt(),
-            frame: None,
-        };
-        Ok(Pendulum { core, clock: Clock::new(spec) })
+/// A pendulum task: the pendulum's dynamics, reward, start, horizon and success (the module docs), seen
+/// through a [`View`].
+#[derive(Debug)]
+pub struct PendulumTask<V> {
+    pub(crate) core: PendulumCore,
+    clock: Clock,
+    pub(crate) view: V,
+}
+
+impl<V: View> PendulumTask<V> {
+    /// A task named `name` whose observations `view` writes (`obs_dim` values, and a frame of `frame`'s
+    /// shape first where it has one).
+    pub(crate) fn with_view(
+        name: TaskName,
+        full: bool,
+        view: V,
+        obs_dim: usize,
+        frame: Option<FrameShape>,
+    ) -> Result<Self, TaskError> {
+        let core = PendulumCore::new(name)?;
+        let spec = TaskSpec { name, full, obs_dim, act_dim: 1, horizon: HORIZON, control_dt: core.control_dt(), frame };
+        Ok(PendulumTask { core, clock: Clock::new(spec), view })
     }
 
     /// The angle and angular speed, for tests and scripted controllers.
@@ -125,17 +134,13 @@ impl Pendulum {
         Ok(())
     }
 
-    fn observe(&self, obs: &mut [f32]) {
+    pub(crate) fn observe(&self, obs: &mut [f32]) {
         let (theta, theta_dot) = self.core.state();
-        obs[0] = theta.cos() as f32;
-        obs[1] = theta.sin() as f32;
-        if self.clock.spec().full {
-            obs[2] = theta_dot as f32;
-        }
+        self.view.observe(theta, theta_dot, self.clock.spec().full, obs);
     }
 }
 
-impl Task for Pendulum {
+impl<V: View> Task for PendulumTask<V> {
     fn spec(&self) -> &TaskSpec {
         self.clock.spec()
     }
@@ -157,6 +162,29 @@ impl Task for Pendulum {
 
     fn success(&self) -> Option<bool> {
         Some(self.core.state().0.cos() > 0.95)
+    }
+}
+
+/// `pendulum`'s view: `[cos theta, sin theta]`, and `theta_dot` in the `full` variant.
+#[derive(Debug, Clone, Copy)]
+pub struct Angle;
+
+impl View for Angle {
+    fn observe(&self, theta: f64, theta_dot: f64, full: bool, obs: &mut [f32]) {
+        obs[0] = theta.cos() as f32;
+        obs[1] = theta.sin() as f32;
+        if full {
+            obs[2] = theta_dot as f32;
+        }
+    }
+}
+
+/// The angle-only pendulum (see the module docs for every constant).
+pub type Pendulum = PendulumTask<Angle>;
+
+impl Pendulum {
+    pub fn new(full: bool) -> Result<Self, TaskError> {
+        Self::with_view(TaskName::Pendulum, full, Angle, if full { 3 } else { 2 }, None)
     }
 }
 

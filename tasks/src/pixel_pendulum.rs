@@ -8,46 +8,26 @@
 //! - Observation: the frame; `full` appends `[cos theta, sin theta, theta_dot]`.
 //! - Success: as `pendulum`.
 
-use super::pendulum::{HORIZON, PendulumCore};
+use super::pendulum::{PendulumTask, View};
 use super::raster::Canvas;
-use super::{Clock, FrameShape, StepOutcome, Task, TaskError, TaskName, TaskSpec};
+use super::{FrameShape, TaskError, TaskName};
 
 pub const EXTENT: f64 = 1.2;
 
-#[derive(Debug)]
-pub struct PixelPendulum {
-    core: PendulumCore,
-    clock: Clock,
+/// `pixel-pendulum`'s view: the frame (`size`×`size`), and `[cos theta, sin theta, theta_dot]` after it in
+/// the `full` variant.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame {
     size: usize,
 }
 
-impl PixelPendulum {
-    pub fn new(full: bool, size: usize) -> Result<Self, TaskError> {
-        let core = PendulumCore::new(TaskName::PixelPendulum)?;
-        let spec = TaskSpec {
-            name: TaskName::PixelPendulum,
-            full,
-            obs_dim: size * size + if full { 3 } else { 0 },
-            act_dim: 1,
-            horizon: HORIZON,
-            control_dt: core.control_dt(),
-            frame: Some(FrameShape { height: size, width: size }),
-        };
-        Ok(PixelPendulum { core, clock: Clock::new(spec), size })
-    }
-
-    /// The angle and angular speed of the underlying pendulum.
-    pub fn state(&self) -> (f64, f64) {
-        self.core.state()
-    }
-
-    fn observe(&self, obs: &mut [f32]) {
-        let (theta, theta_dot) = self.core.state();
+impl View for Frame {
+    fn observe(&self, theta: f64, theta_dot: f64, full: bool, obs: &mut [f32]) {
         let (frame, extra) = obs.split_at_mut(self.size * self.size);
         let mut canvas = Canvas::new(frame, self.size, EXTENT);
         canvas.segment([0.0, 0.0], [theta.sin(), theta.cos()], 0.08, 1.0);
         canvas.disc([0.0, 0.0], 0.1, 0.5);
-        if self.clock.spec().full {
+        if full {
             extra[0] = theta.cos() as f32;
             extra[1] = theta.sin() as f32;
             extra[2] = theta_dot as f32;
@@ -55,34 +35,21 @@ impl PixelPendulum {
     }
 }
 
-impl Task for PixelPendulum {
-    fn spec(&self) -> &TaskSpec {
-        self.clock.spec()
-    }
+/// The pendulum seen through its frame (see the module docs).
+pub type PixelPendulum = PendulumTask<Frame>;
 
-    fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), TaskError> {
-        self.clock.reset(obs)?;
-        self.core.reset(seed);
-        self.observe(obs);
-        Ok(())
-    }
-
-    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, TaskError> {
-        let mut a = [0.0; 1];
-        let a = self.clock.begin_step(action, obs, &mut a)?;
-        let r = self.core.step(a[0]);
-        self.observe(obs);
-        Ok(self.clock.end_step(r, None))
-    }
-
-    fn success(&self) -> Option<bool> {
-        Some(self.core.state().0.cos() > 0.95)
+impl PixelPendulum {
+    pub fn new(full: bool, size: usize) -> Result<Self, TaskError> {
+        let obs_dim = size * size + if full { 3 } else { 0 };
+        let frame = Some(FrameShape { height: size, width: size });
+        Self::with_view(TaskName::PixelPendulum, full, Frame { size }, obs_dim, frame)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Task;
 
     #[test]
     fn the_frame_shows_where_the_rod_points() {

@@ -43,6 +43,12 @@ fn the_learner_links_neither_the_actor_nor_the_replay_server() {
 }
 
 #[test]
+fn the_embedded_front_door_links_no_replay_server() {
+    // The embedded trainer's replay is `contract::EpisodeBuffer`; the server stays out of `hippo`.
+    assert_absent("cli", &["replay", "actor"]);
+}
+
+#[test]
 fn the_contract_links_no_engine_and_no_wire_format() {
     assert_absent("contract", &["mujoco-rs", "tch", "torch-sys", "prost", "tonic", "iceoryx2"]);
 }

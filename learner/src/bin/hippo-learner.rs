@@ -10,7 +10,6 @@ use clap::Parser;
 use learner::config::TrainConfig;
 use learner::device::{self, DeviceChoice};
 use learner::service::{self, LearnerOptions};
-use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser, serde::Serialize)]
 #[command(
@@ -101,11 +100,7 @@ impl Cli {
 #[tokio::main]
 async fn main() -> Result<()> {
     learner::alloc::keep_freed_memory();
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    net::init_tracing();
     let cli = Cli::parse();
     let options = cli.options()?;
     let config = TrainConfig::load(&cli.config)?.with_overrides(&cli.overrides)?;

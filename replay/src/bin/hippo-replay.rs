@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use replay::server::{self, ReplayConfig, ReplayService};
-use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser, serde::Serialize)]
 #[command(
@@ -152,11 +151,7 @@ fn audit(data_dir: &std::path::Path, acks: &[PathBuf], json: bool) -> Result<()>
 
 #[tokio::main]
 async fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    net::init_tracing();
     let cli = Cli::parse();
     if let Some(Command::Audit { data_dir, acks, json }) = &cli.command {
         return audit(data_dir, acks, *json);
