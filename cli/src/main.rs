@@ -156,9 +156,8 @@ enum Command {
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
-        /// CA certificate (PEM) for https:// URLs (HIPPO_TLS_CA).
-        #[arg(long, env = "HIPPO_TLS_CA")]
-        tls_ca: Option<PathBuf>,
+        #[command(flatten)]
+        tls: net::flags::ClientTls,
     },
     /// Plot several runs' evaluation curves on one chart.
     ///
@@ -552,9 +551,9 @@ fn main() -> Result<()> {
                 println!("\nhalves side by side / one after the other: {:.2}x", rate(&split) / rate(&serial));
             }
         }
-        Command::Status { learner, replay, json, tls_ca } => {
+        Command::Status { learner, replay, json, tls } => {
             let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-            runtime.block_on(status(&learner, &replay, json, tls_ca.as_deref()))?;
+            runtime.block_on(status(&learner, &replay, json, tls.ca()))?;
         }
         Command::Plot { runs, out, title, metric, x, band, dashed } => {
             if runs.is_empty() {

@@ -7,11 +7,13 @@
 //!
 //! [`settings`] is how every binary layers its settings: defaults, a TOML file, the environment, flags.
 //!
-//! [`metrics`] serves a Prometheus registry at `GET /metrics`.
+//! [`metrics`] serves a Prometheus registry at `GET /metrics`; [`flags`] holds the TLS flags of every
+//! binary.
 //!
 //! [`ipc`] is the same-host path: the iceoryx2 insert protocol that actors speak and the replay server
 //! answers, and its client.
 
+pub mod flags;
 pub mod ipc;
 pub mod metrics;
 pub mod settings;

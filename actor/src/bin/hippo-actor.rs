@@ -142,10 +142,9 @@ struct RunFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     max_episodes: Option<u64>,
-    /// CA certificate (PEM) for https:// replay and learner URLs (HIPPO_TLS_CA).
-    #[arg(long, env = "HIPPO_TLS_CA")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    tls_ca: Option<PathBuf>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    tls: net::flags::ClientTls,
     /// Append every acknowledgement to this file as a line `actor_id seq`, or, if it is a directory, to
     /// `acks-<actor_id>.log` in it (HIPPO_ACK_LOG); `hippo-replay audit` checks replay's log against them.
     #[arg(long, env = "HIPPO_ACK_LOG")]

@@ -75,18 +75,12 @@ struct Cli {
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
     #[serde(skip)]
     device: DeviceChoice,
-    /// CA certificate (PEM) for an https:// replay URL (HIPPO_TLS_CA).
-    #[arg(long, env = "HIPPO_TLS_CA")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    tls_ca: Option<PathBuf>,
-    /// Serve gRPC over TLS with this certificate (PEM; with --tls-key) (HIPPO_TLS_CERT).
-    #[arg(long, env = "HIPPO_TLS_CERT")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    tls_cert: Option<PathBuf>,
-    /// The TLS certificate's private key (PEM) (HIPPO_TLS_KEY).
-    #[arg(long, env = "HIPPO_TLS_KEY")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    tls_key: Option<PathBuf>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    client_tls: net::flags::ClientTls,
+    #[command(flatten)]
+    #[serde(flatten)]
+    server_tls: net::flags::ServerTls,
 }
 
 impl Cli {

@@ -18,9 +18,8 @@ struct Cli {
     /// The service to ask about ("" is the whole server; e.g. hippo.v1.Replay or hippo.v1.Learner).
     #[arg(long, default_value = "")]
     service: String,
-    /// CA certificate (PEM) for an https:// address (HIPPO_TLS_CA).
-    #[arg(long, env = "HIPPO_TLS_CA")]
-    tls_ca: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    tls: net::flags::ClientTls,
     /// Give up after this many milliseconds.
     #[arg(long, default_value_t = 2000)]
     timeout_ms: u64,
@@ -32,7 +31,7 @@ async fn main() -> std::process::ExitCode {
     let url = if cli.addr.contains("://") { cli.addr.clone() } else { format!("http://{}", cli.addr) };
     let timeout = Duration::from_millis(cli.timeout_ms.max(1));
     let check = async {
-        let channel = net::endpoint(&url, cli.tls_ca.as_deref())?
+        let channel = net::endpoint(&url, cli.tls.ca())?
             .connect_timeout(timeout)
             .connect()
             .await

@@ -61,14 +61,9 @@ struct Cli {
     #[arg(long)]
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     allow_unauthenticated: bool,
-    /// Serve gRPC over TLS with this certificate (PEM; with --tls-key) (HIPPO_TLS_CERT).
-    #[arg(long, env = "HIPPO_TLS_CERT")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    tls_cert: Option<PathBuf>,
-    /// The TLS certificate's private key (PEM) (HIPPO_TLS_KEY).
-    #[arg(long, env = "HIPPO_TLS_KEY")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    tls_key: Option<PathBuf>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    tls: net::flags::ServerTls,
     /// Serve Prometheus metrics (HTTP, GET /metrics) on this address (default: none; port 0 picks a free one).
     #[arg(long, env = "HIPPO_REPLAY_METRICS_LISTEN")]
     #[serde(skip_serializing_if = "Option::is_none")]
