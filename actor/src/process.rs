@@ -451,13 +451,18 @@ async fn upload(
         let mut last_ack = Instant::now();
         loop {
             tokio::select! {
-                next = episodes.recv(), if !closed => match next.map(|e| v1::Episode::from(&e)) {
+                // A new episode only while the stream has room for it, so that it is queued without
+                // waiting: a send that waited for replay to read (replay reads on once the episodes
+                // before it are stored, which the rate limiter may spread over minutes) would leave the
+                // acknowledgements unread and the stall check unchecked all that while.
+                next = episodes.recv(), if !closed && sender.capacity() > 0 => match next.map(|e| v1::Episode::from(&e)) {
                     Some(e) => {
                         if unacked.is_empty() {
                             last_ack = Instant::now(); // the wait for an answer starts now
                         }
                         unacked.push_back(e.clone());
-                        if sender.send(e).await.is_err() {
+                        // This task is the only sender and saw room: the episode is queued at once.
+                        if sender.try_send(e).is_err() {
                             break;
                         }
                     }
