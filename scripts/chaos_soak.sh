@@ -109,7 +109,9 @@ kill9() {
 pick() { local a=("$@"); echo "${a[RANDOM % ${#a[@]}]}"; }
 between() { echo $(($1 + RANDOM % ($2 - $1 + 1))); }
 # Actors whose ack log grew since the time $1 (each actor process writes a file of its own).
-acking_since() { find "$out/acks" -name '*.log' -newermt "@$1" | wc -l; }
+# Actors acknowledged an episode since $1: ack logs written since then and not empty (a restarted actor's
+# new log exists from its start, empty until its first acknowledgement).
+acking_since() { find "$out/acks" -name '*.log' -newermt "@$1" -size +0c | wc -l; }
 # Waits until every container runs, every actor has been acknowledged an episode since the fault ended,
 # and the learner's updates rose past their first reading after it: prints the seconds since $1, or
 # fails after 10 minutes.
