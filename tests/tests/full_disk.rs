@@ -1,4 +1,4 @@
-//! Replay on a full disk, with real processes: its data folder sits on a 32 MiB tmpfs the test mounts,
+//! Replay on a full disk, with real processes: its data folder sits on a 16 MiB tmpfs the test mounts,
 //! and two actors (one over gRPC, one over iceoryx2) send to it. Once both are storing, a ballast file
 //! takes all but half a MiB of the free space, and the actors fill the rest. Then inserts are refused
 //! with RESOURCE_EXHAUSTED and a message that says the disk is full (a refused insert is never
