@@ -270,6 +270,11 @@ impl StorageHealth {
 }
 
 impl State {
+    /// What this start's recovery found damaged: records and bytes (for `Info` and `/metrics`).
+    fn damaged(&self) -> (u64, u64) {
+        (self.damage.iter().map(|d| d.records as u64).sum(), self.damage.iter().map(|d| d.bytes).sum())
+    }
+
     /// Notes that `(actor_id, seq)` is stored: that actor's numbering continues after it.
     fn stored_seq(&mut self, actor_id: u64, seq: u64) {
         crate::log::mark(&mut self.next_seq, actor_id, seq.saturating_add(1));
@@ -855,6 +860,7 @@ impl Replay for ReplayService {
     async fn info(&self, request: Request<InfoRequest>) -> Result<Response<ReplayInfo>, Status> {
         let asked = request.into_inner().actor_id;
         let st = self.state.lock().map_err(|_| Status::from(Refusal::Poisoned))?;
+        let (damaged_records, damaged_bytes) = st.damaged();
         Ok(Response::new(ReplayInfo {
             episodes: st.buffer.len() as u64,
             steps: st.buffer.steps() as u64,
@@ -864,8 +870,8 @@ impl Replay for ReplayService {
             sampled_batches: st.sampled_batches,
             actor_ids: st.next_seq.keys().copied().collect(),
             next_seq: asked.and_then(|id| st.next_seq.get(&id).copied()).unwrap_or(0),
-            damaged_records: st.damage.iter().map(|d| d.records as u64).sum(),
-            damaged_bytes: st.damage.iter().map(|d| d.bytes).sum(),
+            damaged_records,
+            damaged_bytes,
             damaged_keys: st
                 .damage
                 .iter()
@@ -896,17 +902,9 @@ impl prometheus_client::collector::Collector for ReplayMetrics {
         let c = &self.service.counters;
         let (held, inserted, sampled, damage, (log_bytes, free)) = {
             let Ok(st) = self.service.state.lock() else { return Ok(()) };
-            let damaged_records: u64 = st.damage.iter().map(|d| d.records as u64).sum();
-            let damaged_bytes: u64 = st.damage.iter().map(|d| d.bytes).sum();
             let held = (st.buffer.len() as f64, st.buffer.steps() as f64, st.buffer.capacity_steps() as f64);
             let inserted = (st.buffer.inserted_episodes(), st.buffer.inserted_steps());
-            (
-                held,
-                inserted,
-                st.sampled_batches,
-                (damaged_records, damaged_bytes),
-                (st.log.len_bytes(), st.log.free_bytes()),
-            )
+            (held, inserted, st.sampled_batches, st.damaged(), (st.log.len_bytes(), st.log.free_bytes()))
         };
         let counters = [
             ("inserted_episodes", "Episodes stored, over the log's life (evicted ones included).", inserted.0),
