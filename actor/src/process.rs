@@ -147,13 +147,25 @@ impl AckLog {
 }
 
 /// Runs until `stop` is cancelled (or `max_episodes` are acknowledged).
-pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Result<Arc<ActorStats>> {
-    // The actor's own parts stop on this one: the caller's cancels it, and so does the uploader's end.
-    let stop = stop.child_token();
+pub async fn run(config: ActorConfig, stop: CancellationToken) -> anyhow::Result<Arc<ActorStats>> {
     if !(1..=4096).contains(&config.envs) {
         anyhow::bail!("envs must be between 1 and 4096, got {}", config.envs);
     }
     let instances = (0..config.envs).map(|_| tasks::make(&config.task)).collect::<Result<Vec<_>, _>>()?;
+    run_tasks(config, instances, stop).await
+}
+
+/// [`run`] on task instances the caller built (the Python package's actor passes Gymnasium environments
+/// behind [`tasks::Task`]); `config.task` and `config.envs` are not read, everything else is.
+pub async fn run_tasks(
+    mut config: ActorConfig,
+    instances: Vec<Box<dyn tasks::Task>>,
+    stop: CancellationToken,
+) -> anyhow::Result<Arc<ActorStats>> {
+    // The actor's own parts stop on this one: the caller's cancels it, and so does the uploader's end.
+    let stop = stop.child_token();
+    let Some(first) = instances.first() else { anyhow::bail!("an actor needs at least one task instance") };
+    let task_name = first.spec().name;
     config.noise.validate().map_err(anyhow::Error::msg)?;
     config.token.as_deref().map_or(Ok(()), net::check_token).map_err(anyhow::Error::msg)?;
     let (actor_id, first_seq) = match config.actor_id {
@@ -161,7 +173,7 @@ pub async fn run(mut config: ActorConfig, stop: CancellationToken) -> anyhow::Re
         None => (random_actor_id(), 0),
     };
     config.actor_id = Some(actor_id);
-    tracing::info!(actor_id, first_seq, task = %config.task.name, replay = %config.replay, transport = ?config.transport, "actor starting");
+    tracing::info!(actor_id, first_seq, task = %task_name, replay = %config.replay, transport = ?config.transport, "actor starting");
     let stats = Arc::new(ActorStats::default());
     let latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>> = Arc::new(Mutex::new(None));
     if let Some(url) = config.learner.clone() {

@@ -394,8 +394,7 @@ fn main() -> Result<()> {
             sample.reset_vec(0)?;
             if frames.is_some() && sample.scene().is_none() && spec.frame.is_none() {
                 bail!(
-                    "--frames draws the reacher's and the gripper's scenes and the pixel tasks' frames; this run's \
-                     task is {}",
+                    "--frames draws every task's scene or frame but the water maze's; this run's task is {}",
                     spec.name
                 );
             }

@@ -248,18 +248,6 @@ pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::eval::Maze
     c.save(path)
 }
 
-/// Colours of a scene's parts ([`tasks::scene::Role`]).
-fn role_colour(role: tasks::scene::Role) -> [u8; 3] {
-    use tasks::scene::Role;
-    match role {
-        Role::Body => [70; 3],
-        Role::Effector => [31, 119, 180],
-        Role::Goal => [214, 39, 40],
-        Role::GoalUnseen => [245, 185, 185],
-        Role::Object => [255, 127, 14],
-    }
-}
-
 /// Frames of one episode side by side (the paper's figure 2c-d), `per_row` to a row, each titled by its
 /// label: the task's [`tasks::scene::Scene`] at that step, with a legend of the parts below the title.
 pub fn frame_strip(path: &Path, title: &str, frames: &[(String, tasks::scene::Scene)], per_row: usize) -> Result<()> {
@@ -276,7 +264,7 @@ pub fn frame_strip(path: &Path, title: &str, frames: &[(String, tasks::scene::Sc
         c.rect_outline(x0, y0, x0 + size, y0 + size, [150; 3]);
         for s in &scene.shapes {
             let ((ax, ay), (bx, by)) = (to_px(s.a), to_px(s.b));
-            c.line(ax, ay, bx, by, role_colour(s.role), (2.0 * s.radius * scale).max(1.5));
+            c.line(ax, ay, bx, by, s.role.rgb(), (2.0 * s.radius * scale).max(1.5));
         }
         tiles.label(&mut c, k, label);
     }
@@ -293,7 +281,7 @@ pub fn frame_strip(path: &Path, title: &str, frames: &[(String, tasks::scene::Sc
     };
     let mut x = 10.0;
     for r in present {
-        c.line(x, 40.0, x + 24.0, 40.0, role_colour(r), 6.0);
+        c.line(x, 40.0, x + 24.0, 40.0, r.rgb(), 6.0);
         c.text(x + 30.0, 34.0, name(r), 2, [0; 3]);
         x += 42.0 + text_width(name(r), 2) as f64;
     }

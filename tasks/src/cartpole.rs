@@ -21,6 +21,7 @@ use std::f64::consts::PI;
 
 use super::mj::Sim;
 use super::rng::SplitMix64;
+use super::scene::{Role, Scene, Shape};
 use super::{Clock, StepOutcome, Task, TaskError, TaskName, TaskSpec};
 
 const MJCF: &str = r#"
@@ -170,6 +171,19 @@ impl Task for Cartpole {
     fn success(&self) -> Option<bool> {
         let [x, theta, ..] = self.state();
         Some(theta.cos() > 0.95 && x.abs() < 1.0)
+    }
+
+    /// The rail between its limits, the cart on it and the pole of this episode's length, `theta = 0`
+    /// pointing up.
+    fn scene(&self) -> Option<Scene> {
+        let [x, theta, ..] = self.state();
+        let top = [x + self.pole_length * theta.sin(), self.pole_length * theta.cos()];
+        let shapes = vec![
+            Shape::capsule([-2.0, 0.0], [2.0, 0.0], 0.01, Role::Body),
+            Shape::capsule([x - 0.1, 0.0], [x + 0.1, 0.0], 0.06, Role::Effector),
+            Shape::capsule([x, 0.0], top, 0.025, Role::Body),
+        ];
+        Some(Scene { extent: 2.2, shapes })
     }
 }
 

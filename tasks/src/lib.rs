@@ -51,6 +51,9 @@ pub enum TaskName {
     Watermaze,
     PixelPendulum,
     PixelReacher,
+    /// An environment hippo does not step itself (a Gymnasium environment behind the Python package's
+    /// actor): it has a spec but no config names it, and [`make`] refuses it.
+    External,
 }
 
 impl TaskName {
@@ -73,6 +76,7 @@ impl TaskName {
             TaskName::Watermaze => "watermaze",
             TaskName::PixelPendulum => "pixel-pendulum",
             TaskName::PixelReacher => "pixel-reacher",
+            TaskName::External => "external",
         }
     }
 
@@ -171,6 +175,12 @@ pub fn make(config: &TaskConfig) -> Result<Box<dyn Task>, TaskError> {
         TaskName::Watermaze => Box::new(Watermaze::new(full)),
         TaskName::PixelPendulum => Box::new(PixelPendulum::new(full, size)?),
         TaskName::PixelReacher => Box::new(PixelReacher::new(full, size)?),
+        // `validate` parses only the names of `TaskName::ALL`; this arm keeps the match total.
+        TaskName::External => {
+            return Err(TaskError::Config(
+                "an external environment is stepped by its own actor (the hippo Python package), not built here".into(),
+            ));
+        }
     })
 }
 
@@ -240,6 +250,9 @@ pub enum TaskError {
     EpisodeOver { task: TaskName, horizon: usize },
     #[error("{task}: the MuJoCo model failed to load: {message}")]
     Model { task: TaskName, message: String },
+    /// An external environment misbehaved; the message names it and what it did.
+    #[error("{0}")]
+    External(String),
 }
 
 /// A seedable, partially observed control task.

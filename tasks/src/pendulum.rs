@@ -17,6 +17,7 @@ use std::f64::consts::PI;
 
 use super::mj::Sim;
 use super::rng::SplitMix64;
+use super::scene::{Role, Scene, Shape};
 use super::{Clock, FrameShape, StepOutcome, Task, TaskError, TaskName, TaskSpec, wrap_angle};
 
 pub const MJCF: &str = r#"
@@ -162,6 +163,21 @@ impl<V: View> Task for PendulumTask<V> {
 
     fn success(&self) -> Option<bool> {
         Some(self.core.state().0.cos() > 0.95)
+    }
+
+    /// The rod from its pivot, `theta = 0` pointing up (a view with a frame shows that instead).
+    fn scene(&self) -> Option<Scene> {
+        if self.clock.spec().frame.is_some() {
+            return None;
+        }
+        let theta = self.core.state().0;
+        let tip = [theta.sin(), theta.cos()];
+        let shapes = vec![
+            Shape::capsule([0.0, 0.0], tip, 0.04, Role::Body),
+            Shape::disc([0.0, 0.0], 0.06, Role::Body),
+            Shape::disc(tip, 0.06, Role::Effector),
+        ];
+        Some(Scene { extent: 1.2, shapes })
     }
 }
 

@@ -18,6 +18,20 @@ pub enum Role {
     Object,
 }
 
+impl Role {
+    /// The colour pictures of episodes give this part (`hippo eval --frames`, the Python package's
+    /// `render()`), as 8-bit RGB.
+    pub fn rgb(self) -> [u8; 3] {
+        match self {
+            Role::Body => [70; 3],
+            Role::Effector => [31, 119, 180],
+            Role::Goal => [214, 39, 40],
+            Role::GoalUnseen => [245, 185, 185],
+            Role::Object => [255, 127, 14],
+        }
+    }
+}
+
 /// One primitive: a capsule from `a` to `b` (a disc where `a == b`) of `radius`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Shape {
@@ -45,6 +59,31 @@ pub struct Scene {
     pub shapes: Vec<Shape>,
 }
 
+impl Scene {
+    /// The scene as a `size`×`size` RGB image (row-major, row 0 at the top, 3 bytes a pixel) on white:
+    /// each shape anti-aliased by [`crate::raster::Canvas`] and laid over the ones before it in its
+    /// role's colour.
+    pub fn rgb(&self, size: usize) -> Vec<u8> {
+        let mut image = vec![255.0f32; size * size * 3];
+        let mut mask = vec![0.0f32; size * size];
+        for shape in &self.shapes {
+            let mut canvas = crate::raster::Canvas::new(&mut mask, size, self.extent);
+            if shape.a == shape.b {
+                canvas.disc(shape.a, shape.radius, 1.0);
+            } else {
+                canvas.segment(shape.a, shape.b, shape.radius, 1.0);
+            }
+            let colour = shape.role.rgb().map(f32::from);
+            for (pixel, &m) in image.chunks_exact_mut(3).zip(&mask) {
+                for (channel, c) in pixel.iter_mut().zip(colour) {
+                    *channel += m * (c - *channel);
+                }
+            }
+        }
+        image.iter().map(|&v| v.round().clamp(0.0, 255.0) as u8).collect()
+    }
+}
+
 /// The joints of a planar chain from the origin: `links[i]` long, each angle relative to the previous link.
 pub(crate) fn chain(links: &[f64], angles: &[f64]) -> Vec<[f64; 2]> {
     let (mut p, mut phi) = ([0.0, 0.0], 0.0);
@@ -60,6 +99,17 @@ pub(crate) fn chain(links: &[f64], angles: &[f64]) -> Vec<[f64; 2]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_scene_is_drawn_in_its_roles_colours_on_white() {
+        let scene = Scene { extent: 1.0, shapes: vec![Shape::disc([0.0, 0.0], 0.3, Role::Goal)] };
+        let size = 16;
+        let image = scene.rgb(size);
+        assert_eq!(image.len(), size * size * 3);
+        let pixel = |row: usize, col: usize| &image[(row * size + col) * 3..][..3];
+        assert_eq!(pixel(0, 0), [255, 255, 255], "a corner stays white");
+        assert_eq!(pixel(8, 8), Role::Goal.rgb(), "the disc's centre has the goal's colour");
+    }
 
     #[test]
     fn a_chain_adds_its_links_angle_on_angle() {

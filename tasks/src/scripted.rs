@@ -13,7 +13,7 @@ pub fn controller(name: TaskName) -> Option<fn(&[f32], &mut [f32])> {
         TaskName::Cartpole => Some(cartpole_swing_up),
         TaskName::Reacher => Some(reacher_jacobian_transpose),
         TaskName::Watermaze => Some(watermaze_go_to_platform),
-        TaskName::Gripper | TaskName::PixelReacher => None,
+        TaskName::Gripper | TaskName::PixelReacher | TaskName::External => None,
     }
 }
 

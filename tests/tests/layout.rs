@@ -52,3 +52,9 @@ fn the_embedded_front_door_links_no_replay_server() {
 fn the_contract_links_no_engine_and_no_wire_format() {
     assert_absent("contract", &["mujoco-rs", "tch", "torch-sys", "prost", "tonic", "iceoryx2"]);
 }
+
+#[test]
+fn the_python_package_links_no_libtorch_and_no_server() {
+    // `pip install` builds it against MuJoCo alone; it reaches the service only as a client.
+    assert_absent("hippo-python", &["tch", "torch-sys", "replay", "learner", "cli"]);
+}

@@ -315,6 +315,7 @@ fn rewards_and_pixels_stay_finite_and_bounded() {
             TaskName::Reacher => (-0.61, 0.0),
             TaskName::PixelReacher => (-0.5, 0.0),
             TaskName::Gripper => (-1.5, 0.1),
+            TaskName::External => unreachable!("not in TaskName::ALL"),
         };
         assert!(rewards.iter().all(|r| (bound.0..=bound.1).contains(r)), "{name}: {rewards:?}");
     }
@@ -340,7 +341,7 @@ fn scripted_controllers_score_far_above_random() {
             // Each visit is 5 steps on the platform and then at least ~5 steps back from a relocation
             // at least 0.4 away: no policy collects much more than half of the 200 steps.
             TaskName::Watermaze => 100.0,
-            TaskName::Gripper | TaskName::PixelReacher => unreachable!(),
+            TaskName::Gripper | TaskName::PixelReacher | TaskName::External => unreachable!(),
         };
         eprintln!("{name}: scripted {s:.1}, random {r:.1}");
         assert!(s > r + 0.5 * (best - r), "{name}: scripted {s:.1} vs random {r:.1} (best {best})");

@@ -29,6 +29,27 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         episodes: u64,
     },
+    /// Print one episode of a task as JSON lines, for checking another implementation against this one:
+    /// first `{"seed": S, "obs": [...]}` (the reset), then per step `{"action": [...], "obs": [...],
+    /// "reward": R, "terminated": B, "truncated": B}`. Actions are uniform in [-1, 1] from SplitMix64 of
+    /// --action-seed, the same stream `demo`'s random policy uses.
+    Trace {
+        /// Task name.
+        #[arg(long)]
+        task: String,
+        /// The `full` oracle variant.
+        #[arg(long)]
+        full: bool,
+        /// Side of the pixel tasks' frame.
+        #[arg(long, default_value_t = 32)]
+        frame_size: u32,
+        /// The episode's seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The seed of the random actions.
+        #[arg(long, default_value_t = 0)]
+        action_seed: u64,
+    },
     /// Run as a distributed actor: step the task with the learner's newest snapshot and stream every
     /// finished episode to the replay server (resending unacknowledged ones after reconnecting).
     Run(RunFlags),
@@ -156,6 +177,42 @@ struct RunFlags {
     envs: Option<usize>,
 }
 
+/// `hippo-actor trace`: one episode as JSON lines on stdout (Rust's float formatting is the shortest text
+/// that reads back to the same f32).
+fn trace(config: &TaskConfig, seed: u64, action_seed: u64) -> Result<()> {
+    use std::io::Write;
+    fn list(v: &[f32]) -> String {
+        let items: Vec<String> = v.iter().map(|x| format!("{x:?}")).collect();
+        format!("[{}]", items.join(","))
+    }
+    let mut task = tasks::make(config)?;
+    let spec = task.spec().clone();
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let mut obs = vec![0.0; spec.obs_dim];
+    task.reset(seed, &mut obs)?;
+    writeln!(out, "{{\"seed\":{seed},\"obs\":{}}}", list(&obs))?;
+    let mut rng = SplitMix64::new(action_seed);
+    let mut action = vec![0.0; spec.act_dim];
+    loop {
+        random_action(&mut rng, &mut action);
+        let step = task.step(&action, &mut obs)?;
+        writeln!(
+            out,
+            "{{\"action\":{},\"obs\":{},\"reward\":{:?},\"terminated\":{},\"truncated\":{}}}",
+            list(&action),
+            list(&obs),
+            step.reward,
+            step.terminated,
+            step.truncated
+        )?;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
 fn main() -> Result<()> {
     net::init_tracing();
     let cli = Cli::parse();
@@ -197,6 +254,9 @@ fn main() -> Result<()> {
                     s.control_dt
                 );
             }
+        }
+        Command::Trace { task, full, frame_size, seed, action_seed } => {
+            trace(&TaskConfig { name: task, full, frame_size }, seed, action_seed)?;
         }
         Command::Demo { select, episodes } => {
             println!(
