@@ -79,8 +79,8 @@ services:
       - --config=${HIPPO_CONFIG:-configs/pendulum-rdpg.toml}
       - --set=run.torch_threads=${HIPPO_TORCH_THREADS:-2}
       - --set=run.publish_every_updates=${HIPPO_PUBLISH_EVERY_UPDATES:-50}
-      - --checkpoint-every-updates=${HIPPO_CHECKPOINT_EVERY_UPDATES:-500}
-      - --eval-every-updates=${HIPPO_EVAL_EVERY_UPDATES:-1000}
+      - --set=run.checkpoint_every_env_steps=${HIPPO_CHECKPOINT_EVERY_ENV_STEPS:-2000}
+      - --set=run.eval_every_env_steps=${HIPPO_EVAL_EVERY_ENV_STEPS:-4000}
       - --device=cpu
     environment:
       RUST_LOG: ${RUST_LOG:-info}

@@ -28,7 +28,7 @@ for n in $counts; do
   sleep 1
   "$bin/hippo-learner" --config configs/pendulum-rdpg.toml --set run.torch_threads=1 \
     --replay "http://127.0.0.1:$rport" --listen "127.0.0.1:$lport" --metrics-listen "127.0.0.1:$mport" \
-    --run-dir "$work/learner-$n" --eval-every-updates 0 > "$work/learner-$n.log" 2>&1 & pids+=($!)
+    --run-dir "$work/learner-$n" --set run.eval_every_env_steps=0 > "$work/learner-$n.log" 2>&1 & pids+=($!)
   for ((k = 0; k < n; k++)); do
     "$bin/hippo-actor" run --task pendulum --transport ipc --ipc-service "$svc" --envs "$envs" \
       --replay "http://127.0.0.1:$rport" --learner "http://127.0.0.1:$lport" --warmup-episodes 0 \

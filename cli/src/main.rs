@@ -30,7 +30,7 @@ enum Command {
         /// A training config (TOML). Presets are in configs/.
         #[arg(long, default_value = "configs/pendulum-rdpg.toml")]
         config: PathBuf,
-        /// Override a config value, e.g. --set run.env_steps=20000 --set agent.actor.core=\"gru\".
+        /// Override a config value, e.g. --set embedded.env_steps=20000 --set agent.actor.core=\"gru\".
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
         /// The run folder (default: runs/<task>-<algorithm>-seed<seed>).
@@ -179,7 +179,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = Metric::Return)]
         metric: Metric,
         /// The horizontal axis: environment steps, or learner updates (to set runs with different
-        /// run.updates_per_env_step side by side). Runs grouped under one label are averaged where
+        /// embedded.updates_per_env_step side by side). Runs grouped under one label are averaged where
         /// they share a value of it.
         #[arg(long, value_enum, default_value_t = XAxis::EnvSteps)]
         x: XAxis,

@@ -1,6 +1,10 @@
 //! The training config: one TOML file with `[task]`, `[agent]` (with `[agent.actor]`, `[agent.critic]`),
-//! `[run]` and `[noise]` tables. Every field has a documented default; per-task presets live in `configs/`.
-//! Unknown fields are refused, so a typo is an error, not a silently ignored setting.
+//! `[run]`, `[embedded]` and `[noise]` tables. `[run]` is the run's lifecycle, which both modes read
+//! (`crate::run`); `[embedded]` and `[noise]` are read only by the embedded trainer (its actor threads and
+//! its in-process replay), whose counterparts in the distributed mode are the actor's and replay's own
+//! settings. Every field has a documented default; per-task presets live in `configs/`. Unknown fields
+//! are refused, so a typo is an error, not a silently ignored setting. A config written before `[embedded]`
+//! existed, with those fields under `[run]`, still loads: they are read as `[embedded]`'s, with a warning.
 
 use std::path::Path;
 
@@ -19,43 +23,34 @@ pub struct TrainConfig {
     pub agent: AgentConfig,
     #[serde(default)]
     pub run: RunConfig,
+    #[serde(default)]
+    pub embedded: EmbeddedConfig,
     /// Exploration noise of deterministic policies. Default: Gaussian, sigma 0.1.
     #[serde(default)]
     pub noise: NoiseConfig,
 }
 
-/// How long and how a run trains.
+/// The run's lifecycle, the same in both modes: the seed, the batches, how often the learner publishes,
+/// evaluates and checkpoints, and its threads.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
     /// Seeds network init, training episodes and sampling. Default 0.
     pub seed: u64,
-    /// Environment steps to train for. Default 50 000.
-    pub env_steps: u64,
-    /// Actor threads stepping tasks. Default 1.
-    pub actors: usize,
-    /// Episodes with uniform random actions before the policy acts. Default 5.
-    pub warmup_episodes: u64,
     /// Episodes per minibatch `N`. Default 32.
     pub batch_episodes: usize,
-    /// Learner updates per environment step collected (the samples-per-insert ratio). Default 1.
-    pub updates_per_env_step: f64,
-    /// Replay capacity in steps; oldest episodes are evicted first. Default 1 000 000.
-    pub replay_capacity_steps: usize,
-    /// `uniform` or `length-proportional` episode sampling. Default `uniform`.
-    pub sampling: Sampling,
     /// Updates between policy snapshots published to the actors. Default 50.
     pub publish_every_updates: u64,
-    /// Environment steps between evaluations (and at the end). Default 5 000.
+    /// Environment steps between evaluations (the embedded trainer also evaluates at the end; the learner
+    /// service counts the steps replay has taken in); 0 turns them off. Default 5 000.
     pub eval_every_env_steps: u64,
     /// Episodes per evaluation. Default 100.
     pub eval_episodes: usize,
-    /// Environment steps between checkpoints (and at the end). Default 10 000.
+    /// Environment steps between checkpoints (and at the end, and in the service on the `Checkpoint`
+    /// call). Default 10 000.
     pub checkpoint_every_env_steps: u64,
     /// Checkpoints kept; older ones are deleted. Default 3.
     pub keep_checkpoints: usize,
-    /// Save the replay buffer's contents in each checkpoint, so a resumed run keeps its data. Default true.
-    pub checkpoint_replay: bool,
     /// libtorch intra-op threads (0: libtorch's default). Default 0.
     pub torch_threads: usize,
 }
@@ -64,21 +59,81 @@ impl Default for RunConfig {
     fn default() -> Self {
         RunConfig {
             seed: 0,
-            env_steps: 50_000,
-            actors: 1,
-            warmup_episodes: 5,
             batch_episodes: 32,
-            updates_per_env_step: 1.0,
-            replay_capacity_steps: 1_000_000,
-            sampling: Sampling::Uniform,
             publish_every_updates: 50,
             eval_every_env_steps: 5_000,
             eval_episodes: 100,
             checkpoint_every_env_steps: 10_000,
             keep_checkpoints: 3,
-            checkpoint_replay: true,
             torch_threads: 0,
         }
+    }
+}
+
+/// What only the embedded trainer (`hippo train`) reads: its actor threads, its in-process replay and how
+/// long it trains. In the distributed mode these are the actors' and replay's own settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EmbeddedConfig {
+    /// Environment steps to train for. Default 50 000.
+    pub env_steps: u64,
+    /// Actor threads stepping tasks. Default 1.
+    pub actors: usize,
+    /// Episodes with uniform random actions before the policy acts. Default 5.
+    pub warmup_episodes: u64,
+    /// Learner updates per environment step collected (the samples-per-insert ratio). Default 1.
+    pub updates_per_env_step: f64,
+    /// Replay capacity in steps; oldest episodes are evicted first. Default 1 000 000.
+    pub replay_capacity_steps: usize,
+    /// `uniform` or `length-proportional` episode sampling. Default `uniform`.
+    pub sampling: Sampling,
+    /// Save the replay buffer's contents in each checkpoint, so a resumed run keeps its data. Default true.
+    pub checkpoint_replay: bool,
+}
+
+impl Default for EmbeddedConfig {
+    fn default() -> Self {
+        EmbeddedConfig {
+            env_steps: 50_000,
+            actors: 1,
+            warmup_episodes: 5,
+            updates_per_env_step: 1.0,
+            replay_capacity_steps: 1_000_000,
+            sampling: Sampling::Uniform,
+            checkpoint_replay: true,
+        }
+    }
+}
+
+/// `[embedded]`'s fields, which configs written before that table existed hold under `[run]`.
+const EMBEDDED_KEYS: [&str; 7] = [
+    "env_steps",
+    "actors",
+    "warmup_episodes",
+    "updates_per_env_step",
+    "replay_capacity_steps",
+    "sampling",
+    "checkpoint_replay",
+];
+
+/// Moves `[embedded]`'s fields found under `[run]` to `[embedded]` (over what is there: an override
+/// `run.env_steps=...` of a loaded config wins, as it did when the field lived in `[run]`).
+fn move_embedded_fields(doc: &mut toml::Table) {
+    let Some(toml::Value::Table(run)) = doc.get_mut("run") else { return };
+    let moved: Vec<(String, toml::Value)> =
+        EMBEDDED_KEYS.iter().filter_map(|k| run.remove(*k).map(|v| ((*k).to_owned(), v))).collect();
+    if moved.is_empty() {
+        return;
+    }
+    let names: Vec<&str> = moved.iter().map(|(k, _)| k.as_str()).collect();
+    tracing::warn!(
+        fields = names.join(", "),
+        "config: these [run] fields are the embedded trainer's and are read as [embedded]'s; write them there \
+         (run.X becomes embedded.X)"
+    );
+    let embedded = doc.entry("embedded").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if let toml::Value::Table(e) = embedded {
+        e.extend(moved);
     }
 }
 
@@ -103,13 +158,16 @@ impl TrainConfig {
     }
 
     pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let parse = |message: String| ConfigError::Parse { path: "<text>".into(), message };
+        let mut doc: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        move_embedded_fields(&mut doc);
         let config: TrainConfig =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { path: "<text>".into(), message: e.to_string() })?;
+            toml::Value::Table(doc).try_into().map_err(|e: toml::de::Error| parse(e.to_string()))?;
         config.validate()?;
         Ok(config)
     }
 
-    /// Applies `key=value` overrides with TOML values, e.g. `run.env_steps=2000` or `agent.actor.core="gru"`
+    /// Applies `key=value` overrides with TOML values, e.g. `embedded.env_steps=2000` or `agent.actor.core="gru"`
     /// (`net::settings::set`, as every binary's settings), then validates the result.
     pub fn with_overrides(&self, overrides: &[String]) -> Result<Self, ConfigError> {
         let mut doc = toml::Table::try_from(self).map_err(|e| ConfigError::Invalid(e.to_string()))?;
@@ -127,25 +185,25 @@ impl TrainConfig {
         self.task.validate().map_err(|e| ConfigError::Invalid(e.to_string()))?;
         self.agent.validate().map_err(|e| ConfigError::Invalid(format!("[agent] {e}")))?;
         self.noise.validate().map_err(|e| ConfigError::Invalid(format!("[noise] {e}")))?;
-        let r = &self.run;
-        let bad = |m: &str| Err(ConfigError::Invalid(format!("[run] {m}")));
-        if r.actors == 0 || r.actors > 256 {
-            return bad("actors must be in 1..=256");
-        }
+        let (r, e) = (&self.run, &self.embedded);
+        let bad = |table: &str, m: &str| Err(ConfigError::Invalid(format!("[{table}] {m}")));
         if r.batch_episodes == 0 {
-            return bad("batch_episodes must be positive");
+            return bad("run", "batch_episodes must be positive");
         }
-        if !(r.updates_per_env_step.is_finite() && r.updates_per_env_step > 0.0) {
-            return bad("updates_per_env_step must be positive");
-        }
-        if r.eval_every_env_steps == 0 || r.checkpoint_every_env_steps == 0 || r.publish_every_updates == 0 {
-            return bad("eval_every_env_steps, checkpoint_every_env_steps and publish_every_updates must be positive");
+        if r.checkpoint_every_env_steps == 0 || r.publish_every_updates == 0 {
+            return bad("run", "checkpoint_every_env_steps and publish_every_updates must be positive");
         }
         if r.eval_episodes == 0 {
-            return bad("eval_episodes must be positive");
+            return bad("run", "eval_episodes must be positive");
         }
-        if r.replay_capacity_steps == 0 {
-            return bad("replay_capacity_steps must be positive");
+        if e.actors == 0 || e.actors > 256 {
+            return bad("embedded", "actors must be in 1..=256");
+        }
+        if !(e.updates_per_env_step.is_finite() && e.updates_per_env_step > 0.0) {
+            return bad("embedded", "updates_per_env_step must be positive");
+        }
+        if e.replay_capacity_steps == 0 {
+            return bad("embedded", "replay_capacity_steps must be positive");
         }
         Ok(())
     }
@@ -162,7 +220,7 @@ mod tests {
     #[test]
     fn minimal_config_gets_the_defaults_and_typos_are_refused() {
         let c = TrainConfig::parse("[task]\nname = \"pendulum\"\n").unwrap();
-        assert_eq!(c.run, RunConfig::default());
+        assert_eq!((&c.run, &c.embedded), (&RunConfig::default(), &EmbeddedConfig::default()));
         let typo = TrainConfig::parse("[task]\nname = \"pendulum\"\n[run]\nenv_stepz = 3\n").unwrap_err();
         assert!(typo.to_string().contains("env_stepz"), "{typo}");
         let bad = TrainConfig::parse("[task]\nname = \"pendulum\"\n[agent]\ngamma = 1.5\n").unwrap_err();
@@ -175,12 +233,16 @@ mod tests {
     fn overrides_set_nested_fields_and_are_validated() {
         let c = TrainConfig::parse("[task]\nname = \"pendulum\"\n").unwrap();
         let o = c
-            .with_overrides(&["run.env_steps=1234".into(), "agent.actor.core=gru".into(), "noise.sigma=0.3".into()])
+            .with_overrides(&[
+                "embedded.env_steps=1234".into(),
+                "agent.actor.core=gru".into(),
+                "noise.sigma=0.3".into(),
+            ])
             .unwrap();
-        assert_eq!(o.run.env_steps, 1234);
+        assert_eq!(o.embedded.env_steps, 1234);
         assert_eq!(o.agent.actor.core, contract::CoreKind::Gru);
         assert_eq!(o.noise, NoiseConfig::Gaussian { sigma: 0.3 });
-        assert!(c.with_overrides(&["run.actors=0".into()]).is_err());
+        assert!(c.with_overrides(&["embedded.actors=0".into()]).unwrap_err().to_string().contains("[embedded] actors"));
         assert!(c.with_overrides(&["run.nope=1".into()]).unwrap_err().to_string().contains("nope"));
         let skip = c.with_overrides(&["agent.actor.skip=true".into()]).unwrap();
         assert!(skip.agent.actor.skip && !skip.agent.critic.skip);
@@ -189,6 +251,19 @@ mod tests {
         assert!(c.with_overrides(&["agent.lr_decay={ from = 10 }".into()]).unwrap_err().to_string().contains("to"));
         let ff = c.with_overrides(&["agent.critic.core=none".into(), "agent.critic.skip=true".into()]).unwrap_err();
         assert!(ff.to_string().contains("critic: skip applies to a recurrent core"), "{ff}");
+    }
+
+    #[test]
+    fn a_config_with_the_embedded_fields_under_run_still_loads() {
+        let old = "[task]\nname = \"pendulum\"\n[run]\nseed = 4\nenv_steps = 700\nactors = 2\nsampling = \"length-proportional\"\n";
+        let c = TrainConfig::parse(old).unwrap();
+        assert_eq!((c.run.seed, c.embedded.env_steps, c.embedded.actors), (4, 700, 2));
+        assert_eq!(c.embedded.sampling, Sampling::LengthProportional);
+        // An override in the old place wins over the loaded value, as it did.
+        assert_eq!(c.with_overrides(&["run.env_steps=900".into()]).unwrap().embedded.env_steps, 900);
+        // What is written back is the new layout, and reads the same.
+        assert!(!c.to_toml().contains("[run]\nenv_steps") && c.to_toml().contains("[embedded]"));
+        assert_eq!(TrainConfig::parse(&c.to_toml()).unwrap(), c);
     }
 
     #[test]

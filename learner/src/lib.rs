@@ -7,7 +7,9 @@
 //! - [`batch`]: whole episodes to padded, masked tensors;
 //! - [`checkpoint`]: atomic safetensors + JSON checkpoints;
 //! - [`eval`]: the evaluation protocol (deterministic policy, disjoint seeds, attempt statistics);
-//! - [`learn`]: the learner's loop, the same in both modes, between a batch source and a snapshot sink;
+//! - [`learn`]: the learner's step, the same in both modes: a batch, an update, a snapshot when due;
+//! - [`run`]: a run's lifecycle, the same in both modes: open or resume a run folder, evaluate,
+//!   checkpoint and prune when due;
 //! - [`probe`]: the memory probes (how precisely each network's state holds the water maze's platform, the
 //!   reacher's target or the gripper's home);
 //! - [`metrics`]: a run folder's metric files (metrics.jsonl, eval.csv, TensorBoard, the learning curve);
@@ -29,5 +31,6 @@ pub mod metrics;
 pub mod nets;
 pub mod plot;
 pub mod probe;
+pub mod run;
 pub mod service;
 pub mod tensorboard;

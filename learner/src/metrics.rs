@@ -214,7 +214,7 @@ mod tests {
 
 /// Where the learner's thread spent a run's wall-clock seconds (this process's: a resumed run starts at
 /// zero). The actor threads step the tasks meanwhile; the learner waits for their episodes when it is
-/// ahead of its `run.updates_per_env_step`, so `waiting_for_episodes_s` is the time acting held it up.
+/// ahead of its `embedded.updates_per_env_step`, so `waiting_for_episodes_s` is the time acting held it up.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimeSplit {
     /// Making batches and running updates.

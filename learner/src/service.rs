@@ -3,14 +3,17 @@
 //!
 //! - A prefetch task keeps up to [`PREFETCH`] sampled batches ready, so the update thread never waits for
 //!   the network when replay has data.
-//! - The update thread (libtorch, off the async runtime) runs updates, publishes a snapshot every
-//!   `run.publish_every_updates` updates (actors get it from `WatchPolicy` or poll `GetPolicy`), and
-//!   checkpoints every `checkpoint_every_updates` updates and on the `Checkpoint` RPC (token required).
+//! - The update thread (libtorch, off the async runtime) holds the run ([`crate::run::Run`], as the
+//!   embedded trainer does) and loops: take a prefetched batch, [`crate::learn::Learner::step`], publish the snapshot
+//!   it makes due (actors get it from `WatchPolicy` or poll `GetPolicy`), then checkpoint when
+//!   `run.checkpoint_every_env_steps` is due (and on the `Checkpoint` RPC, token required) and hand the
+//!   newest snapshot to the evaluation task when `run.eval_every_env_steps` is due. Environment steps
+//!   are what replay had taken in when it drew the newest batch.
 //! - On start it resumes from the newest checkpoint in the run folder: same update count, same snapshot
 //!   version, optimiser state restored.
-//! - An evaluation task runs the protocol of [`crate::eval`] on the newest snapshot every
-//!   `eval_every_updates` updates, appends it to the run folder's `eval.csv` (with TensorBoard events and
-//!   `learning_curve.png`, as the embedded mode writes them) and serves the history by `EvalResults`.
+//! - The evaluation task runs the run's evaluation ([`crate::run::evaluate_and_record`]) off the update
+//!   thread, appends it to the run folder's `eval.csv` (with TensorBoard events and `learning_curve.png`,
+//!   as the embedded mode writes them) and serves the history by `EvalResults`.
 //! - Prometheus metrics are served over plain HTTP at `/metrics`.
 
 use std::path::PathBuf;
@@ -18,7 +21,7 @@ use std::pin::Pin;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use contract::{Episode, PolicySnapshot};
 use net::CancellationToken;
 use proto::v1::learner_server::{self, LearnerServer};
@@ -35,13 +38,11 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
 
-use crate::agent::{Agent, UpdateStats};
-use crate::checkpoint;
-use crate::checkpoint::RunState;
+use crate::agent::UpdateStats;
 use crate::config::TrainConfig;
 use crate::eval::{self, EvalResult};
-use crate::learn::{BatchSource, Learner, SnapshotSink, learn};
 use crate::metrics::Metrics;
+use crate::run::{Run, Start, evaluate_and_record};
 
 /// Sampled batches kept ready ahead of the update thread.
 pub const PREFETCH: usize = 2;
@@ -60,17 +61,18 @@ pub struct LearnerOptions {
     /// Run folder: checkpoints, the resolved config, evaluations; an existing one is resumed. Default
     /// `runs/learner`.
     pub run_dir: PathBuf,
-    /// Updates between checkpoints. Default 1000.
-    pub checkpoint_every_updates: u64,
     /// Stop after this many updates (0: run until stopped). Default 0.
     pub max_updates: u64,
     /// The shared token for admin RPCs (Checkpoint); better given as `HIPPO_TOKEN`. Default none.
     pub token: Option<String>,
     /// Largest gRPC message, bytes. Default 64 MiB.
     pub max_message_bytes: usize,
-    /// Updates between evaluations (`run.eval_episodes` episodes each); 0 turns evaluation off.
-    /// Default 2000.
-    pub eval_every_updates: u64,
+    /// Refused: checkpoints are due by the training config's `run.checkpoint_every_env_steps`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every_updates: Option<u64>,
+    /// Refused: evaluations are due by the training config's `run.eval_every_env_steps`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_every_updates: Option<u64>,
     /// CA certificate (PEM) for an `https://` replay URL. Default none.
     pub tls_ca: Option<PathBuf>,
     /// Serve gRPC over TLS with this certificate (PEM; with `tls_key`). Default none.
@@ -86,11 +88,11 @@ impl Default for LearnerOptions {
             listen: std::net::SocketAddr::from(([127, 0, 0, 1], 50052)),
             metrics_listen: std::net::SocketAddr::from(([127, 0, 0, 1], 9090)),
             run_dir: PathBuf::from("runs/learner"),
-            checkpoint_every_updates: 1000,
             max_updates: 0,
             token: None,
             max_message_bytes: 64 << 20,
-            eval_every_updates: 2000,
+            checkpoint_every_updates: None,
+            eval_every_updates: None,
             tls_ca: None,
             tls_cert: None,
             tls_key: None,
@@ -100,6 +102,18 @@ impl Default for LearnerOptions {
 
 impl LearnerOptions {
     pub fn validate(&self) -> Result<()> {
+        for (given, old, new) in [
+            (self.checkpoint_every_updates, "checkpoint_every_updates", "checkpoint_every_env_steps"),
+            (self.eval_every_updates, "eval_every_updates", "eval_every_env_steps"),
+        ] {
+            if given.is_some() {
+                anyhow::bail!(
+                    "{old} is no longer a learner setting: both modes count the run's cadence in environment \
+                     steps, in the training config's [run] {new} (--set run.{new}=N; N updates are about \
+                     N / updates_per_env_step steps at replay's ratio)"
+                );
+            }
+        }
         if self.max_message_bytes < 1024 {
             anyhow::bail!("max_message_bytes must be at least 1024, got {}", self.max_message_bytes);
         }
@@ -223,30 +237,18 @@ pub async fn run(
 ) -> Result<()> {
     // The learner's own parts stop on this one: the caller's cancels it, and so does the update thread's end.
     let stop = stop.child_token();
-    let ckpt_dir = options.run_dir.join("checkpoints");
-    std::fs::create_dir_all(&ckpt_dir).with_context(|| format!("creating {}", ckpt_dir.display()))?;
-    std::fs::write(options.run_dir.join("config.toml"), config.to_toml())?;
-    if config.run.torch_threads > 0 {
-        tch::set_num_threads(config.run.torch_threads as i32);
-    }
     let spec = tasks::make(&config.task)?.spec().clone();
-    let mut agent = Agent::new(config.agent.clone(), &spec, config.run.seed, device).map_err(anyhow::Error::msg)?;
-    agent.set_threads(tch::get_num_threads().max(1) as usize).map_err(anyhow::Error::msg)?;
-    let mut state = RunState::default();
-    if let Some(latest) = checkpoint::newest_sound(&ckpt_dir) {
-        state = agent.load_checkpoint(&latest)?.run;
-        tracing::info!(checkpoint = %latest.display(), updates = agent.updates, version = state.snapshot_version, "resumed");
-    }
-    state.snapshot_version += 1;
+    let mut run = Run::open(&config, &spec, &options.run_dir, Start::Resume, device)?;
+    run.learner.state.snapshot_version += 1;
+    let learner = &run.learner;
     let stats = Stats {
-        updates: agent.updates,
-        env_steps: state.env_steps,
-        snapshot_version: state.snapshot_version,
-        sampled_steps: state.sampled_steps,
-        last_checkpoint_updates: agent.updates,
+        updates: learner.agent.updates,
+        env_steps: learner.state.env_steps,
+        snapshot_version: learner.state.snapshot_version,
+        sampled_steps: learner.state.sampled_steps,
+        last_checkpoint_updates: learner.agent.updates,
         ..Stats::default()
     };
-    let mut learner = Learner { agent, state, publish_every: config.run.publish_every_updates };
     let first = Arc::new(v1::PolicySnapshot::from(&learner.snapshot()));
     let (policy_tx, policy_rx) = watch::channel(first);
     let stats = Arc::new(Mutex::new(stats));
@@ -260,45 +262,39 @@ pub async fn run(
         tokio::spawn(async move { prefetch(endpoint, n, limit, batch_tx, stop).await })
     };
 
-    // The update thread: the learner's loop between the prefetched batches and the WatchPolicy stream.
+    // Evaluation history: what this run folder recorded before a restart, then every new evaluation.
+    let eval_csv = options.run_dir.join("eval.csv");
+    let evals = Arc::new(Mutex::new(if eval_csv.exists() { eval::read_csv(&eval_csv)? } else { Vec::new() }));
+    // The update thread hands the evaluator the snapshot to evaluate; one waits while another runs.
+    let (eval_tx, eval_rx) = tokio::sync::mpsc::channel::<(Arc<PolicySnapshot>, u64)>(1);
+    if config.run.eval_every_env_steps > 0 {
+        let job = Evaluator { config: config.clone(), run_dir: options.run_dir.clone(), evals: Arc::clone(&evals) };
+        tokio::spawn(job.run(run.metrics()?, eval_rx, stop.clone()));
+    }
+
+    // The update thread: the run's loop between the prefetched batches and the WatchPolicy stream.
     let updater = {
-        let mut source = PrefetchedReplay {
+        let mut updater = Updater {
+            run,
             batches: batch_rx,
             checkpoint_requests: ckpt_rx,
+            watchers: policy_tx,
+            evaluations: eval_tx,
             stats: Arc::clone(&stats),
             stop: stop.clone(),
-            ckpt_dir: ckpt_dir.clone(),
-            keep_checkpoints: config.run.keep_checkpoints,
-            checkpoint_every: options.checkpoint_every_updates.max(1),
             max_updates: options.max_updates,
-            window: (Instant::now(), learner.agent.updates),
+            window: (Instant::now(), 0),
         };
-        let mut sink = Watchers { tx: policy_tx, stats: Arc::clone(&stats) };
         let stop = stop.clone();
         std::thread::spawn(move || -> Result<()> {
-            let result = learn(&mut learner, &mut source, &mut sink);
+            let result = updater.train();
             // The last checkpoint, whatever ended the loop.
-            source.save(&learner)?;
+            updater.save()?;
             stop.cancel();
             result
         })
     };
 
-    // Evaluation history: what this run folder recorded before a restart, then every new evaluation.
-    let eval_csv = options.run_dir.join("eval.csv");
-    let evals = Arc::new(Mutex::new(if eval_csv.exists() { eval::read_csv(&eval_csv)? } else { Vec::new() }));
-    if options.eval_every_updates > 0 {
-        let metrics = Metrics::open(&options.run_dir, true)?;
-        let job = Evaluator {
-            config: config.clone(),
-            every: options.eval_every_updates,
-            run_dir: options.run_dir.clone(),
-            stats: Arc::clone(&stats),
-            evals: Arc::clone(&evals),
-            policy: policy_rx.clone(),
-        };
-        tokio::spawn(job.run(metrics, stop.clone()));
-    }
     let service = LearnerService {
         evals: Arc::clone(&evals),
         stats: Arc::clone(&stats),
@@ -327,63 +323,76 @@ pub async fn run(
     }
 }
 
-/// The learner service's [`BatchSource`]: the batches the prefetch task drew from replay. Between them
-/// it answers checkpoint requests and checkpoints every `checkpoint_every` updates; it ends the loop at
-/// `max_updates` or when the service stops.
-struct PrefetchedReplay {
+/// The learner service's update thread: the run and what it talks to — the prefetched batches, the
+/// `Checkpoint` calls, the `WatchPolicy` streams, the evaluation task and what `Status` reports.
+struct Updater {
+    run: Run,
     batches: std::sync::mpsc::Receiver<Sampled>,
     checkpoint_requests: std::sync::mpsc::Receiver<CheckpointReq>,
-    /// What `Status` and `/metrics` report.
+    watchers: watch::Sender<Arc<v1::PolicySnapshot>>,
+    evaluations: tokio::sync::mpsc::Sender<(Arc<PolicySnapshot>, u64)>,
     stats: Arc<Mutex<Stats>>,
     stop: CancellationToken,
-    ckpt_dir: PathBuf,
-    keep_checkpoints: usize,
-    checkpoint_every: u64,
     /// 0: no limit.
     max_updates: u64,
     /// Start and update count of the window the update rate is measured over.
     window: (Instant, u64),
 }
 
-impl PrefetchedReplay {
-    fn save(&self, learner: &Learner) -> Result<(String, u64)> {
-        let path = learner.agent.save_checkpoint(&self.ckpt_dir, &learner.state)?;
-        checkpoint::prune(&self.ckpt_dir, self.keep_checkpoints)?;
-        if let Ok(mut s) = self.stats.lock() {
-            s.last_checkpoint_updates = learner.agent.updates;
-        }
-        Ok((path.display().to_string(), learner.agent.updates))
-    }
-}
-
-impl BatchSource for PrefetchedReplay {
-    fn next_batch(&mut self, learner: &mut Learner) -> Result<Option<Vec<Arc<Episode>>>> {
-        let updates = learner.agent.updates;
-        if updates > 0 && updates.is_multiple_of(self.checkpoint_every) {
-            let saved = self.stats.lock().map(|s| s.last_checkpoint_updates).unwrap_or(0);
-            if saved != updates {
-                self.save(learner)?;
-            }
-        }
+impl Updater {
+    /// Takes batches until the service stops, the prefetch ends or `max_updates` are done: each one an
+    /// update, its snapshot published when due, then the checkpoint and the evaluation when due.
+    fn train(&mut self) -> Result<()> {
+        self.window = (Instant::now(), self.run.learner.agent.updates);
         loop {
-            if self.stop.is_cancelled() || (self.max_updates != 0 && learner.agent.updates >= self.max_updates) {
-                return Ok(None);
+            let updates = self.run.learner.agent.updates;
+            if self.stop.is_cancelled() || (self.max_updates != 0 && updates >= self.max_updates) {
+                return Ok(());
             }
             while let Ok(reply) = self.checkpoint_requests.try_recv() {
-                let _ = reply.send(self.save(learner).map_err(|e| e.to_string()));
+                let _ = reply.send(self.save().map_err(|e| e.to_string()));
             }
-            match self.batches.recv_timeout(Duration::from_millis(200)) {
-                Ok(Sampled { episodes, inserted_steps }) => {
-                    learner.state.env_steps = learner.state.env_steps.max(inserted_steps);
-                    return Ok(Some(episodes));
-                }
+            let Sampled { episodes, inserted_steps } = match self.batches.recv_timeout(Duration::from_millis(200)) {
+                Ok(sampled) => sampled,
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
-                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(None),
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
+            };
+            let learner = &mut self.run.learner;
+            learner.state.env_steps = learner.state.env_steps.max(inserted_steps);
+            let step = learner.step(&episodes);
+            self.report(&step.stats);
+            if let Some(snapshot) = step.published {
+                if let Ok(mut st) = self.stats.lock() {
+                    st.snapshot_version = snapshot.version;
+                }
+                let _ = self.watchers.send(Arc::new(v1::PolicySnapshot::from(&snapshot)));
+            }
+            if self.run.checkpoint_due() {
+                self.save()?;
+            }
+            if self.run.eval_due() {
+                self.hand_to_evaluator();
             }
         }
     }
 
-    fn updated(&mut self, learner: &Learner, stats: &UpdateStats, _sample_s: f64) -> Result<()> {
+    /// The newest snapshot to the evaluation task; while it is busy with one and holds another, this one is
+    /// skipped (the next due evaluation takes a newer snapshot).
+    fn hand_to_evaluator(&mut self) {
+        let every = self.run.config().run.eval_every_env_steps.max(1);
+        let snapshot = Arc::new(self.run.learner.snapshot());
+        let state = &mut self.run.learner.state;
+        if self.evaluations.try_send((snapshot, state.env_steps)).is_err() {
+            tracing::debug!(env_steps = state.env_steps, "evaluation skipped: the evaluator is busy");
+        }
+        while state.next_eval <= state.env_steps {
+            state.next_eval += every;
+        }
+    }
+
+    /// What `Status` and `/metrics` report after an update.
+    fn report(&mut self, stats: &UpdateStats) {
+        let learner = &self.run.learner;
         let updates = learner.agent.updates;
         if let Ok(mut st) = self.stats.lock() {
             st.updates = updates;
@@ -396,77 +405,70 @@ impl BatchSource for PrefetchedReplay {
                 self.window = (Instant::now(), updates);
             }
         }
-        Ok(())
     }
-}
 
-/// The learner service's [`SnapshotSink`]: the `WatchPolicy` streams (and what `Status` reports).
-struct Watchers {
-    tx: watch::Sender<Arc<v1::PolicySnapshot>>,
-    stats: Arc<Mutex<Stats>>,
-}
-
-impl SnapshotSink for Watchers {
-    fn publish(&mut self, snapshot: PolicySnapshot) {
-        if let Ok(mut st) = self.stats.lock() {
-            st.snapshot_version = snapshot.version;
+    /// The run's checkpoint, as `Status` then reports it.
+    fn save(&mut self) -> Result<(String, u64)> {
+        let path = self.run.checkpoint()?;
+        let updates = self.run.learner.agent.updates;
+        if let Ok(mut s) = self.stats.lock() {
+            s.last_checkpoint_updates = updates;
         }
-        let _ = self.tx.send(Arc::new(v1::PolicySnapshot::from(&snapshot)));
+        Ok((path.display().to_string(), updates))
     }
 }
 
-/// Evaluates the newest snapshot every `every` updates.
+/// Evaluates the snapshots the update thread hands it, one at a time.
 struct Evaluator {
     config: TrainConfig,
-    every: u64,
     run_dir: PathBuf,
-    stats: Arc<Mutex<Stats>>,
     evals: Arc<Mutex<Vec<EvalResult>>>,
-    policy: watch::Receiver<Arc<v1::PolicySnapshot>>,
 }
 
 impl Evaluator {
-    async fn run(self, mut metrics: Metrics, stop: CancellationToken) {
-        let updates = || self.stats.lock().map(|s| s.updates).unwrap_or(0);
-        let mut next = (updates() / self.every + 1) * self.every;
-        let mut poll = tokio::time::interval(Duration::from_millis(250));
+    async fn run(
+        self,
+        mut metrics: Metrics,
+        mut due: tokio::sync::mpsc::Receiver<(Arc<PolicySnapshot>, u64)>,
+        stop: CancellationToken,
+    ) {
         loop {
-            tokio::select! {
+            let (snapshot, env_steps) = tokio::select! {
                 () = stop.cancelled() => return,
-                _ = poll.tick() => {}
-            }
-            if updates() < next {
-                continue;
-            }
-            match self.evaluate_once(&mut metrics).await {
-                Ok(r) => tracing::info!(
-                    updates = r.updates,
-                    env_steps = r.env_steps,
-                    return_mean = format!("{:.1}", r.return_mean),
-                    return_std = format!("{:.1}", r.return_std),
-                    "evaluation"
-                ),
+                next = due.recv() => match next {
+                    Some(next) => next,
+                    None => return,
+                },
+            };
+            let poisoned = || anyhow::anyhow!("evaluation history poisoned");
+            let Ok(mut history) = self.evals.lock().map(|h| h.clone()) else {
+                tracing::warn!(error = %poisoned(), "evaluation failed");
+                return;
+            };
+            let (config, dir) = (self.config.clone(), self.run_dir.clone());
+            // The curve and eval.csv first, then the history that EvalResults serves: a client that sees a
+            // result finds it in the run folder too.
+            let evaluated = tokio::task::spawn_blocking(move || {
+                let result = evaluate_and_record(&config, &dir, &mut metrics, &mut history, &snapshot, env_steps);
+                (metrics, result)
+            })
+            .await;
+            let result;
+            (metrics, result) = match evaluated {
+                Ok(done) => done,
+                Err(e) => {
+                    tracing::warn!(error = %e, "the evaluation's thread failed; evaluation stops");
+                    return;
+                }
+            };
+            match result {
+                Ok(r) => match self.evals.lock() {
+                    Ok(mut evals) => evals.push(r),
+                    Err(_) => tracing::warn!(error = %poisoned(), "evaluation failed"),
+                },
                 Err(e) => tracing::warn!(error = %e, "evaluation failed"),
             }
-            next = (updates() / self.every + 1) * self.every;
         }
-    }
-
-    async fn evaluate_once(&self, metrics: &mut Metrics) -> Result<EvalResult> {
-        let snapshot = Arc::new(contract::PolicySnapshot::try_from((**self.policy.borrow()).clone())?);
-        // Environment steps: what replay had taken in when it drew the newest batch (as checkpoints record).
-        let env_steps = self.stats.lock().map(|s| s.env_steps).unwrap_or(0);
-        let (task, episodes) = (self.config.task.clone(), self.config.run.eval_episodes);
-        let result =
-            tokio::task::spawn_blocking(move || eval::evaluate(&task, &snapshot, episodes, env_steps)).await??;
-        // The curve and eval.csv first, then the history that EvalResults serves: a client that sees a
-        // result finds it in the run folder too.
-        let poisoned = || anyhow::anyhow!("evaluation history poisoned");
-        let mut history = self.evals.lock().map_err(|_| poisoned())?.clone();
-        history.push(result.clone());
-        crate::metrics::record_eval(&self.run_dir, &self.config, metrics, &history)?;
-        self.evals.lock().map_err(|_| poisoned())?.push(result.clone());
-        Ok(result)
     }
 }
 

@@ -138,8 +138,8 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
         ("HIPPO_METRICS_PORT", ports["metrics"].to_string()),
         ("HIPPO_REPLAY_METRICS_PORT", ports["replay-metrics"].to_string()),
         // The stack's own defaults otherwise: the rate limiter at the pendulum preset's replay ratio.
-        ("HIPPO_CHECKPOINT_EVERY_UPDATES", "100".to_owned()),
-        ("HIPPO_EVAL_EVERY_UPDATES", "500".to_owned()),
+        ("HIPPO_CHECKPOINT_EVERY_ENV_STEPS", "400".to_owned()),
+        ("HIPPO_EVAL_EVERY_ENV_STEPS", "2000".to_owned()),
         ("HIPPO_PUBLISH_EVERY_UPDATES", "10".to_owned()),
         ("HIPPO_ACTOR_CPUS", "0.25".to_owned()),
     ];

@@ -58,3 +58,39 @@ fn the_python_package_links_no_libtorch_and_no_server() {
     // `pip install` builds it against MuJoCo alone; it reaches the service only as a client.
     assert_absent("hippo-python", &["tch", "torch-sys", "replay", "learner", "cli"]);
 }
+
+/// The `.rs` files at or under `path` (from the workspace root) that contain `needle`, as paths from the
+/// workspace root.
+fn sources_containing(path: &str, needle: &str) -> Vec<String> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut found = Vec::new();
+    let mut stack = vec![root.join(path)];
+    while let Some(p) = stack.pop() {
+        if p.is_dir() {
+            stack.extend(
+                std::fs::read_dir(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).map(|e| e.unwrap().path()),
+            );
+        } else if p.extension().is_some_and(|e| e == "rs") && std::fs::read_to_string(&p).unwrap().contains(needle) {
+            found.push(p.strip_prefix(&root).unwrap().display().to_string());
+        }
+    }
+    found.sort();
+    found
+}
+
+#[test]
+fn one_run_lifecycle_serves_both_modes() {
+    // Saving and pruning checkpoints, resuming a run folder and the evaluation both modes record are
+    // written once, in `learner::run`; the embedded trainer and the learner service each hold a `Run`.
+    for (needle, home) in [
+        ("save_checkpoint_with(", vec!["learner/src/checkpoint.rs", "learner/src/run.rs"]),
+        ("checkpoint::prune(", vec!["learner/src/run.rs"]),
+        ("record_eval(", vec!["learner/src/metrics.rs", "learner/src/run.rs"]),
+    ] {
+        let mut found = sources_containing("learner/src", needle);
+        found.extend(sources_containing("cli/src/train.rs", needle));
+        assert_eq!(found, home, "{needle} outside the run lifecycle");
+    }
+    assert_eq!(sources_containing("cli/src", "Run::open("), ["cli/src/train.rs"]);
+    assert_eq!(sources_containing("learner/src/service.rs", "Run::open("), ["learner/src/service.rs"]);
+}

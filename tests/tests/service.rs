@@ -18,6 +18,8 @@ const RUN: &str = r#"
 batch_episodes = 4
 publish_every_updates = 5
 torch_threads = 1
+eval_every_env_steps = 1000
+checkpoint_every_env_steps = 800
 "#;
 
 fn learner(dir: &std::path::Path, replay: &str) -> Proc {
@@ -27,10 +29,7 @@ fn learner(dir: &std::path::Path, replay: &str) -> Proc {
     let run_dir = dir.join("run");
     // The process's own settings partly from its options file, partly from flags (which win).
     let options = dir.join("learner-options.toml");
-    let file = format!(
-        "listen = \"127.0.0.1:50052\"\nrun_dir = {:?}\ncheckpoint_every_updates = 20\neval_every_updates = 25\n",
-        run_dir.display().to_string()
-    );
+    let file = format!("listen = \"127.0.0.1:50052\"\nrun_dir = {:?}\n", run_dir.display().to_string());
     std::fs::write(&options, file).unwrap();
     let args = [
         "--config",
@@ -168,8 +167,8 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
         (!r.is_empty()).then_some(r)
     })
     .await;
-    assert!(evals[0].episodes > 0 && evals[0].return_mean.is_finite() && evals[0].updates >= 25, "{evals:?}");
-    assert!(evals[0].env_steps > 0, "env steps come from replay's inserted steps");
+    assert!(evals[0].episodes > 0 && evals[0].return_mean.is_finite() && evals[0].updates > 0, "{evals:?}");
+    assert!(evals[0].env_steps >= 1000, "due by run.eval_every_env_steps, counted in replay's inserted steps");
     let run_dir = dir.join("run");
     let csv = learner::eval::read_csv(&run_dir.join("eval.csv")).unwrap();
     assert_eq!(csv[0].return_mean, evals[0].return_mean, "eval.csv holds what EvalResults serves");
@@ -254,5 +253,14 @@ fn a_bad_learner_options_file_is_refused_with_the_field_named() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "a misspelt option must not start a learner");
     assert!(stderr.contains("checkpoint_every_updatez") && stderr.contains("bad.toml"), "{stderr}");
+    // The cadence in updates that the learner once had is refused with the setting that replaced it.
+    std::fs::write(&options, "eval_every_updates = 500\n").unwrap();
+    let out = std::process::Command::new(binary("learner", "hippo-learner"))
+        .args(["--options", options.to_str().unwrap(), "--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0"])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("--set run.eval_every_env_steps="), "{stderr}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -207,7 +207,7 @@ async fn swarm_stack_deploys_scales_replaces_a_killed_actor_and_keeps_what_repla
         ("HIPPO_LEARNER_PORT", ports["learner"].to_string()),
         ("HIPPO_METRICS_PORT", ports["metrics"].to_string()),
         ("HIPPO_REPLAY_METRICS_PORT", ports["replay-metrics"].to_string()),
-        ("HIPPO_CHECKPOINT_EVERY_UPDATES", "100".to_owned()),
+        ("HIPPO_CHECKPOINT_EVERY_ENV_STEPS", "400".to_owned()),
         ("HIPPO_PUBLISH_EVERY_UPDATES", "10".to_owned()),
         ("HIPPO_ACTOR_CPUS", "0.25".to_owned()),
     ];

@@ -185,16 +185,17 @@ fn a_short_embedded_run_trains_writes_its_run_folder_and_resumes() {
     let dir = temp_dir("train");
     let run = r#"
 [run]
-env_steps = 1200
-actors = 2
-warmup_episodes = 2
 batch_episodes = 2
-updates_per_env_step = 0.25
 publish_every_updates = 20
 eval_every_env_steps = 600
 eval_episodes = 3
 checkpoint_every_env_steps = 600
 keep_checkpoints = 2
+[embedded]
+env_steps = 1200
+actors = 2
+warmup_episodes = 2
+updates_per_env_step = 0.25
 "#;
     let config = TrainConfig::parse(&format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
     let first = cli::train::train(&config, &dir, false, Device::Cpu).unwrap();
@@ -253,7 +254,7 @@ keep_checkpoints = 2
     // Starting again without --resume is refused; with it, the run continues where it stopped.
     let again = cli::train::train(&config, &dir, false, Device::Cpu).unwrap_err().to_string();
     assert!(again.contains("--resume"), "{again}");
-    let longer = config.with_overrides(&["run.env_steps=1600".into()]).unwrap();
+    let longer = config.with_overrides(&["embedded.env_steps=1600".into()]).unwrap();
     let second = cli::train::train(&longer, &dir, true, Device::Cpu).unwrap();
     assert!(second.env_steps >= 1600 && second.updates > first.updates, "{first:?} then {second:?}");
     let eval = std::fs::read_to_string(dir.join("eval.csv")).unwrap();
@@ -376,8 +377,9 @@ keep_checkpoints = 2
 fn hippo_train_stopped_by_sigterm_evaluates_checkpoints_and_exits_cleanly() {
     let dir = temp_dir("sigterm");
     let config = dir.join("config.toml");
-    let run = "[run]\nenv_steps = 100000000\nwarmup_episodes = 2\nbatch_episodes = 2\nupdates_per_env_step = 0.05\n\
-               eval_every_env_steps = 100000000\neval_episodes = 2\ncheckpoint_every_env_steps = 100000000\n";
+    let run = "[run]\nbatch_episodes = 2\neval_every_env_steps = 100000000\neval_episodes = 2\n\
+               checkpoint_every_env_steps = 100000000\n[embedded]\nenv_steps = 100000000\nwarmup_episodes = 2\n\
+               updates_per_env_step = 0.05\n";
     std::fs::write(&config, format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
     let run_dir = dir.join("run");
     let mut child = std::process::Command::new(tests::binary("cli", "hippo"))
@@ -503,15 +505,16 @@ fn a_damaged_newest_checkpoint_is_set_aside_and_the_run_resumes_from_the_one_bef
     let dir = temp_dir("damaged-ckpt");
     let run = r#"
 [run]
-env_steps = 900
-actors = 1
-warmup_episodes = 1
 batch_episodes = 2
-updates_per_env_step = 0.05
 eval_every_env_steps = 900
 eval_episodes = 1
 checkpoint_every_env_steps = 300
 keep_checkpoints = 3
+[embedded]
+env_steps = 900
+actors = 1
+warmup_episodes = 1
+updates_per_env_step = 0.05
 "#;
     let config = TrainConfig::parse(&format!("{}{run}", tests::TINY_PENDULUM_AGENT)).unwrap();
     cli::train::train(&config, &dir, false, Device::Cpu).unwrap();

@@ -71,8 +71,8 @@ spec:
             - --config=configs/pendulum-rdpg.toml   # a preset inside the image (configs/*.toml)
             - --set=run.torch_threads=2
             - --set=run.publish_every_updates=50
-            - --checkpoint-every-updates=500
-            - --eval-every-updates=1000
+            - --set=run.checkpoint_every_env_steps=2000
+            - --set=run.eval_every_env_steps=4000
             - --device=cpu
           env:
             - name: RUST_LOG

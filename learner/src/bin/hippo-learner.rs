@@ -21,7 +21,10 @@ use learner::service::{self, LearnerOptions};
                   \"0.0.0.0:50052\"), then HIPPO_* variables, then flags."
 )]
 struct Cli {
-    /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses
+    /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses, of
+    /// which the learner reads [task], [agent] and [run]: the seed, the batch size, the publishing,
+    /// evaluation and checkpoint cadences (run.eval_every_env_steps, run.checkpoint_every_env_steps, in
+    /// the environment steps replay has taken in), run.eval_episodes, keep_checkpoints, torch_threads
     /// (HIPPO_CONFIG).
     #[arg(long, env = "HIPPO_CONFIG", default_value = "configs/pendulum-rdpg.toml")]
     #[serde(skip)]
@@ -50,14 +53,13 @@ struct Cli {
     #[arg(long, env = "HIPPO_RUN_DIR")]
     #[serde(skip_serializing_if = "Option::is_none")]
     run_dir: Option<PathBuf>,
-    /// Updates between checkpoints (default 1000) (HIPPO_CHECKPOINT_EVERY_UPDATES).
-    #[arg(long, env = "HIPPO_CHECKPOINT_EVERY_UPDATES")]
+    /// Refused, with the setting that replaced it: checkpoints are due by the training config's
+    /// run.checkpoint_every_env_steps, as in the embedded mode.
+    #[arg(long, env = "HIPPO_CHECKPOINT_EVERY_UPDATES", hide = true)]
     #[serde(skip_serializing_if = "Option::is_none")]
     checkpoint_every_updates: Option<u64>,
-    /// Updates between evaluations of the newest policy (run.eval_episodes episodes on held-out seeds,
-    /// written to the run folder's eval.csv and learning_curve.png); 0: never (default 2000)
-    /// (HIPPO_EVAL_EVERY_UPDATES).
-    #[arg(long, env = "HIPPO_EVAL_EVERY_UPDATES")]
+    /// Refused, with the setting that replaced it: evaluations are due by run.eval_every_env_steps.
+    #[arg(long, env = "HIPPO_EVAL_EVERY_UPDATES", hide = true)]
     #[serde(skip_serializing_if = "Option::is_none")]
     eval_every_updates: Option<u64>,
     /// Stop after this many updates (default 0: run until stopped).
