@@ -7,9 +7,11 @@
 //! - [`bench`]: learner updates per second on synthetic episodes (`hippo bench-learner`).
 //! - [`timing`]: a run's evaluations joined with its time records, and when it first met a bar
 //!   (`hippo time`).
-//!
-//! The binary (`src/main.rs`) holds the subcommands: train, eval, time, plot, status, bench-learner.
+//! - [`commands`]: the `hippo` subcommands, one module each with its arguments and what it runs: train,
+//!   eval, bench-learner, status, plot, time, plot-attempts, plot-trajectories. The binary
+//!   (`src/main.rs`) parses the command line and dispatches to them.
 
 pub mod bench;
+pub mod commands;
 pub mod timing;
 pub mod train;

@@ -78,11 +78,10 @@ pub fn train_until(
     let e = &config.embedded;
     run.learner.state.actor_seqs.resize(e.actors, 0);
     let mut buffer = EpisodeBuffer::new(e.replay_capacity_steps);
-    if let Some(replay_file) = run.resumed_from.as_ref().map(|c| c.join(REPLAY_FILE)) {
-        if let Ok(bytes) = fs::read(&replay_file) {
-            let n = buffer.read_from(&bytes).with_context(|| format!("reading {}", replay_file.display()))?;
-            tracing::info!(episodes = n, steps = buffer.steps(), "replay restored");
-        }
+    let replay_file = run.resumed_from.as_ref().map(|c| c.join(REPLAY_FILE));
+    if let Some((replay_file, bytes)) = replay_file.and_then(|f| fs::read(&f).ok().map(|b| (f, b))) {
+        let n = buffer.read_from(&bytes).with_context(|| format!("reading {}", replay_file.display()))?;
+        tracing::info!(episodes = n, steps = buffer.steps(), "replay restored");
     }
     let metrics = run.metrics()?;
     run.learner.state.snapshot_version += 1;

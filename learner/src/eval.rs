@@ -260,6 +260,29 @@ pub fn episodes_csv_rows(runs: &[(Episode, EpisodeInfo)]) -> Vec<String> {
         .collect()
 }
 
+/// `--steps-csv`'s header for observations of `obs_dim` features and actions of `act_dim`.
+pub fn steps_csv_header(obs_dim: usize, act_dim: usize) -> String {
+    let obs = (0..obs_dim).map(|i| format!(",obs{i}"));
+    let act = (0..act_dim).map(|i| format!(",action{i}"));
+    format!("episode,seed,step{},reward", obs.chain(act).collect::<String>())
+}
+
+/// The rows of `--steps-csv`, one per step of each episode: its index and seed, the step, the observation
+/// the policy read, the action it took and the reward, each value written so that it reads back exactly
+/// (the shortest decimal of the `f32`). A policy exported elsewhere can be held to these actions.
+pub fn steps_csv_rows(runs: &[(Episode, EpisodeInfo)]) -> Vec<String> {
+    let mut rows = Vec::new();
+    for (i, (e, info)) in runs.iter().enumerate() {
+        for t in 0..e.len() {
+            let obs = e.observations[t * e.obs_dim..][..e.obs_dim].iter();
+            let act = e.actions[t * e.act_dim..][..e.act_dim].iter();
+            let values: String = obs.chain(act).map(|v| format!(",{v}")).collect();
+            rows.push(format!("{i},{},{t}{values},{}", info.seed, e.rewards[t]));
+        }
+    }
+    rows
+}
+
 /// `--attempts-csv`'s header: one row per attempt of each episode of [`watermaze_trajectories`].
 pub const ATTEMPTS_CSV_HEADER: &str = "episode,seed,platform_x,platform_y,attempt,start_x,start_y,start_distance,straight_steps,steps,after_x,after_y,\
      heading_error";
@@ -593,7 +616,7 @@ mod tests {
             policy_version: 0,
             obs_dim: 1,
             act_dim: 1,
-            observations: vec![0.0; rewards.len() + 1],
+            observations: (0..=rewards.len()).map(|i| 0.1 + i as f32 / 3.0).collect(),
             actions: vec![0.0; rewards.len()],
             rewards,
             terminated: false,
@@ -606,6 +629,16 @@ mod tests {
         let rows = episodes_csv_rows(&runs);
         assert_eq!(rows, ["0,7,2,-0.75,1,-0.25", "1,8,1,1,,1"]);
         assert_eq!(EPISODES_CSV_HEADER.split(',').count(), rows[0].split(',').count());
+        let steps = steps_csv_rows(&runs);
+        assert_eq!(steps.len(), runs.iter().map(|(e, _)| e.len()).sum::<usize>());
+        let (e, _) = &runs[0];
+        let header = steps_csv_header(e.obs_dim, e.act_dim);
+        assert_eq!(header.split(',').count(), steps[0].split(',').count());
+        // Values read back as the very f32 the episode holds.
+        for (t, row) in steps[..2].iter().enumerate() {
+            let obs: f32 = row.split(',').nth(3).unwrap().parse().unwrap();
+            assert_eq!(obs.to_bits(), e.observations[t].to_bits());
+        }
     }
 
     #[test]

@@ -11,6 +11,8 @@ The package has a Rust core (``hippo._hippo``, built by maturin) and thin Python
   learner's newest snapshot (run in Rust) and streams whole episodes to replay over gRPC.
 - ``hippo.wrappers.KeepObservation``: keep some observation features of any Box-observation environment
   and drop the rest (for example Pendulum-v1 without its angular velocity).
+- ``hippo.torch.load_policy``: a checkpoint's actor as a ``torch.nn.Module`` of PyTorch's own layers
+  (``import hippo.torch``; it needs PyTorch, which ``import hippo`` does not).
 - ``hippo.Task``, ``hippo.TaskBatch``, ``hippo.task_names``: the Rust objects themselves.
 
 Every task takes actions in [-1, 1] per dimension and ends every episode ``truncated`` at its horizon T;
