@@ -3,6 +3,7 @@
 //!
 //! - [`nets`]: actor and critic networks (LSTM / GRU / tanh RNN / feed-forward, conv encoder for pixels);
 //! - [`agent`]: the update of the paper's Algorithms 1 and 2, readable top to bottom;
+//! - [`agent_config`]: the agent's config (`[agent]`) with its defaults and validation;
 //! - [`adam`]: Adam with state we own (for checkpoints), clipping, soft target updates;
 //! - [`batch`]: whole episodes to padded, masked tensors;
 //! - [`checkpoint`]: atomic safetensors + JSON checkpoints;
@@ -20,6 +21,7 @@
 
 pub mod adam;
 pub mod agent;
+pub mod agent_config;
 pub mod alloc;
 pub mod batch;
 pub mod checkpoint;
