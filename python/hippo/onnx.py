@@ -65,7 +65,10 @@ class _Step(nn.Module):
 def export_onnx(path: str | Path, out: str | Path, opset: int = 17) -> Path:
     """Writes the greedy step of the checkpoint at ``path`` (a run folder or a ``ckpt-*`` folder) to the
     ONNX file ``out`` (opset ``opset``) and returns its path."""
-    policy = load_policy(path)
+    return _export(load_policy(path), Path(out), opset)
+
+
+def _export(policy: Policy, out: Path, opset: int) -> Path:
     step = _Step(policy).eval()
     n = 1
     example: list[torch.Tensor] = [torch.zeros(n, policy.obs_dim)]
@@ -78,7 +81,6 @@ def export_onnx(path: str | Path, out: str | Path, opset: int = 17) -> Path:
     batch = {name: {0: "n"} for name in ("obs", "prev_action", "action")}
     batch.update({name: {1: "n"} for name in ("h_in", "c_in", "h_out", "c_out")})
     axes = {name: batch[name] for name in inputs + outputs}
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings():
         # The TorchScript exporter: it writes the recurrent core as ONNX's own LSTM/GRU/RNN operator.
@@ -108,11 +110,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
     args = parser.parse_args(argv)
     try:
-        out = export_onnx(args.run, args.out, args.opset)
+        policy = load_policy(args.run)
+        out = _export(policy, Path(args.out), args.opset)
     except (FileNotFoundError, ValueError) as e:
         print(f"hippo export-onnx: {e}", file=sys.stderr)
         return 1
-    names = input_names(load_policy(args.run))
+    names = input_names(policy)
     print(f"wrote {out}: {', '.join(names[0])} -> {', '.join(names[1])}")
     return 0
 

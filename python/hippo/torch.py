@@ -124,6 +124,7 @@ class Policy(nn.Module):
 
     @property
     def core(self) -> str:
+        """The recurrent core: ``"lstm"``, ``"gru"``, ``"rnn"`` or ``"none"``."""
         return self.core_kind
 
     def initial_state(self, batch: int = 1) -> dict[str, torch.Tensor]:

@@ -244,23 +244,28 @@ async fn replay_learner_and_two_actors_train_together_and_survive_kills() {
 fn a_bad_learner_options_file_is_refused_with_the_field_named() {
     let dir = temp_dir("learner-options");
     let options = dir.join("bad.toml");
-    std::fs::write(&options, "checkpoint_every_updatez = 5\n").unwrap();
-    let out = std::process::Command::new(binary("learner", "hippo-learner"))
-        .args(["--options", options.to_str().unwrap(), "--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0"])
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "a misspelt option must not start a learner");
+    // A learner started on `text` as its options file: whether it failed, and what it said.
+    let start_with = |text: &str| {
+        std::fs::write(&options, text).unwrap();
+        let out = std::process::Command::new(binary("learner", "hippo-learner"))
+            .args([
+                "--options",
+                options.to_str().unwrap(),
+                "--listen",
+                "127.0.0.1:0",
+                "--metrics-listen",
+                "127.0.0.1:0",
+            ])
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap();
+        (!out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (failed, stderr) = start_with("checkpoint_every_updatez = 5\n");
+    assert!(failed, "a misspelt option must not start a learner");
     assert!(stderr.contains("checkpoint_every_updatez") && stderr.contains("bad.toml"), "{stderr}");
     // The cadence in updates that the learner once had is refused with the setting that replaced it.
-    std::fs::write(&options, "eval_every_updates = 500\n").unwrap();
-    let out = std::process::Command::new(binary("learner", "hippo-learner"))
-        .args(["--options", options.to_str().unwrap(), "--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0"])
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("--set run.eval_every_env_steps="), "{stderr}");
+    let (failed, stderr) = start_with("eval_every_updates = 500\n");
+    assert!(failed && stderr.contains("--set run.eval_every_env_steps="), "{stderr}");
     std::fs::remove_dir_all(&dir).ok();
 }
