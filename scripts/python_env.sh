@@ -27,7 +27,7 @@ fi
 # Rebuild when any file the wheel is made of is newer than the installed package's stamp.
 stamp="$venv/hippo.stamp"
 newer=$(find python/src python/hippo python/Cargo.toml python/pyproject.toml tasks/src policy/src contract/src \
-  Cargo.lock -newer "$stamp" -print -quit 2>/dev/null || echo rebuild)
+  actor/src net/src proto Cargo.lock -newer "$stamp" -print -quit 2>/dev/null || echo rebuild)
 if [[ ${1:-} == --force || ! -f $stamp || -n $newer ]]; then
   say "building the hippo wheel (maturin, release) and installing it into $venv"
   # maturin's patchelf edits the linked module in place, through the hard link cargo keeps to it; remove

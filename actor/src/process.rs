@@ -152,20 +152,27 @@ pub async fn run(config: ActorConfig, stop: CancellationToken) -> anyhow::Result
         anyhow::bail!("envs must be between 1 and 4096, got {}", config.envs);
     }
     let instances = (0..config.envs).map(|_| tasks::make(&config.task)).collect::<Result<Vec<_>, _>>()?;
-    run_tasks(config, instances, stop).await
+    run_tasks(config, instances, None, stop).await
 }
 
 /// [`run`] on task instances the caller built (the Python package's actor passes Gymnasium environments
 /// behind [`tasks::Task`]); `config.task` and `config.envs` are not read, everything else is.
+///
+/// With an `evaluator` instance and a learner, the actor also runs its share of the learner's evaluations
+/// on it ([`crate::evaluate`]). Instances of an external environment (`TaskName::External`) send nothing
+/// before the learner's snapshot has confirmed their sizes: replay keeps the shape of the first episode
+/// it stores, so a wrong one must never be first.
 pub async fn run_tasks(
     mut config: ActorConfig,
     instances: Vec<Box<dyn tasks::Task>>,
+    evaluator: Option<Box<dyn tasks::Task>>,
     stop: CancellationToken,
 ) -> anyhow::Result<Arc<ActorStats>> {
     // The actor's own parts stop on this one: the caller's cancels it, and so does the uploader's end.
     let stop = stop.child_token();
     let Some(first) = instances.first() else { anyhow::bail!("an actor needs at least one task instance") };
-    let task_name = first.spec().name;
+    let spec = first.spec().clone();
+    let task_name = spec.name;
     config.noise.validate().map_err(anyhow::Error::msg)?;
     config.token.as_deref().map_or(Ok(()), net::check_token).map_err(anyhow::Error::msg)?;
     let (actor_id, first_seq) = match config.actor_id {
@@ -176,6 +183,38 @@ pub async fn run_tasks(
     tracing::info!(actor_id, first_seq, task = %task_name, replay = %config.replay, transport = ?config.transport, "actor starting");
     let stats = Arc::new(ActorStats::default());
     let latest: Arc<Mutex<Option<Arc<PolicySnapshot>>>> = Arc::new(Mutex::new(None));
+    if task_name == tasks::TaskName::External
+        && let Some(url) = &config.learner
+    {
+        let snapshot = first_snapshot(&config, url, &stop).await?;
+        let a = &snapshot.arch;
+        if (a.obs_dim, a.act_dim) != (spec.obs_dim, spec.act_dim) {
+            anyhow::bail!(
+                "the learner trains episodes of {} observation and {} action values; this environment's have {} \
+                 and {}",
+                a.obs_dim,
+                a.act_dim,
+                spec.obs_dim,
+                spec.act_dim
+            );
+        }
+        if let Ok(mut l) = latest.lock() {
+            *l = Some(Arc::new(snapshot));
+        }
+    }
+    let evaluations = match (evaluator, config.learner.is_some()) {
+        (Some(task), true) => {
+            let (config, stop) = (config.clone(), stop.clone());
+            Some(tokio::spawn(async move {
+                let result = crate::evaluate::serve(config, actor_id, task, stop.clone()).await;
+                if result.is_err() {
+                    stop.cancel();
+                }
+                result
+            }))
+        }
+        _ => None,
+    };
     if let Some(url) = config.learner.clone() {
         let endpoint = net::endpoint(&url, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
         tokio::spawn(watch_policies(endpoint, Arc::clone(&latest), stop.clone(), config.max_message_bytes));
@@ -229,6 +268,10 @@ pub async fn run_tasks(
     match stepper.join() {
         Ok(r) => r?,
         Err(_) => anyhow::bail!("the stepping thread panicked"),
+    }
+    if let Some(evaluations) = evaluations {
+        let reported = evaluations.await??;
+        tracing::info!(episodes = reported, "evaluation episodes reported");
     }
     upload_result??;
     tracing::info!(seconds = start.elapsed().as_secs_f64(), "actor stopped");
@@ -402,6 +445,11 @@ const ACK_STALL: Duration = Duration::from_secs(45);
 /// At most this many finished episodes wait for replay while it is unreachable.
 const MAX_UNACKED: usize = 1024;
 
+/// At most this many episodes are on a stream unacknowledged. Past it the stepping thread waits (on its
+/// channel), so an actor that replay's rate limiter holds back acts on with a fresh snapshot rather than
+/// piling up episodes of an old one.
+const IN_FLIGHT: usize = 4;
+
 /// Streams episodes to the replay server, resending the unacknowledged ones after every reconnect.
 async fn upload(
     config: ActorConfig,
@@ -463,11 +511,15 @@ async fn upload(
         let mut last_ack = Instant::now();
         loop {
             tokio::select! {
+                // Stopped: what is not acknowledged is not kept (as for a killed actor); acknowledgements
+                // that arrive faster than the stall check's tick must not keep the stop waiting.
+                () = stop.cancelled() => return Ok(()),
                 // A new episode only while the stream has room for it, so that it is queued without
                 // waiting: a send that waited for replay to read (replay reads on once the episodes
                 // before it are stored, which the rate limiter may spread over minutes) would leave the
-                // acknowledgements unread and the stall check unchecked all that while.
-                next = episodes.recv(), if !closed && sender.capacity() > 0 => match next.map(|e| v1::Episode::from(&e)) {
+                // acknowledgements unread and the stall check unchecked all that while. And only while
+                // fewer than IN_FLIGHT wait for their acknowledgement.
+                next = episodes.recv(), if !closed && sender.capacity() > 0 && unacked.len() < IN_FLIGHT => match next.map(|e| v1::Episode::from(&e)) {
                     Some(e) => {
                         if unacked.is_empty() {
                             last_ack = Instant::now(); // the wait for an answer starts now
@@ -529,6 +581,29 @@ async fn connect(config: &ActorConfig) -> anyhow::Result<ReplayClient<Channel>> 
     let channel =
         net::endpoint(&config.replay, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?.connect().await?;
     Ok(ReplayClient::new(channel).max_decoding_message_size(limit).max_encoding_message_size(limit))
+}
+
+/// The learner's newest snapshot, asked for with backoff until the learner answers.
+async fn first_snapshot(config: &ActorConfig, url: &str, stop: &CancellationToken) -> anyhow::Result<PolicySnapshot> {
+    let endpoint = net::endpoint(url, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
+    let mut backoff = Backoff::default();
+    loop {
+        let answer = async {
+            let channel = endpoint.connect().await?;
+            let mut client = LearnerClient::new(channel).max_decoding_message_size(config.max_message_bytes);
+            let wire = client.get_policy(PolicyRequest { min_version: 0 }).await?.into_inner();
+            anyhow::Ok(PolicySnapshot::try_from(wire)?)
+        };
+        match answer.await {
+            Ok(snapshot) => return Ok(snapshot),
+            Err(e) if !stop.is_cancelled() => {
+                let wait = backoff.next_delay();
+                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "asking the learner for its policy");
+                tokio::time::sleep(wait).await;
+            }
+            Err(e) => return Err(e.context("stopped before the learner answered")),
+        }
+    }
 }
 
 /// Keeps `latest` at the learner's newest snapshot, reconnecting with backoff.

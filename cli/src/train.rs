@@ -73,7 +73,8 @@ pub fn train_until(
     interrupt: &CancellationToken,
 ) -> Result<Summary> {
     let start = Instant::now();
-    let spec = tasks::make(&config.task)?.spec().clone();
+    let task_config = config.task("hippo train")?;
+    let spec = tasks::make(task_config)?.spec().clone();
     let mut run = Run::open(config, &spec, run_dir, if resume { Start::Resume } else { Start::Fresh }, device)?;
     let e = &config.embedded;
     run.learner.state.actor_seqs.resize(e.actors, 0);
@@ -113,7 +114,7 @@ pub fn train_until(
     std::thread::scope(|scope| -> Result<()> {
         for actor_id in 0..e.actors {
             let (tx, board, stop, started) = (tx.clone(), Arc::clone(&board), stop.clone(), Arc::clone(&started));
-            let task = tasks::make(&config.task)?;
+            let task = tasks::make(task_config)?;
             let seq0 = trainer.run.learner.state.actor_seqs[actor_id];
             let noise = config.noise.clone();
             let (seed, warmup) = (config.run.seed, e.warmup_episodes);

@@ -1,5 +1,8 @@
-//! The training config: one TOML file with `[task]`, `[agent]` (with `[agent.actor]`, `[agent.critic]`),
-//! `[run]`, `[embedded]` and `[noise]` tables. `[run]` is the run's lifecycle, which both modes read
+//! The training config: one TOML file with `[task]` (or `[episode]`), `[agent]` (with `[agent.actor]`,
+//! `[agent.critic]`), `[run]`, `[embedded]` and `[noise]` tables. `[task]` names a built-in task, which the
+//! learner can step itself; `[episode]` instead names only the shape of the episodes of an environment the
+//! actors bring (a Gymnasium environment behind `hippo.Actor`), and the learner service then takes its
+//! evaluations from the actors ([`crate::actor_eval`]). `[run]` is the run's lifecycle, which both modes read
 //! (`crate::run`); `[embedded]` and `[noise]` are read only by the embedded trainer (its actor threads and
 //! its in-process replay), whose counterparts in the distributed mode are the actor's and replay's own
 //! settings. Every field has a documented default; per-task presets live in `configs/`. Unknown fields
@@ -11,14 +14,19 @@ use std::path::Path;
 use contract::Sampling;
 use policy::rollout::NoiseConfig;
 use serde::{Deserialize, Serialize};
-use tasks::TaskConfig;
+use tasks::{TaskConfig, TaskName, TaskSpec};
 
 use crate::agent::AgentConfig;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    pub task: TaskConfig,
+    /// The built-in task (one of `[task]` and `[episode]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<TaskConfig>,
+    /// The episodes of an environment only the actors step (one of `[task]` and `[episode]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episode: Option<EpisodeShape>,
     #[serde(default)]
     pub agent: AgentConfig,
     #[serde(default)]
@@ -28,6 +36,27 @@ pub struct TrainConfig {
     /// Exploration noise of deterministic policies. Default: Gaussian, sigma 0.1.
     #[serde(default)]
     pub noise: NoiseConfig,
+}
+
+/// The episodes a learner trains on when no built-in task makes them: their observation and action sizes
+/// and the longest one. The learner builds its networks from these; replay and the actors refuse episodes
+/// of other sizes, and the learner leaves out of its batches any episode longer than `horizon`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeShape {
+    /// The environment's name in logs, plots and `hippo status` (e.g. `Pendulum-P`). Default `external`.
+    #[serde(default = "default_episode_name")]
+    pub name: String,
+    /// Observation values per step.
+    pub obs_dim: usize,
+    /// Action values per step (the actor maps [-1, 1] onto the environment's bounds).
+    pub act_dim: usize,
+    /// The longest episode, in steps.
+    pub horizon: usize,
+}
+
+fn default_episode_name() -> String {
+    "external".into()
 }
 
 /// The run's lifecycle, the same in both modes: the seed, the batches, how often the learner publishes,
@@ -182,7 +211,34 @@ impl TrainConfig {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        self.task.validate().map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        match (&self.task, &self.episode) {
+            (Some(task), None) => {
+                task.validate().map_err(|e| ConfigError::Invalid(e.to_string()))?;
+            }
+            (None, Some(e)) => {
+                if e.obs_dim == 0 || e.act_dim == 0 || e.horizon == 0 {
+                    return Err(ConfigError::Invalid(format!(
+                        "[episode] obs_dim, act_dim and horizon must be positive (got {}, {}, {})",
+                        e.obs_dim, e.act_dim, e.horizon
+                    )));
+                }
+                if e.name.is_empty() || e.name.len() > 64 || e.name.chars().any(|c| c.is_control()) {
+                    return Err(ConfigError::Invalid("[episode] name must be 1 to 64 printable characters".into()));
+                }
+            }
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::Invalid(
+                    "a config names either a built-in [task] or an [episode] shape, not both".into(),
+                ));
+            }
+            (None, None) => {
+                return Err(ConfigError::Invalid(
+                    "missing [task] (a built-in task: name = \"pendulum\", ...) or [episode] (the shape of an \
+                     environment's episodes: obs_dim, act_dim, horizon)"
+                        .into(),
+                ));
+            }
+        }
         self.agent.validate().map_err(|e| ConfigError::Invalid(format!("[agent] {e}")))?;
         self.noise.validate().map_err(|e| ConfigError::Invalid(format!("[noise] {e}")))?;
         let (r, e) = (&self.run, &self.embedded);
@@ -206,6 +262,48 @@ impl TrainConfig {
             return bad("embedded", "replay_capacity_steps must be positive");
         }
         Ok(())
+    }
+
+    /// The built-in task, for what steps it (the embedded trainer, `hippo eval`); a config with an
+    /// `[episode]` shape is refused with a message that names `what`.
+    pub fn task(&self, what: &str) -> Result<&TaskConfig, ConfigError> {
+        match (&self.task, &self.episode) {
+            (Some(task), _) => Ok(task),
+            (None, Some(e)) => Err(ConfigError::Invalid(format!(
+                "{what} steps a built-in task, and this config names only the shape of an environment's \
+                 episodes ([episode] {}: obs_dim {}, act_dim {}); train it with hippo-learner and actors that \
+                 step the environment (hippo.Actor)",
+                e.name, e.obs_dim, e.act_dim
+            ))),
+            (None, None) => Err(ConfigError::Invalid("the config names no [task]".into())),
+        }
+    }
+
+    /// The sizes of the episodes this config trains on: the built-in task's, or the `[episode]` shape's
+    /// (as an external task: no frame, no control interval).
+    pub fn spec(&self) -> Result<TaskSpec, ConfigError> {
+        match (&self.task, &self.episode) {
+            (Some(task), _) => Ok(tasks::make(task).map_err(|e| ConfigError::Invalid(e.to_string()))?.spec().clone()),
+            (None, Some(e)) => Ok(TaskSpec {
+                name: TaskName::External,
+                full: false,
+                obs_dim: e.obs_dim,
+                act_dim: e.act_dim,
+                horizon: e.horizon,
+                control_dt: 0.0,
+                frame: None,
+            }),
+            (None, None) => Err(ConfigError::Invalid("the config names no [task]".into())),
+        }
+    }
+
+    /// What the run trains on, for logs, plots and `hippo status`: the task's name or the `[episode]`'s.
+    pub fn env_name(&self) -> &str {
+        match (&self.task, &self.episode) {
+            (Some(task), _) => &task.name,
+            (None, Some(e)) => &e.name,
+            (None, None) => "none",
+        }
     }
 
     pub fn to_toml(&self) -> String {
@@ -254,6 +352,26 @@ mod tests {
     }
 
     #[test]
+    fn a_config_names_a_task_or_an_episode_shape() {
+        let shape =
+            TrainConfig::parse("[episode]\nname = \"Pendulum-P\"\nobs_dim = 2\nact_dim = 1\nhorizon = 200\n").unwrap();
+        let spec = shape.spec().unwrap();
+        assert_eq!((spec.name, spec.obs_dim, spec.act_dim, spec.horizon), (TaskName::External, 2, 1, 200));
+        assert_eq!(shape.env_name(), "Pendulum-P");
+        let refused = shape.task("hippo train").unwrap_err().to_string();
+        assert!(refused.contains("hippo train steps a built-in task") && refused.contains("obs_dim 2"), "{refused}");
+        assert_eq!(TrainConfig::parse(&shape.to_toml()).unwrap(), shape, "written back as read");
+        let both = "[task]\nname = \"pendulum\"\n[episode]\nobs_dim = 2\nact_dim = 1\nhorizon = 200\n";
+        assert!(TrainConfig::parse(both).unwrap_err().to_string().contains("not both"));
+        let neither = TrainConfig::parse("[run]\nseed = 1\n").unwrap_err().to_string();
+        assert!(neither.contains("missing [task]") && neither.contains("[episode]"), "{neither}");
+        let zero = TrainConfig::parse("[episode]\nobs_dim = 0\nact_dim = 1\nhorizon = 200\n").unwrap_err();
+        assert!(zero.to_string().contains("must be positive"), "{zero}");
+        let missing = TrainConfig::parse("[episode]\nobs_dim = 2\nact_dim = 1\n").unwrap_err();
+        assert!(missing.to_string().contains("horizon"), "{missing}");
+    }
+
+    #[test]
     fn a_config_with_the_embedded_fields_under_run_still_loads() {
         let old = "[task]\nname = \"pendulum\"\n[run]\nseed = 4\nenv_steps = 700\nactors = 2\nsampling = \"length-proportional\"\n";
         let c = TrainConfig::parse(old).unwrap();
@@ -268,15 +386,20 @@ mod tests {
 
     #[test]
     fn every_checked_in_preset_loads() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
         let mut names = Vec::new();
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.extension().is_some_and(|e| e == "toml") {
-                TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
-                names.push(path.file_name().unwrap().to_string_lossy().into_owned());
+        for dir in [root.clone(), root.join("gym")] {
+            for entry in std::fs::read_dir(&dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.extension().is_some_and(|e| e == "toml") {
+                    let config = TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                    // The presets of Gymnasium environments name a shape, hippo's own a task.
+                    assert_eq!(config.episode.is_some(), dir.ends_with("gym"), "{}", path.display());
+                    names.push(path.file_name().unwrap().to_string_lossy().into_owned());
+                }
             }
         }
         assert!(names.iter().any(|n| n == "pendulum-rdpg.toml"), "presets found: {names:?}");
+        assert!(names.iter().any(|n| n == "pendulum-p-rdpg.toml"), "presets found: {names:?}");
     }
 }

@@ -78,9 +78,7 @@ pub fn summarise(
     let returns: Vec<f64> = runs.iter().map(|(episode, _)| episode.total_reward()).collect();
     let successes: Vec<bool> = runs.iter().filter_map(|(_, info)| info.success).collect();
     let attempts: Vec<Vec<usize>> = runs.iter().map(|(_, info)| info.attempt_steps.clone()).collect();
-    let n = returns.len().max(1) as f64;
-    let mean = returns.iter().sum::<f64>() / n;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let (mean, std) = return_stats(&returns);
     let maze = is_maze(task).then(|| AttemptStats::of(&attempts));
     EvalResult {
         env_steps,
@@ -96,6 +94,14 @@ pub fn summarise(
         attempt_reached: maze.map(|m| m.reached),
         attempt_paired_ratio: maze.map(|m| m.paired_ratio),
     }
+}
+
+/// The mean of an evaluation's returns and their spread over its episodes (the population standard
+/// deviation: the episodes are the whole evaluation, not a sample of evaluations).
+pub fn return_stats(returns: &[f64]) -> (f64, f64) {
+    let n = returns.len().max(1) as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    (mean, (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt())
 }
 
 /// Whether `task` names the water maze.

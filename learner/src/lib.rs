@@ -8,6 +8,7 @@
 //! - [`batch`]: whole episodes to padded, masked tensors;
 //! - [`checkpoint`]: atomic safetensors + JSON checkpoints;
 //! - [`eval`]: the evaluation protocol (deterministic policy, disjoint seeds, attempt statistics);
+//! - [`actor_eval`]: the evaluations the actors run for a learner that cannot step its environment;
 //! - [`learn`]: the learner's step, the same in both modes: a batch, an update, a snapshot when due;
 //! - [`run`]: a run's lifecycle, the same in both modes: open or resume a run folder, evaluate,
 //!   checkpoint and prune when due;
@@ -19,6 +20,7 @@
 //! - [`config`], [`device`], [`plot`], [`tensorboard`]: the run's config, device, PNG curves and event files;
 //! - [`alloc`]: the C allocator's settings that keep libtorch's freed CPU memory for the next update.
 
+pub mod actor_eval;
 pub mod adam;
 pub mod agent;
 pub mod agent_config;

@@ -158,7 +158,7 @@ pub fn record_eval(run_dir: &Path, config: &TrainConfig, metrics: &mut Metrics, 
     let Some(newest) = history.last() else { return Ok(()) };
     metrics.eval(newest)?;
     let algorithm = format!("{:?}", config.agent.algorithm);
-    plot::learning_curve(&run_dir.join("learning_curve.png"), &config.task.name, &algorithm, history)
+    plot::learning_curve(&run_dir.join("learning_curve.png"), config.env_name(), &algorithm, history)
 }
 
 #[cfg(test)]

@@ -163,7 +163,21 @@ pub fn evaluate_and_record(
     snapshot: &Arc<PolicySnapshot>,
     env_steps: u64,
 ) -> Result<EvalResult> {
-    let result = eval::evaluate(&config.task, snapshot, config.run.eval_episodes, env_steps)?;
+    let result =
+        eval::evaluate(config.task("the learner's own evaluation")?, snapshot, config.run.eval_episodes, env_steps)?;
+    record(config, dir, metrics, history, result)
+}
+
+/// Appends an evaluation (the learner's own, or one the actors ran: [`crate::actor_eval`]) to `history`,
+/// records it in the run folder (eval.csv, TensorBoard, learning_curve.png) and logs it.
+pub fn record(
+    config: &TrainConfig,
+    dir: &Path,
+    metrics: &mut Metrics,
+    history: &mut Vec<EvalResult>,
+    result: EvalResult,
+) -> Result<EvalResult> {
+    let env_steps = result.env_steps;
     tracing::info!(
         env_steps,
         updates = result.updates,

@@ -14,6 +14,10 @@
 //! - The evaluation task runs the run's evaluation ([`crate::run::evaluate_and_record`]) off the update
 //!   thread, appends it to the run folder's `eval.csv` (with TensorBoard events and `learning_curve.png`,
 //!   as the embedded mode writes them) and serves the history by `EvalResults`.
+//! - A config with an `[episode]` shape instead of a built-in `[task]` has no task to evaluate on: the
+//!   evaluation task then opens each due evaluation on the [`Board`] of [`crate::actor_eval`], which the
+//!   actors take seeds from (`TakeEvaluation`) and report episodes to (`ReportEvaluation`); a complete one is
+//!   recorded the same way.
 //! - Prometheus metrics are served over plain HTTP at `/metrics`.
 
 use std::path::PathBuf;
@@ -27,8 +31,9 @@ use net::CancellationToken;
 use proto::v1::learner_server::{self, LearnerServer};
 use proto::v1::replay_client::ReplayClient;
 use proto::v1::{
-    self, CheckpointReply, CheckpointRequest, EvalResultsReply, EvalResultsRequest, LearnerStatus, PolicyRequest,
-    SampleRequest, StatusRequest,
+    self, CheckpointReply, CheckpointRequest, EvalResultsReply, EvalResultsRequest, EvaluationReport,
+    EvaluationReportReply, EvaluationWork, LearnerStatus, PolicyRequest, SampleRequest, StatusRequest,
+    TakeEvaluationRequest,
 };
 use serde::{Deserialize, Serialize};
 use tch::Device;
@@ -38,11 +43,12 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
 
+use crate::actor_eval::{Board, ReportError};
 use crate::agent::UpdateStats;
 use crate::config::TrainConfig;
 use crate::eval::{self, EvalResult};
 use crate::metrics::Metrics;
-use crate::run::{Run, Start, evaluate_and_record};
+use crate::run::{Run, Start, evaluate_and_record, record};
 
 /// Sampled batches kept ready ahead of the update thread.
 pub const PREFETCH: usize = 2;
@@ -137,6 +143,13 @@ struct Stats {
 
 type CheckpointReq = oneshot::Sender<Result<(String, u64), String>>;
 
+/// What the evaluation task is handed: a snapshot whose evaluation is due, or an evaluation the actors
+/// completed, to record.
+enum Due {
+    Snapshot(Arc<PolicySnapshot>, u64),
+    Reported(EvalResult),
+}
+
 #[derive(Clone)]
 struct LearnerService {
     stats: Arc<Mutex<Stats>>,
@@ -146,6 +159,34 @@ struct LearnerService {
     algorithm: String,
     task: String,
     evals: Arc<Mutex<Vec<EvalResult>>>,
+    /// The evaluations the actors run: `Some` for an `[episode]` config, whose learner cannot step it.
+    board: Option<Arc<Mutex<Board>>>,
+    /// Completed evaluations to the evaluation task, which records them.
+    recorder: tokio::sync::mpsc::Sender<Due>,
+}
+
+impl LearnerService {
+    /// The admin token's check: the request carries `authorization: Bearer <token>` and the learner has one.
+    fn authorize<T>(&self, r: &Request<T>) -> Result<(), Status> {
+        let expected = self.token.as_deref().filter(|t| !t.is_empty());
+        let given =
+            r.metadata().get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
+        if expected.is_none() || given != expected {
+            return Err(Status::unauthenticated("missing or wrong admin token"));
+        }
+        Ok(())
+    }
+
+    /// The board, or the answer to an actor that offers to evaluate for a learner that evaluates itself.
+    fn board(&self) -> Result<&Arc<Mutex<Board>>, Status> {
+        self.board.as_ref().ok_or_else(|| {
+            Status::failed_precondition(format!(
+                "this learner evaluates its built-in task ({}) itself; only a learner whose config names an \
+                 [episode] shape takes evaluations from the actors",
+                self.task
+            ))
+        })
+    }
 }
 
 #[tonic::async_trait]
@@ -188,12 +229,7 @@ impl learner_server::Learner for LearnerService {
     }
 
     async fn checkpoint(&self, r: Request<CheckpointRequest>) -> Result<Response<CheckpointReply>, Status> {
-        let expected = self.token.as_deref().filter(|t| !t.is_empty());
-        let given =
-            r.metadata().get("authorization").and_then(|v| v.to_str().ok()).and_then(|v| v.strip_prefix("Bearer "));
-        if expected.is_none() || given != expected {
-            return Err(Status::unauthenticated("missing or wrong admin token"));
-        }
+        self.authorize(&r)?;
         let (tx, rx) = oneshot::channel();
         self.checkpoints.send(tx).map_err(|_| Status::unavailable("the update thread has stopped"))?;
         match rx.await {
@@ -206,6 +242,42 @@ impl learner_server::Learner for LearnerService {
     async fn eval_results(&self, _r: Request<EvalResultsRequest>) -> Result<Response<EvalResultsReply>, Status> {
         let evals = self.evals.lock().map_err(|_| Status::internal("learner state poisoned"))?;
         Ok(Response::new(EvalResultsReply { results: evals.iter().map(wire_eval).collect() }))
+    }
+
+    async fn take_evaluation(&self, r: Request<TakeEvaluationRequest>) -> Result<Response<EvaluationWork>, Status> {
+        self.authorize(&r)?;
+        let max = r.get_ref().max_episodes as usize;
+        let mut board = self.board()?.lock().map_err(|_| Status::internal("evaluation board poisoned"))?;
+        Ok(Response::new(match board.take(max, Instant::now()) {
+            Some((evaluation, snapshot, seeds)) => {
+                EvaluationWork { evaluation, snapshot: Some((*snapshot).clone()), seeds }
+            }
+            None => EvaluationWork::default(),
+        }))
+    }
+
+    async fn report_evaluation(&self, r: Request<EvaluationReport>) -> Result<Response<EvaluationReportReply>, Status> {
+        self.authorize(&r)?;
+        let env_steps = self.stats.lock().map(|s| s.env_steps).unwrap_or(0);
+        let report = r.into_inner();
+        let reply = {
+            let mut board = self.board()?.lock().map_err(|_| Status::internal("evaluation board poisoned"))?;
+            board.report(report.evaluation, &report.episodes, env_steps)
+        };
+        let reply = reply.map_err(|e| match e {
+            ReportError::NotOpen { .. } => Status::failed_precondition(e.to_string()),
+            ReportError::Invalid(m) => Status::invalid_argument(format!("evaluation {}: {m}", report.evaluation)),
+        })?;
+        if let Some(result) = reply.complete {
+            self.recorder
+                .send(Due::Reported(result))
+                .await
+                .map_err(|_| Status::unavailable("the learner is stopping"))?;
+        }
+        Ok(Response::new(EvaluationReportReply {
+            accepted: reply.accepted as u32,
+            outstanding: reply.outstanding as u32,
+        }))
     }
 }
 
@@ -237,7 +309,7 @@ pub async fn run(
 ) -> Result<()> {
     // The learner's own parts stop on this one: the caller's cancels it, and so does the update thread's end.
     let stop = stop.child_token();
-    let spec = tasks::make(&config.task)?.spec().clone();
+    let spec = config.spec()?;
     let mut run = Run::open(&config, &spec, &options.run_dir, Start::Resume, device)?;
     run.learner.state.snapshot_version += 1;
     let learner = &run.learner;
@@ -266,9 +338,15 @@ pub async fn run(
     let eval_csv = options.run_dir.join("eval.csv");
     let evals = Arc::new(Mutex::new(if eval_csv.exists() { eval::read_csv(&eval_csv)? } else { Vec::new() }));
     // The update thread hands the evaluator the snapshot to evaluate; one waits while another runs.
-    let (eval_tx, eval_rx) = tokio::sync::mpsc::channel::<(Arc<PolicySnapshot>, u64)>(1);
+    let (eval_tx, eval_rx) = tokio::sync::mpsc::channel::<Due>(1);
+    let board = config.task.is_none().then(|| Arc::new(Mutex::new(Board::new(config.run.eval_episodes, spec.horizon))));
     if config.run.eval_every_env_steps > 0 {
-        let job = Evaluator { config: config.clone(), run_dir: options.run_dir.clone(), evals: Arc::clone(&evals) };
+        let job = Evaluator {
+            config: config.clone(),
+            run_dir: options.run_dir.clone(),
+            evals: Arc::clone(&evals),
+            board: board.clone(),
+        };
         tokio::spawn(job.run(run.metrics()?, eval_rx, stop.clone()));
     }
 
@@ -279,7 +357,8 @@ pub async fn run(
             batches: batch_rx,
             checkpoint_requests: ckpt_rx,
             watchers: policy_tx,
-            evaluations: eval_tx,
+            evaluations: eval_tx.clone(),
+            shape: (spec.obs_dim, spec.act_dim, spec.horizon),
             stats: Arc::clone(&stats),
             stop: stop.clone(),
             max_updates: options.max_updates,
@@ -302,7 +381,9 @@ pub async fn run(
         checkpoints: ckpt_tx,
         token: options.token.clone(),
         algorithm: format!("{:?}", config.agent.algorithm).to_lowercase(),
-        task: config.task.name.clone(),
+        task: config.env_name().to_owned(),
+        board,
+        recorder: eval_tx,
     };
     tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), evals, stop.clone()));
     let tls = net::tls_pair(options.tls_cert.as_deref(), options.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
@@ -330,7 +411,9 @@ struct Updater {
     batches: std::sync::mpsc::Receiver<Sampled>,
     checkpoint_requests: std::sync::mpsc::Receiver<CheckpointReq>,
     watchers: watch::Sender<Arc<v1::PolicySnapshot>>,
-    evaluations: tokio::sync::mpsc::Sender<(Arc<PolicySnapshot>, u64)>,
+    evaluations: tokio::sync::mpsc::Sender<Due>,
+    /// The episodes the run trains on: observation and action sizes, the longest.
+    shape: (usize, usize, usize),
     stats: Arc<Mutex<Stats>>,
     stop: CancellationToken,
     /// 0: no limit.
@@ -357,8 +440,12 @@ impl Updater {
                 Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
                 Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
             };
+            let episodes = self.fitting(episodes);
             let learner = &mut self.run.learner;
             learner.state.env_steps = learner.state.env_steps.max(inserted_steps);
+            if episodes.is_empty() {
+                continue;
+            }
             let step = learner.step(&episodes);
             self.report(&step.stats);
             if let Some(snapshot) = step.published {
@@ -376,13 +463,35 @@ impl Updater {
         }
     }
 
+    /// The batch's episodes of the run's shape. Replay holds episodes of one shape (the first it stored
+    /// sets it), and `hippo.Actor` checks its environment's sizes against the learner's snapshot before
+    /// it sends any; what does not fit (an actor that bypassed both, or an episode longer than an
+    /// `[episode]` config's horizon) is left out with a warning rather than stopping the learner.
+    fn fitting(&self, mut episodes: Vec<Arc<Episode>>) -> Vec<Arc<Episode>> {
+        let (obs_dim, act_dim, horizon) = self.shape;
+        let fits = |e: &Episode| e.obs_dim == obs_dim && e.act_dim == act_dim && e.len() <= horizon;
+        if let Some(bad) = episodes.iter().find(|e| !fits(e)) {
+            tracing::warn!(
+                actor_id = bad.actor_id,
+                seq = bad.seq,
+                "left out of the batch: an episode of obs_dim {}, act_dim {} and {} steps, where this learner \
+                 trains obs_dim {obs_dim}, act_dim {act_dim} and at most {horizon} steps",
+                bad.obs_dim,
+                bad.act_dim,
+                bad.len()
+            );
+            episodes.retain(|e| fits(e));
+        }
+        episodes
+    }
+
     /// The newest snapshot to the evaluation task; while it is busy with one and holds another, this one is
     /// skipped (the next due evaluation takes a newer snapshot).
     fn hand_to_evaluator(&mut self) {
         let every = self.run.config().run.eval_every_env_steps.max(1);
         let snapshot = Arc::new(self.run.learner.snapshot());
         let state = &mut self.run.learner.state;
-        if self.evaluations.try_send((snapshot, state.env_steps)).is_err() {
+        if self.evaluations.try_send(Due::Snapshot(snapshot, state.env_steps)).is_err() {
             tracing::debug!(env_steps = state.env_steps, "evaluation skipped: the evaluator is busy");
         }
         while state.next_eval <= state.env_steps {
@@ -418,27 +527,36 @@ impl Updater {
     }
 }
 
-/// Evaluates the snapshots the update thread hands it, one at a time.
+/// Evaluates the snapshots the update thread hands it, one at a time, and records them; for an
+/// `[episode]` config it opens each on the board instead and records the evaluations the actors complete.
 struct Evaluator {
     config: TrainConfig,
     run_dir: PathBuf,
     evals: Arc<Mutex<Vec<EvalResult>>>,
+    board: Option<Arc<Mutex<Board>>>,
 }
 
 impl Evaluator {
-    async fn run(
-        self,
-        mut metrics: Metrics,
-        mut due: tokio::sync::mpsc::Receiver<(Arc<PolicySnapshot>, u64)>,
-        stop: CancellationToken,
-    ) {
+    async fn run(self, mut metrics: Metrics, mut due: tokio::sync::mpsc::Receiver<Due>, stop: CancellationToken) {
         loop {
-            let (snapshot, env_steps) = tokio::select! {
+            let next = tokio::select! {
                 () = stop.cancelled() => return,
                 next = due.recv() => match next {
                     Some(next) => next,
                     None => return,
                 },
+            };
+            let work = match (next, &self.board) {
+                (Due::Snapshot(snapshot, env_steps), Some(board)) => {
+                    let opened = board.lock().is_ok_and(|mut b| b.open(&snapshot, env_steps));
+                    if opened {
+                        tracing::info!(env_steps, version = snapshot.version, "evaluation open for the actors");
+                    } else {
+                        tracing::debug!(env_steps, "evaluation skipped: the actors are still running the last one");
+                    }
+                    continue;
+                }
+                (next, _) => next,
             };
             let poisoned = || anyhow::anyhow!("evaluation history poisoned");
             let Ok(mut history) = self.evals.lock().map(|h| h.clone()) else {
@@ -449,7 +567,12 @@ impl Evaluator {
             // The curve and eval.csv first, then the history that EvalResults serves: a client that sees a
             // result finds it in the run folder too.
             let evaluated = tokio::task::spawn_blocking(move || {
-                let result = evaluate_and_record(&config, &dir, &mut metrics, &mut history, &snapshot, env_steps);
+                let result = match work {
+                    Due::Snapshot(snapshot, env_steps) => {
+                        evaluate_and_record(&config, &dir, &mut metrics, &mut history, &snapshot, env_steps)
+                    }
+                    Due::Reported(result) => record(&config, &dir, &mut metrics, &mut history, result),
+                };
                 (metrics, result)
             })
             .await;

@@ -190,6 +190,13 @@ impl Runner {
         if self.policy.as_ref().is_some_and(|p| p.version() >= snapshot.version) {
             return Ok(false);
         }
+        self.set_policy(snapshot)?;
+        Ok(true)
+    }
+
+    /// Acts with `snapshot` from the next episode on, whatever its version (an evaluation of an older
+    /// snapshot than the one in use); refused when its sizes are not the task's.
+    pub fn set_policy(&mut self, snapshot: &Arc<PolicySnapshot>) -> Result<(), PolicyError> {
         let policy = Policy::from_snapshot(snapshot)?;
         let (a, s) = (policy.arch(), self.tasks[0].spec());
         if a.obs_dim != s.obs_dim || a.act_dim != s.act_dim {
@@ -199,7 +206,7 @@ impl Runner {
             )));
         }
         self.policy = Some(policy);
-        Ok(true)
+        Ok(())
     }
 
     /// The sequence number the next episode gets.

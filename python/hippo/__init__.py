@@ -19,7 +19,7 @@ Every task takes actions in [-1, 1] per dimension and ends every episode ``trunc
 the same seed and actions give the same episode on every machine. ``docs/python.md`` documents each class.
 """
 
-from hippo._hippo import Task, TaskBatch, __version__, task_names
+from hippo._hippo import EVAL_SEED_BASE, TEST_SEED_BASE, Task, TaskBatch, __version__, task_names
 from hippo import actor, envs, vector, wrappers
 from hippo.actor import Actor
 from hippo.envs import ENV_IDS, HippoEnv, register_envs
@@ -31,11 +31,13 @@ register_envs()
 __all__ = [
     "Actor",
     "ENV_IDS",
+    "EVAL_SEED_BASE",
     "HippoEnv",
     "HippoVectorEnv",
     "KeepObservation",
     "Task",
     "TaskBatch",
+    "TEST_SEED_BASE",
     "__version__",
     "actor",
     "envs",

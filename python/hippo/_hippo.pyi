@@ -6,6 +6,10 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+EVAL_SEED_BASE: int
+"""Seeds ``EVAL_SEED_BASE + i`` are the evaluations' during training (the learner hands them to actors)."""
+TEST_SEED_BASE: int
+"""Seeds ``TEST_SEED_BASE + i`` are the held-out test set, read only by final evaluations."""
 
 def task_names() -> list[str]:
     """The names of hippo's tasks: pendulum, cartpole, reacher, gripper, watermaze, pixel-pendulum, pixel-reacher."""
@@ -50,6 +54,13 @@ class TaskBatch:
         """(observations, rewards, terminated, truncated, {"obs": {i: last obs}, "success": {i: bool | None}})."""
 
 def run_actor(
-    adapters: list[Any], obs_dim: int, act_dim: int, horizon: int, label: str, config_json: str
+    adapters: list[Any],
+    obs_dim: int,
+    act_dim: int,
+    horizon: int,
+    label: str,
+    config_json: str,
+    evaluator: Any | None = None,
 ) -> dict[str, int]:
-    """The actor process's loop on environment adapters (``hippo.actor.Actor.run`` calls it)."""
+    """The actor process's loop on environment adapters (``hippo.actor.Actor.run`` calls it); with an
+    ``evaluator`` adapter it also runs its share of the learner's evaluations on it."""

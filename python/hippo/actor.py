@@ -94,6 +94,11 @@ class Actor:
         envs: environment instances, stepped side by side with one batched policy step.
         max_episode_steps: the horizon T (default the environment's ``spec.max_episode_steps``).
         ack_log: a file (or directory) to append every acknowledgement to, as hippo-actor's ``--ack-log``.
+        evaluate: also run this actor's share of the learner's evaluations, on an instance of its own
+            (``make_env`` is called once more): greedy episodes of the snapshot the learner names, on
+            seeds it hands out, their returns reported back. Only a learner whose config names an
+            ``[episode]`` shape asks for them (it cannot step the environment itself); one with a built-in
+            task says so, and the actor then only trains.
 
     Raises:
         TypeError: the environment's spaces are not one-dimensional Boxes with finite action bounds.
@@ -116,6 +121,7 @@ class Actor:
         envs: int = 1,
         max_episode_steps: int | None = None,
         ack_log: str | os.PathLike[str] | None = None,
+        evaluate: bool = True,
     ) -> None:
         if not 1 <= int(envs) <= 4096:
             raise ValueError(f"envs must be between 1 and 4096, got {envs}")
@@ -130,6 +136,11 @@ class Actor:
             raise ValueError("give max_episode_steps: the environment's spec names no horizon")
         self.horizon = int(horizon)
         self.label = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+        self.eval_env: gym.Env | None = None
+        if evaluate and learner is not None:
+            self.eval_env = make_env()
+            if check_env_spaces(self.eval_env) != (self.obs_dim, self.act_dim):
+                raise ValueError("make_env built an evaluation environment of other sizes than the first")
         self.config: dict[str, Any] = {
             "task": {"name": "external"},
             "replay": replay,
@@ -154,7 +165,9 @@ class Actor:
         something an episode cannot hold (a wrong size, NaN); what was acknowledged before stays stored.
         """
         adapters = [_Adapter(env) for env in self.envs]
-        return run_actor(adapters, self.obs_dim, self.act_dim, self.horizon, self.label, json.dumps(self.config))
+        evaluator = _Adapter(self.eval_env) if self.eval_env is not None else None
+        config = json.dumps(self.config)
+        return run_actor(adapters, self.obs_dim, self.act_dim, self.horizon, self.label, config, evaluator)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -173,6 +186,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--envs", type=int, default=1)
     ap.add_argument("--max-episode-steps", type=int, default=None)
     ap.add_argument("--ack-log", default=os.environ.get("HIPPO_ACK_LOG"))
+    ap.add_argument(
+        "--no-evaluate",
+        action="store_true",
+        help="run none of the learner's evaluation episodes (by default the actor runs its share of them)",
+    )
     args = ap.parse_args(argv)
 
     import hippo  # noqa: F401  (registers the hippo/ ids)
@@ -197,6 +215,7 @@ def main(argv: list[str] | None = None) -> None:
         envs=args.envs,
         max_episode_steps=args.max_episode_steps,
         ack_log=args.ack_log,
+        evaluate=not args.no_evaluate,
     )
     try:
         stats = actor.run()

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["Policy", "load_policy", "newest_checkpoint"]
+__all__ = ["Policy", "evaluate", "load_policy", "newest_checkpoint"]
 
 
 def newest_checkpoint(path: str | Path) -> Path:
@@ -70,7 +70,9 @@ def _task_frame(run_dir: Path) -> tuple[int, int] | None:
         import tomllib  # Python 3.11+
     except ModuleNotFoundError:  # pragma: no cover - Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
-    task = tomllib.loads(config.read_text())["task"]
+    task = tomllib.loads(config.read_text()).get("task")
+    if task is None:  # an [episode] shape: an environment of the actors', no frame of hippo's
+        return None
     from hippo._hippo import Task
 
     spec = Task(task["name"], task.get("full", False), task.get("frame_size", 32)).spec
@@ -252,3 +254,41 @@ def _conv_out(frame: tuple[int, int], conv: list[dict[str, int]]) -> int:
         h, w = (h - layer["kernel"]) // layer["stride"] + 1, (w - layer["kernel"]) // layer["stride"] + 1
         channels = layer["channels"]
     return channels * h * w
+
+
+def evaluate(
+    policy: Policy,
+    make_env: Any,
+    episodes: int = 100,
+    seed_base: int | None = None,
+    max_episode_steps: int | None = None,
+) -> list[dict[str, Any]]:
+    """Greedy episodes of ``policy`` on environments from ``make_env``, reset with seeds ``seed_base + i``
+    (default ``hippo.TEST_SEED_BASE``, the held-out test set that no training-time evaluation uses).
+
+    Actions in [-1, 1] are mapped onto the environment's action bounds, as ``hippo.Actor`` maps them. An
+    episode ends when the environment terminates or truncates it, or at ``max_episode_steps``. Returns one
+    dict per episode: ``seed``, ``steps``, ``return``, ``terminated``, ``success`` (``info["is_success"]``
+    at the last step, or None).
+    """
+    from hippo._hippo import TEST_SEED_BASE
+
+    base = TEST_SEED_BASE if seed_base is None else int(seed_base)
+    env = make_env()
+    low = np.asarray(env.action_space.low, np.float64)
+    high = np.asarray(env.action_space.high, np.float64)
+    rows = []
+    for i in range(int(episodes)):
+        obs, _ = env.reset(seed=base + i)
+        state, ret, t, done, info = policy.initial_state(), 0.0, 0, False, {}
+        terminated = False
+        while not done:
+            action, state = policy.step(torch.as_tensor(np.asarray(obs, np.float32)), state)
+            scaled = low + (action.numpy().astype(np.float64) + 1.0) * 0.5 * (high - low)
+            obs, reward, terminated, truncated, info = env.step(scaled.astype(env.action_space.dtype))
+            ret, t = ret + float(reward), t + 1
+            done = terminated or truncated or (max_episode_steps is not None and t >= max_episode_steps)
+        success = info.get("is_success") if isinstance(info, dict) else None
+        rows.append({"seed": base + i, "steps": t, "return": ret, "terminated": bool(terminated), "success": success})
+    env.close()
+    return rows

@@ -110,11 +110,14 @@ fn init_tracing() {
 /// Runs the actor process's loop on Python environment adapters until `max_episodes` are acknowledged
 /// (or forever with 0), Ctrl-C, or an error; returns its counters.
 ///
-/// `config_json` is an `actor::process::ActorConfig` as JSON (the `task` field is not read). The GIL is
-/// released while the actor runs; every 100 ms the caller's thread checks for signals, and a
-/// KeyboardInterrupt stops the actor after it sends what it has, then is raised.
+/// `config_json` is an `actor::process::ActorConfig` as JSON (the `task` field is not read). With an
+/// `evaluator` adapter (an instance of its own) the actor also runs its share of the evaluations of a
+/// learner whose config names an episode shape (`actor::evaluate`). The GIL is released while the actor
+/// runs; every 100 ms the caller's thread checks for signals, and a KeyboardInterrupt stops the actor
+/// at once (what replay has not acknowledged is not kept, as for a stopped hippo-actor), then is raised.
 #[pyfunction]
-#[pyo3(signature = (adapters, obs_dim, act_dim, horizon, label, config_json))]
+#[pyo3(signature = (adapters, obs_dim, act_dim, horizon, label, config_json, evaluator=None))]
+#[allow(clippy::too_many_arguments)]
 pub fn run_actor<'py>(
     py: Python<'py>,
     adapters: Vec<Py<PyAny>>,
@@ -123,6 +126,7 @@ pub fn run_actor<'py>(
     horizon: usize,
     label: String,
     config_json: &str,
+    evaluator: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     if adapters.is_empty() || obs_dim == 0 || act_dim == 0 || horizon == 0 {
         return Err(PyValueError::new_err(format!(
@@ -135,26 +139,24 @@ pub fn run_actor<'py>(
         serde_json::from_str(config_json).map_err(|e| PyValueError::new_err(format!("actor config: {e}")))?;
     let spec =
         TaskSpec { name: TaskName::External, full: false, obs_dim, act_dim, horizon, control_dt: 0.0, frame: None };
-    let instances: Vec<Box<dyn Task>> = adapters
-        .into_iter()
-        .map(|adapter| {
-            Box::new(GymTask { adapter, label: label.clone(), spec: spec.clone(), t: None, success: None })
-                as Box<dyn Task>
-        })
-        .collect();
+    let instance = |adapter| {
+        Box::new(GymTask { adapter, label: label.clone(), spec: spec.clone(), t: None, success: None }) as Box<dyn Task>
+    };
+    let instances: Vec<Box<dyn Task>> = adapters.into_iter().map(instance).collect();
+    let evaluator = evaluator.map(instance);
     init_tracing();
     let stop = net::CancellationToken::new();
     let mut interrupt: Option<PyErr> = None;
     let result: anyhow::Result<Arc<actor::process::ActorStats>> = py.detach(|| {
         let runtime = tokio::runtime::Runtime::new()?;
         runtime.block_on(async {
-            let mut handle = tokio::spawn(actor::process::run_tasks(config, instances, stop.clone()));
+            let mut handle = tokio::spawn(actor::process::run_tasks(config, instances, evaluator, stop.clone()));
             loop {
                 tokio::select! {
                     r = &mut handle => break r.map_err(|e| anyhow::anyhow!("the actor task failed: {e}"))?,
                     () = tokio::time::sleep(Duration::from_millis(100)) => {
                         if interrupt.is_none() && let Err(e) = Python::attach(|py| py.check_signals()) {
-                            tracing::info!("interrupted: the actor sends what it has, then stops");
+                            tracing::info!("interrupted: the actor stops; episodes replay has not acknowledged are not kept");
                             interrupt = Some(e);
                             stop.cancel();
                         }

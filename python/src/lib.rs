@@ -347,5 +347,8 @@ fn _hippo(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(task_names, m)?)?;
     m.add_function(wrap_pyfunction!(gym_actor::run_actor, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    // The seed sets of every evaluation: training evaluations, and the held-out test set.
+    m.add("EVAL_SEED_BASE", policy::rollout::EVAL_SEED_BASE)?;
+    m.add("TEST_SEED_BASE", policy::rollout::TEST_SEED_BASE)?;
     Ok(())
 }

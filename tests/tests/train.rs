@@ -245,7 +245,7 @@ updates_per_env_step = 0.25
     );
 
     // The trained policy differs from a fresh one with the same seed.
-    let spec = tasks::make(&config.task).unwrap().spec().clone();
+    let spec = tasks::make(config.task.as_ref().unwrap()).unwrap().spec().clone();
     let fresh = Agent::new(config.agent.clone(), &spec, config.run.seed, Device::Cpu).unwrap();
     let mut trained = Agent::new(config.agent.clone(), &spec, config.run.seed, Device::Cpu).unwrap();
     trained.load_checkpoint(ckpts.last().unwrap()).unwrap();
@@ -431,7 +431,7 @@ fn every_checked_in_preset_is_a_valid_config() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
             let config = TrainConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            tasks::make(&config.task).unwrap();
+            tasks::make(config.task.as_ref().unwrap()).unwrap();
             seen += 1;
         }
     }
@@ -537,9 +537,13 @@ updates_per_env_step = 0.05
         assert!(out.success());
         let ckpt_dir = copy.join("checkpoints");
         flip(&ckpt_dir.join(&newest).join(file), at);
-        let mut agent =
-            Agent::new(config.agent.clone(), &tasks::make(&config.task).unwrap().spec().clone(), 0, Device::Cpu)
-                .unwrap();
+        let mut agent = Agent::new(
+            config.agent.clone(),
+            &tasks::make(config.task.as_ref().unwrap()).unwrap().spec().clone(),
+            0,
+            Device::Cpu,
+        )
+        .unwrap();
         let err = agent.load_checkpoint(&ckpt_dir.join(&newest)).unwrap_err().to_string();
         assert!(err.contains(file) && err.contains(&newest), "{what}: {err}");
         assert_eq!(checkpoint::newest_sound(&ckpt_dir).map(|p| name(&p)), Some(second.clone()), "{what}");

@@ -234,7 +234,7 @@ fn main() -> Result<()> {
             let runtime = tokio::runtime::Runtime::new()?;
             runtime.block_on(async move {
                 let stop = net::CancellationToken::new();
-                net::cancel_on_signal(&stop, "the actor sends what it has, then exits");
+                net::cancel_on_signal(&stop, "the actor stops; episodes replay has not acknowledged are not kept");
                 actor::process::run(cfg, stop).await.map(|_| ())
             })?;
         }

@@ -45,7 +45,7 @@ pub fn run(args: Args) -> Result<()> {
     let (config, spec, batch) = match config {
         Some(path) => {
             let train = TrainConfig::load(&path)?;
-            let spec = tasks::make(&train.task)?.spec().clone();
+            let spec = train.spec()?;
             println!("config {}: task {}, {} observations per step", path.display(), spec.name, spec.obs_dim);
             (train.agent, spec, batch.unwrap_or(train.run.batch_episodes))
         }

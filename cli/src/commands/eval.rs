@@ -98,8 +98,9 @@ type Runs = [(Episode, EpisodeInfo)];
 pub fn run(args: Args) -> Result<()> {
     let seed_base = if args.test { eval::TEST_SEED_BASE } else { eval::EVAL_SEED_BASE };
     let config = TrainConfig::load(&args.run_dir.join("config.toml"))?;
+    let task = config.task("hippo eval")?;
     let ckpts = checkpoints(&args.run_dir, args.checkpoint.clone(), args.all_checkpoints)?;
-    let mut sample = tasks::make(&config.task)?;
+    let mut sample = tasks::make(task)?;
     let spec = sample.spec().clone();
     sample.reset_vec(0)?;
     check_task(&args, &spec, sample.as_ref())?;
@@ -120,8 +121,8 @@ pub fn run(args: Args) -> Result<()> {
         let s = Arc::new(agent.snapshot(state.run.snapshot_version));
         println!("checkpoint {} ({} seeds)", ckpt.display(), if args.test { "test" } else { "evaluation" });
         let wanted = if keep && n + 1 == ckpts.len() { episodes.max(6) } else { episodes };
-        let runs = eval::greedy_episodes(tasks::make(&config.task)?, &s, wanted, seed_base)?;
-        let result = eval::summarise(&config.task, &runs[..episodes], &s, env_steps);
+        let runs = eval::greedy_episodes(tasks::make(task)?, &s, wanted, seed_base)?;
+        let result = eval::summarise(task, &runs[..episodes], &s, env_steps);
         print_eval(&result);
         if let Some((f, path)) = &mut csv_file {
             writeln!(f, "{}", eval::csv_row(&result, eval::CSV_COLUMNS))
@@ -154,9 +155,9 @@ pub fn run(args: Args) -> Result<()> {
         // The agent still holds the last evaluated checkpoint.
         let runs = &runs[..episodes];
         let probe = if spec.name == tasks::TaskName::Watermaze {
-            learner::probe::memory_probe(&config.task, &agent, runs)?
+            learner::probe::memory_probe(task, &agent, runs)?
         } else {
-            learner::probe::first_observation_probe(&config.task, &agent, runs)?
+            learner::probe::first_observation_probe(task, &agent, runs)?
         };
         probe.print();
     }
@@ -228,7 +229,7 @@ fn create_csv<'a>(csv: Option<&'a Path>, run_dir: &Path) -> Result<Option<(File,
 /// The water maze's reports on the last checkpoint's episodes: `--attempts-csv` (of the --episodes),
 /// `--trajectories` and `--trajectories-csv` (of the first six).
 fn watermaze_reports(args: &Args, config: &TrainConfig, env_steps: u64, runs: &Runs) -> Result<()> {
-    let paths = eval::watermaze_trajectories(&config.task, runs)?;
+    let paths = eval::watermaze_trajectories(config.task("hippo eval")?, runs)?;
     if let Some(path) = &args.attempts_csv {
         let rows = eval::attempts_csv_rows(&paths[..args.episodes.min(paths.len())]);
         write_csv(path, eval::ATTEMPTS_CSV_HEADER, rows)?;
@@ -273,7 +274,7 @@ fn frame_strip(
         let pixels = eval::episode_frames(spec, episode, &steps).map_err(anyhow::Error::msg)?;
         plot::pixel_strip(png, &title, shape, &labels.zip(pixels).collect::<Vec<_>>(), per_row)?;
     } else {
-        let scenes = eval::episode_scenes(&config.task, episode, info.seed, &steps)?;
+        let scenes = eval::episode_scenes(config.task("hippo eval")?, episode, info.seed, &steps)?;
         plot::frame_strip(png, &title, &labels.zip(scenes).collect::<Vec<_>>(), per_row)?;
     }
     println!("frames {}", png.display());

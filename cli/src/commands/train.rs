@@ -32,11 +32,11 @@ pub fn run(args: Args) -> Result<()> {
     let config = TrainConfig::load(&config)?.with_overrides(&overrides)?;
     let run_dir = run_dir.unwrap_or_else(|| {
         PathBuf::from(
-            format!("runs/{}-{:?}-seed{}", config.task.name, config.agent.algorithm, config.run.seed).to_lowercase(),
+            format!("runs/{}-{:?}-seed{}", config.env_name(), config.agent.algorithm, config.run.seed).to_lowercase(),
         )
     });
     let device = device::select(device).map_err(anyhow::Error::msg)?;
-    tracing::info!(run_dir = %run_dir.display(), ?device, task = %config.task.name, algorithm = ?config.agent.algorithm, "training");
+    tracing::info!(run_dir = %run_dir.display(), ?device, task = %config.env_name(), algorithm = ?config.agent.algorithm, "training");
     let summary = crate::train::train_until(&config, &run_dir, resume, device, &stop_requested())?;
     println!(
         "trained {} env steps, {} updates, {} episodes in {:.0} s; run folder {}",

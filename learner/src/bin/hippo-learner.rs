@@ -22,7 +22,9 @@ use learner::service::{self, LearnerOptions};
 )]
 struct Cli {
     /// The training config (TOML: [task], [agent], [run]); the same files the embedded mode uses, of
-    /// which the learner reads [task], [agent] and [run]: the seed, the batch size, the publishing,
+    /// which the learner reads [task], [agent] and [run]. Instead of a built-in [task], an [episode]
+    /// table (obs_dim, act_dim, horizon, name) trains an environment only the actors step, such as a
+    /// Gymnasium one behind hippo.Actor, which then also run its evaluations. [run]: the seed, the batch size, the publishing,
     /// evaluation and checkpoint cadences (run.eval_every_env_steps, run.checkpoint_every_env_steps, in
     /// the environment steps replay has taken in), run.eval_episodes, keep_checkpoints, torch_threads
     /// (HIPPO_CONFIG).
