@@ -9,7 +9,8 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 hippo=${1:?usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]}
 out=${2:-results}
-mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/gripper" "$out/chaos" "$out/pixel-pendulum" "$out/pixel-reacher"
+mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/gripper" "$out/chaos" "$out/pixel-pendulum" "$out/pixel-reacher" \
+  "$out/gym-pendulum"
 plot() { "$hippo" plot "$@" | sed 's/^/  /'; }
 
 P=results/pendulum
@@ -104,6 +105,16 @@ plot "${reacher[@]}" --band range --title "pixel reacher (target in frames 1-5 o
   --out "$out/pixel-reacher/return.png"
 plot "${reacher[@]}" --band range --metric success --title "pixel reacher: the right target reached" \
   --out "$out/pixel-reacher/success.png"
+
+# Gymnasium's Pendulum-v1 through Python actors (scripts/gym_train.py), cos and sin only; the runs of
+# scripts/sb3_pendulum.py beside them where committed.
+Q=results/gym-pendulum
+gym=()
+for s in 1 2 3; do gym+=("RDPG-LSTM=$Q/pendulum-p-rdpg-seed$s.eval.csv"); done
+for s in 1 2 3; do gym+=("DDPG=$Q/pendulum-p-ddpg-seed$s.eval.csv"); done
+for f in $Q/sb3-recurrent-ppo-seed*.eval.csv; do [[ -f $f ]] && gym+=("SB3 RecurrentPPO=$f"); done
+plot "${gym[@]}" --band range --title "Gymnasium Pendulum-v1, cos and sin only (Python actors): evaluation return" \
+  --out "$out/gym-pendulum/pendulum-p.png"
 
 # The chaos soak's timeline (docs/chaos.md), from its committed CSVs.
 python3 scripts/chaos_timeline.py results/chaos "$out/chaos/timeline.svg"

@@ -18,7 +18,6 @@ import argparse
 import csv
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -97,7 +96,7 @@ def main() -> None:
             rows = service.wait_for_evaluation(args.steps, timeout=args.timeout, on_new=seen)
         finally:
             for a in actors:
-                a.send_signal(signal.SIGINT)
+                a.terminate()
             for a in actors:
                 try:
                     a.wait(timeout=60)

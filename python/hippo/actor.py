@@ -17,7 +17,8 @@ bootstrap past a terminal step; an episode that reaches the horizon is cut there
     )
     actor.run()          # until Ctrl-C; max_episodes=N stops after N acknowledged episodes
 
-From the command line: ``python -m hippo.actor --env Pendulum-v1 --keep 0,1 --replay URL --learner URL``.
+From the command line: ``python -m hippo.actor --env Pendulum-v1 --keep 0,1 --replay URL --learner URL``;
+SIGTERM and SIGINT stop it as Ctrl-C does.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 from collections.abc import Callable
 from typing import Any
 
@@ -170,6 +172,20 @@ class Actor:
         return run_actor(adapters, self.obs_dim, self.act_dim, self.horizon, self.label, config, evaluator)
 
 
+def stop_on_signals() -> None:
+    """Makes SIGTERM (what ``docker stop`` and ``kill`` send) and SIGINT stop an actor as Ctrl-C does.
+
+    SIGINT gets Python's own handler even where the process started with it ignored (as commands started
+    in the background of a script do), so that the actor stops on it either way.
+    """
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m hippo.actor``: one Gymnasium environment (by id) as an actor."""
     ap = argparse.ArgumentParser(prog="python -m hippo.actor", description=main.__doc__)
@@ -192,6 +208,7 @@ def main(argv: list[str] | None = None) -> None:
         help="run none of the learner's evaluation episodes (by default the actor runs its share of them)",
     )
     args = ap.parse_args(argv)
+    stop_on_signals()
 
     import hippo  # noqa: F401  (registers the hippo/ ids)
     from hippo.wrappers import KeepObservation

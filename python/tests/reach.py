@@ -35,7 +35,9 @@ if __name__ == "__main__":
     import os
 
     import hippo
+    from hippo.actor import stop_on_signals
 
+    stop_on_signals()
     hippo.Actor(
         Reach,
         replay=os.environ["HIPPO_REPLAY_URL"],

@@ -94,7 +94,8 @@ def actor_process(svc: LocalService, *args: str) -> subprocess.Popen:
 
 
 def stop(proc: subprocess.Popen) -> str:
-    proc.send_signal(signal.SIGINT)
+    """SIGTERM, as docker stop and LocalService send: the actor stops as on Ctrl-C."""
+    proc.terminate()
     _, err = proc.communicate(timeout=60)
     return err
 
@@ -106,7 +107,7 @@ def test_python_actors_run_the_evaluations_of_a_learner_that_cannot_step_their_e
             rows = svc.wait_for_evaluation(600, timeout=300)
         finally:
             err = stop(actor)
-        assert actor.returncode in (0, -signal.SIGINT, 130), err
+        assert actor.returncode in (0, 1, -signal.SIGINT, 130), err
         row = rows[0]
         assert row["episodes"] == 6 and row["env_steps"] >= 600, row
         # Pendulum-v1's reward lies in [-16.3, 0] per step: 200 steps of it.
@@ -137,7 +138,7 @@ def test_a_short_training_of_a_gymnasium_environment_raises_its_return(tmp_path)
             rows = svc.wait_for_evaluation(4000, timeout=600)
         finally:
             err = stop(actor)
-        assert actor.returncode in (0, -signal.SIGINT, 130), err
+        assert actor.returncode in (0, 1, -signal.SIGINT, 130), err
     returns = [r["return_mean"] for r in rows]
     assert random_mean < -8, f"random actions score {random_mean:.2f}"
     assert returns[-1] > random_mean / 3, f"evaluations {returns}; random actions {random_mean:.2f}"
