@@ -334,21 +334,32 @@ fn random_actor_id() -> u64 {
 /// Where a fixed actor id's numbering continues: replay's `next_seq` for it. Retries with backoff until
 /// replay answers (nothing can be delivered before that anyway).
 async fn next_seq(config: &ActorConfig, actor_id: u64, stop: &CancellationToken) -> anyhow::Result<u64> {
+    let asking = format!("asking replay where actor {actor_id} stopped");
+    until_answered("replay", &asking, stop, || async {
+        let mut client = connect(config).await?;
+        let info = client.info(v1::InfoRequest { actor_id: Some(actor_id) }).await?.into_inner();
+        anyhow::Ok(info.next_seq)
+    })
+    .await
+}
+
+/// `ask`'s answer, asked again with backoff after every failure until `who` answers or `stop` is
+/// cancelled; `asking` says in the log what is asked.
+async fn until_answered<T, F, Fut>(who: &str, asking: &str, stop: &CancellationToken, mut ask: F) -> anyhow::Result<T>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = anyhow::Result<T>>,
+{
     let mut backoff = Backoff::default();
     loop {
-        let answer = async {
-            let mut client = connect(config).await?;
-            let info = client.info(v1::InfoRequest { actor_id: Some(actor_id) }).await?.into_inner();
-            anyhow::Ok(info.next_seq)
-        };
-        match answer.await {
-            Ok(seq) => return Ok(seq),
+        match ask().await {
+            Ok(answer) => return Ok(answer),
             Err(e) if !stop.is_cancelled() => {
                 let wait = backoff.next_delay();
-                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "asking replay where actor {actor_id} stopped");
+                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "{asking}");
                 tokio::time::sleep(wait).await;
             }
-            Err(e) => return Err(e.context("stopped before replay answered")),
+            Err(e) => return Err(e.context(format!("stopped before {who} answered"))),
         }
     }
 }
@@ -586,24 +597,13 @@ async fn connect(config: &ActorConfig) -> anyhow::Result<ReplayClient<Channel>> 
 /// The learner's newest snapshot, asked for with backoff until the learner answers.
 async fn first_snapshot(config: &ActorConfig, url: &str, stop: &CancellationToken) -> anyhow::Result<PolicySnapshot> {
     let endpoint = net::endpoint(url, config.tls_ca.as_deref()).map_err(anyhow::Error::msg)?;
-    let mut backoff = Backoff::default();
-    loop {
-        let answer = async {
-            let channel = endpoint.connect().await?;
-            let mut client = LearnerClient::new(channel).max_decoding_message_size(config.max_message_bytes);
-            let wire = client.get_policy(PolicyRequest { min_version: 0 }).await?.into_inner();
-            anyhow::Ok(PolicySnapshot::try_from(wire)?)
-        };
-        match answer.await {
-            Ok(snapshot) => return Ok(snapshot),
-            Err(e) if !stop.is_cancelled() => {
-                let wait = backoff.next_delay();
-                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "asking the learner for its policy");
-                tokio::time::sleep(wait).await;
-            }
-            Err(e) => return Err(e.context("stopped before the learner answered")),
-        }
-    }
+    until_answered("the learner", "asking the learner for its policy", stop, || async {
+        let channel = endpoint.connect().await?;
+        let mut client = LearnerClient::new(channel).max_decoding_message_size(config.max_message_bytes);
+        let wire = client.get_policy(PolicyRequest { min_version: 0 }).await?.into_inner();
+        anyhow::Ok(PolicySnapshot::try_from(wire)?)
+    })
+    .await
 }
 
 /// Keeps `latest` at the learner's newest snapshot, reconnecting with backoff.

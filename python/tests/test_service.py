@@ -87,10 +87,14 @@ def service(tmp_path: Path, config: str, **kw) -> LocalService:
     return LocalService(path, tmp_path / "run", bin_dir=BIN, **kw)
 
 
+def service_env(svc: LocalService) -> dict[str, str]:
+    """The environment that points an actor process at the service."""
+    return {**os.environ, "HIPPO_REPLAY_URL": svc.replay_url, "HIPPO_LEARNER_URL": svc.learner_url, "HIPPO_TOKEN": svc.token}
+
+
 def actor_process(svc: LocalService, *args: str) -> subprocess.Popen:
-    env = {**os.environ, "HIPPO_REPLAY_URL": svc.replay_url, "HIPPO_LEARNER_URL": svc.learner_url, "HIPPO_TOKEN": svc.token}
     cmd = [sys.executable, "-m", "hippo.actor", "--warmup-episodes", "1", *args]
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cmd, env=service_env(svc), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
 def stop(proc: subprocess.Popen) -> str:
@@ -130,9 +134,11 @@ def test_a_short_training_of_a_gymnasium_environment_raises_its_return(tmp_path)
     random_mean = float(np.mean(random_returns))
     # One update per environment step: 16 episodes of 20 steps sampled per episode inserted.
     with service(tmp_path, REACH_DDPG, samples_per_insert=320) as svc:
-        env = {**os.environ, "HIPPO_REPLAY_URL": svc.replay_url, "HIPPO_LEARNER_URL": svc.learner_url, "HIPPO_TOKEN": svc.token}
         actor = subprocess.Popen(
-            [sys.executable, str(Path(__file__).with_name("reach.py"))], env=env, stderr=subprocess.PIPE, text=True
+            [sys.executable, str(Path(__file__).with_name("reach.py"))],
+            env=service_env(svc),
+            stderr=subprocess.PIPE,
+            text=True,
         )
         try:
             rows = svc.wait_for_evaluation(4000, timeout=600)

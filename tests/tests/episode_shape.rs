@@ -20,26 +20,16 @@ const TOKEN: &str = "shape-token";
 const ENV: [(&str, &str); 2] = [("HIPPO_TOKEN", TOKEN), ("RUST_LOG", "warn")];
 
 /// The pendulum's sizes, under a name of the environment's own: the actor below steps hippo's pendulum,
-/// which the learner never builds.
-const CONFIG: &str = r#"
+/// which the learner never builds. The agent is the tiny one of `tests::TINY_PENDULUM_AGENT`.
+const EPISODE: &str = r#"
 [episode]
 name = "pendulum-shaped"
 obs_dim = 2
 act_dim = 1
 horizon = 200
-[agent]
-algorithm = "rdpg"
-gamma = 0.9
-[agent.actor]
-hidden = 8
-obs_embed = 8
-act_embed = 4
-head = [16]
-[agent.critic]
-hidden = 8
-obs_embed = 8
-act_embed = 4
-head = [16]
+"#;
+
+const RUN: &str = r#"
 [run]
 batch_episodes = 4
 publish_every_updates = 5
@@ -80,7 +70,9 @@ async fn a_learner_of_an_episode_shape_records_the_evaluations_its_actors_report
         &ENV,
     );
     let cfg = dir.join("learner.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
+    let agent = tests::TINY_PENDULUM_AGENT.replace("[task]\nname = \"pendulum\"\n", EPISODE);
+    assert!(agent.contains("[episode]"), "the tiny agent's [task] table is replaced");
+    std::fs::write(&cfg, format!("{agent}{RUN}")).unwrap();
     let run_dir = dir.join("run");
     let learner_args = [
         "--config",
