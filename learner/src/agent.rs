@@ -32,6 +32,7 @@
 //! DDPG is this update with feed-forward networks (`core = none`): `h_t` is just `o_t`.
 
 use std::sync::Arc;
+use std::sync::mpsc::{Receiver, Sender, channel};
 use std::time::Instant;
 
 use contract::{OutputKind, PolicySnapshot};
@@ -40,10 +41,10 @@ use tasks::TaskSpec;
 use tasks::rng::SplitMix64;
 use tch::{Device, Kind, Tensor, nn};
 
-use crate::adam::{Adam, soft_update};
 pub use crate::agent_config::{AgentConfig, Algorithm, LrDecay};
 use crate::batch::Batch;
 use crate::nets::{self, Actor, ActorHead, Critic, FrozenQ};
+use crate::trained::Trained;
 
 /// What one update measured.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -71,77 +72,19 @@ pub struct UpdateStats {
     pub wait_s: f64,
 }
 
-/// What each half of an update hands back.
-struct Half {
-    loss: Tensor,
-    q_mean: Option<Tensor>,
-    grad_norm: f64,
-    /// The second critic's, in the critic's half with `twin_critics`.
-    grad_norm2: Option<f64>,
-    /// Seconds in forward + loss (waits included), backward, and optimizer.
-    times: [f64; 3],
-    /// Seconds waiting for the other half, and from the half's start to its end.
-    waited: f64,
-    span: f64,
-}
-
-/// Seconds since `start`.
-fn secs(start: Instant) -> f64 {
-    start.elapsed().as_secs_f64()
-}
-
-/// Seconds since `*mark`, moving the mark to now.
-fn lap(mark: &mut Instant) -> f64 {
-    let now = Instant::now();
-    let s = (now - *mark).as_secs_f64();
-    *mark = now;
-    s
-}
-
-/// The second critic of `twin_critics`, with its target and optimiser (the first critic's are the
-/// `critic*` fields of [`Agent`]).
-#[derive(Debug)]
-pub(crate) struct TwinCritic {
-    /// The second critic's weights (checkpointed as `critic2.*`).
-    pub(crate) vs: nn::VarStore,
-    net: Critic,
-    /// Its target network's weights, soft-updated towards `vs` (`target_critic2.*`).
-    pub(crate) target_vs: nn::VarStore,
-    target: Critic,
-    /// Its own Adam (`opt_critic2.*`).
-    pub(crate) opt: Adam,
-}
-
-/// Actor, critic, their targets and optimisers. Each network is its weights (a `VarStore`, what
-/// checkpoints save under the field's name without `_vs`) and the module that reads them.
+/// The actor, the critic (two with `twin_critics`), their targets and optimisers, and the noise stream
+/// of the update.
 #[derive(Debug)]
 pub struct Agent {
     pub config: AgentConfig,
     pub device: Device,
-    /// The policy `mu` (RSVG(0): `pi`)'s weights, checkpointed as `actor.*`; the snapshots the actors run
-    /// are made from them.
-    pub(crate) actor_vs: nn::VarStore,
-    /// The policy network over `actor_vs`.
-    actor: Actor,
-    /// The critic `Q`'s weights (`critic.*`).
-    pub(crate) critic_vs: nn::VarStore,
-    /// The critic network over `critic_vs`.
-    critic: Critic,
-    /// The target policy `mu'`'s weights (`target_actor.*`), soft-updated towards `actor_vs` after each
-    /// update; step 1 reads them.
-    pub(crate) target_actor_vs: nn::VarStore,
-    /// The target policy network over `target_actor_vs`.
-    target_actor: Actor,
-    /// The target critic `Q'`'s weights (`target_critic.*`), soft-updated towards `critic_vs`.
-    pub(crate) target_critic_vs: nn::VarStore,
-    /// The target critic network over `target_critic_vs`.
-    target_critic: Critic,
-    /// The actor's Adam (its moments checkpointed as `opt_actor.*`).
-    pub(crate) actor_opt: Adam,
-    /// The critic's Adam (`opt_critic.*`).
-    pub(crate) critic_opt: Adam,
-    /// The second critic, with `twin_critics`.
-    pub(crate) twin: Option<TwinCritic>,
+    /// The policy `mu` (RSVG(0): `pi`) with its target `mu'` and Adam (checkpointed as `actor.*`,
+    /// `target_actor.*`, `opt_actor.*`). The snapshots the actors run are made from its weights.
+    pub(crate) actor: Trained<Actor>,
+    /// The critic `Q` with its target `Q'` and Adam (`critic.*`, ...), and with `twin_critics` a second
+    /// one (`critic2.*`, ...). Every critic regresses on the same targets, which read the smallest of
+    /// the target critics' values; the actor follows the first critic.
+    pub(crate) critics: Vec<Trained<Critic>>,
     /// Draws the Gaussian `nu` of RSVG(0) and the target smoothing noise; saved in checkpoints.
     pub(crate) noise_rng: SplitMix64,
     /// Updates done.
@@ -162,6 +105,24 @@ pub fn torch_rng() -> std::sync::MutexGuard<'static, ()> {
     TORCH_RNG.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// The update's constants, from the agent config.
+#[derive(Clone, Copy)]
+struct Constants {
+    gamma: f64,
+    tau: f64,
+    clip: f64,
+    action_reg: f64,
+}
+
+/// The noise one update uses, drawn before it starts so that the stream's order never depends on which
+/// thread uses it.
+struct UpdateNoise {
+    /// The target policy's (RSVG(0)'s `nu'`, or TD3's smoothing noise, scaled and clipped).
+    target: Option<Tensor>,
+    /// RSVG(0)'s `nu` for the actor's half.
+    nu: Option<Tensor>,
+}
+
 impl Agent {
     pub fn new(config: AgentConfig, task: &TaskSpec, seed: u64, device: Device) -> Result<Self, String> {
         config.validate()?;
@@ -172,53 +133,37 @@ impl Agent {
         config.validate_first_obs(task)?;
         config.validate_obs_scale(task)?;
         let (first_obs, scale) = (config.critic_first_obs.clone(), config.obs_scale.clone());
-        let build_actor = |vs: &nn::VarStore| Actor::scaled(&vs.root(), &actor_arch, &scale);
-        let build_critic = |vs: &nn::VarStore| Critic::reading_first(&vs.root(), &critic_arch, &first_obs, &scale);
-        let actor_vs = nn::VarStore::new(device);
-        let actor = build_actor(&actor_vs);
-        let critic_vs = nn::VarStore::new(device);
-        let critic = build_critic(&critic_vs);
-        let mut target_actor_vs = nn::VarStore::new(device);
-        let target_actor = build_actor(&target_actor_vs);
-        let mut target_critic_vs = nn::VarStore::new(device);
-        let target_critic = build_critic(&target_critic_vs);
-        nets::init_lstm_gates(&actor_vs, &actor_arch, &config.net(&config.actor));
-        nets::init_lstm_gates(&critic_vs, &critic_arch, &config.net(&config.critic));
-        target_actor_vs.copy(&actor_vs).map_err(|e| e.to_string())?;
-        target_critic_vs.copy(&critic_vs).map_err(|e| e.to_string())?;
-        target_actor_vs.freeze();
-        target_critic_vs.freeze();
-        let scaled = Some(("core.", config.rnn_lr_scale));
-        let actor_opt = Adam::new(&actor_vs, config.actor_lr, scaled);
-        let critic_opt = Adam::new(&critic_vs, config.critic_lr, scaled);
-        // Built last, so that everything above draws the same weights with or without it.
-        let twin = if config.twin_critics {
-            let vs = nn::VarStore::new(device);
-            let net = build_critic(&vs);
-            let mut target_vs = nn::VarStore::new(device);
-            let target = build_critic(&target_vs);
-            nets::init_lstm_gates(&vs, &critic_arch, &config.net(&config.critic));
-            target_vs.copy(&vs).map_err(|e| e.to_string())?;
-            target_vs.freeze();
-            let opt = Adam::new(&vs, config.critic_lr, scaled);
-            Some(TwinCritic { vs, net, target_vs, target, opt })
-        } else {
-            None
+        let actor_over = |vs: nn::VarStore| {
+            let net = Actor::scaled(&vs.root(), &actor_arch, &scale);
+            (vs, net)
         };
+        let critic_over = |vs: nn::VarStore| {
+            let net = Critic::reading_first(&vs.root(), &critic_arch, &first_obs, &scale);
+            (vs, net)
+        };
+        // The order of these draws from libtorch's generator fixes a seed's weights: kept as checkpoints
+        // and earlier runs have them.
+        let actor = actor_over(nn::VarStore::new(device));
+        let critic = critic_over(nn::VarStore::new(device));
+        let target_actor = actor_over(nn::VarStore::new(device));
+        let target_critic = critic_over(nn::VarStore::new(device));
+        nets::init_lstm_gates(&actor.0, &actor_arch, &config.net(&config.actor));
+        nets::init_lstm_gates(&critic.0, &critic_arch, &config.net(&config.critic));
+        let scaled = Some(("core.", config.rnn_lr_scale));
+        let actor = Trained::new("actor", actor, target_actor, config.actor_lr, scaled)?;
+        let mut critics = vec![Trained::new("critic", critic, target_critic, config.critic_lr, scaled)?];
+        // Built last, so that everything above draws the same weights with or without it.
+        if config.twin_critics {
+            let second = critic_over(nn::VarStore::new(device));
+            let target = critic_over(nn::VarStore::new(device));
+            nets::init_lstm_gates(&second.0, &critic_arch, &config.net(&config.critic));
+            critics.push(Trained::new("critic2", second, target, config.critic_lr, scaled)?);
+        }
         Ok(Agent {
             config,
             device,
-            actor_vs,
             actor,
-            critic_vs,
-            critic,
-            target_actor_vs,
-            target_actor,
-            target_critic_vs,
-            target_critic,
-            actor_opt,
-            critic_opt,
-            twin,
+            critics,
             noise_rng: SplitMix64::new(seed ^ 0x5eed_0f_a11_0153),
             updates: 0,
             halves: None,
@@ -233,7 +178,7 @@ impl Agent {
     }
 
     /// The noise the target policy needs (RSVG(0)'s `nu'`, or TD3 smoothing noise already scaled and
-    /// clipped), drawn now so that the stream's order never depends on which thread uses it.
+    /// clipped).
     fn target_noise(&mut self, shape: &[i64]) -> Option<Tensor> {
         match self.config.output() {
             OutputKind::Gaussian => Some(self.normal(shape)),
@@ -241,6 +186,14 @@ impl Agent {
                 let c = self.config.target_noise_clip;
                 Some((self.normal(shape) * self.config.target_noise).clamp(-c, c))
             }
+            OutputKind::Deterministic => None,
+        }
+    }
+
+    /// RSVG(0)'s `nu` for the actor's actions on `batch`; none for a deterministic policy.
+    fn policy_noise(&mut self, batch: &Batch) -> Option<Tensor> {
+        match self.config.output() {
+            OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
             OutputKind::Deterministic => None,
         }
     }
@@ -264,132 +217,40 @@ impl Agent {
         Ok(())
     }
 
-    /// One update on `batch`: the module docs' steps 1-4, in that order within each half. The critic's
-    /// half (targets, critic loss, its Adam step and soft update) and the actor's half (actor loss, its
-    /// Adam step) read the same parameters and write disjoint ones, so [`both`] may run them side by
-    /// side; what crosses over is the target policy's trunk features (to the critic's half) and the
-    /// critic's history features `h_t` (to the actor's half).
+    /// One update on `batch`: Algorithm 1's inner loop, the module docs' steps 1-4. The critic's half
+    /// ([`critic_half`]: steps 1, 2 and the critics' step 4) and the actor's half ([`actor_half`]: step 3
+    /// and its step 4) read the same parameters and write disjoint ones, so they may run side by side
+    /// ([`both`]); the actor's target moves after both, since the critic's half reads it.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
-        // Every noise draw first, so the stream's order never depends on which thread uses it.
-        let target_nu = self.target_noise(&batch.prev_action.size());
-        let nu = match self.config.output() {
-            OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
-            OutputKind::Deterministic => None,
-        };
-        let (gamma, tau, clip, action_reg) =
-            (self.config.gamma, self.config.tau, self.config.grad_clip, self.config.action_reg);
+        let noise = UpdateNoise { target: self.target_noise(&batch.prev_action.size()), nu: self.policy_noise(batch) };
+        let lr_factor = self.config.lr_factor(self.updates);
+        self.actor.begin(self.config.actor_lr * lr_factor);
+        for critic in &mut self.critics {
+            critic.begin(self.config.critic_lr * lr_factor);
+        }
+        let c = &self.config;
+        let k = Constants { gamma: c.gamma, tau: c.tau, clip: c.grad_clip, action_reg: c.action_reg };
         let pool = self.halves.clone();
+        let (critic_end, actor_end) = crossing(pool.is_some());
+        // Side by side, the target policy's trunk runs on the actor's half; in turn, here, first.
+        if pool.is_none() {
+            let _ = actor_end.next_tx.send(target_features(&self.actor.target, &Histories::of(batch)));
+        }
+        let target_head = self.actor.target.head().shared();
+        let frozen = self.critics[0].net.frozen_head();
+        let (critics, actor) = (&mut self.critics, &mut self.actor);
         // Each half owns its handles on the batch (a tensor handle may not be shared between threads).
         let (c_batch, a_batch) = (Histories::of(batch), Histories::of(batch));
-        let (features_tx, features_rx) = std::sync::mpsc::channel::<Tensor>();
-        // Step 1's target policy: its trunk's features on the actor's half when the halves run side by
-        // side, before both otherwise (the critic's half, run first, waits for them); its head on the
-        // critic's half, which balances the two halves' work.
-        let (next_tx, next_rx) = std::sync::mpsc::channel::<Tensor>();
-        let target_trunk_on_actor_half = pool.is_some();
-        if !target_trunk_on_actor_half {
-            let _ = next_tx.send(target_features(&self.target_actor, &a_batch));
-        }
-        let target_head = self.target_actor.head().shared();
-        // The actor's half reads a copy of the critic's head, so the critic may take its Adam step meanwhile.
-        let frozen = self.critic.frozen_head();
-        let lr_factor = self.config.lr_factor(self.updates);
-        self.actor_opt.lr = self.config.actor_lr * lr_factor;
-        self.critic_opt.lr = self.config.critic_lr * lr_factor;
-        if let Some(twin) = &mut self.twin {
-            twin.opt.lr = self.config.critic_lr * lr_factor;
-        }
-        self.actor_opt.zero_grad();
-        self.critic_opt.zero_grad();
-        if let Some(twin) = &mut self.twin {
-            twin.opt.zero_grad();
-        }
-        let (critic, target_critic, critic_opt) = (&mut self.critic, &mut self.target_critic, &mut self.critic_opt);
-        let twin = self.twin.as_mut();
-        // (A unique borrow: a tensor may be sent to another thread but not shared with one.)
-        let (actor, target_actor, actor_opt) = (&mut self.actor, &mut self.target_actor, &mut self.actor_opt);
-        let (critic_vs, target_critic_vs) = (&self.critic_vs, &self.target_critic_vs);
-
         let (critic_half, actor_half) = both(
             pool.as_deref(),
-            move || {
-                let b = c_batch;
-                let mut mark = Instant::now();
-                let start = mark;
-                let h = critic.features(&b.obs, &b.prev);
-                let _ = features_tx.send(h.detach());
-                // 1. y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1}), from the target networks.
-                let second_target = twin.as_ref().map(|tw| &tw.target);
-                let wait = Instant::now();
-                let next = next_rx.recv().expect("the target policy's features are sent before either half waits");
-                let waited = secs(wait);
-                let a_next = tch::no_grad(|| target_policy(&target_head, &next, target_nu.as_ref()));
-                let y = critic_targets(target_critic, second_target, &b, gamma, &a_next);
-                // 2. The masked mean of (Q(h_t, a_t) - y_t)^2 (both critics' sum with twin critics).
-                let second = twin.as_ref().map(|tw| &tw.net);
-                let (loss, q) = critic_loss(critic, &h, second, &b, &y);
-                let q_mean = tch::no_grad(|| (&q * &b.mask).sum(Kind::Float) / b.mask.sum(Kind::Float));
-                let forward = lap(&mut mark);
-                loss.backward();
-                let backward = lap(&mut mark);
-                // 4. Adam on the critic(s), then their soft target updates.
-                let grad_norm = critic_opt.clip_grad_norm(clip);
-                critic_opt.step();
-                soft_update(target_critic_vs, critic_vs, tau);
-                let grad_norm2 = twin.map(|tw| {
-                    let norm = tw.opt.clip_grad_norm(clip);
-                    tw.opt.step();
-                    soft_update(&tw.target_vs, &tw.vs, tau);
-                    norm
-                });
-                let loss = if grad_norm2.is_some() { loss / 2.0 } else { loss };
-                let times = [forward, backward, lap(&mut mark)];
-                Half { loss, q_mean: Some(q_mean), grad_norm, grad_norm2, times, waited, span: secs(start) }
-            },
-            move || {
-                let b = a_batch;
-                let mut mark = Instant::now();
-                let start = mark;
-                // 1. (part) the target policy's features of h_1 .. h_{T+1}, for the critic's half.
-                if target_trunk_on_actor_half {
-                    let _ = next_tx.send(target_features(target_actor, &b));
-                }
-                // 3. -Q(h_t, mu(h_t)) through the critic's fixed features and head, BPTT through the actor.
-                let (a_pi, pre) = actor.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
-                let wait = Instant::now();
-                let h = features_rx.recv().expect("the critic's half sends its features before anything else");
-                let waited = secs(wait);
-                let loss = actor_loss(&frozen, &h, &a_pi, &pre, &b.mask, action_reg);
-                let forward = lap(&mut mark);
-                loss.backward();
-                let backward = lap(&mut mark);
-                // 4. Adam on the actor (its target moves after both halves: the critic's half reads it).
-                let grad_norm = actor_opt.clip_grad_norm(clip);
-                actor_opt.step();
-                let times = [forward, backward, lap(&mut mark)];
-                Half { loss, q_mean: None, grad_norm, grad_norm2: None, times, waited, span: secs(start) }
-            },
+            move || critic_half(critics, &target_head, c_batch, noise.target, critic_end, k),
+            move || actor_half(actor, &frozen, a_batch, noise.nu, actor_end, k),
         );
-        let mut mark = Instant::now();
-        soft_update(&self.target_actor_vs, &self.actor_vs, tau);
+        let mut clock = Clock::start();
+        self.actor.move_target(k.tau);
         self.updates += 1;
-        let [cf, cb, co] = critic_half.times;
-        let [af, ab, ao] = actor_half.times;
-        UpdateStats {
-            critic_loss: critic_half.loss.double_value(&[]),
-            actor_loss: actor_half.loss.double_value(&[]),
-            q_mean: critic_half.q_mean.map_or(f64::NAN, |q| q.double_value(&[])),
-            critic_grad_norm: critic_half.grad_norm,
-            actor_grad_norm: actor_half.grad_norm,
-            critic2_grad_norm: critic_half.grad_norm2,
-            lr_factor,
-            forward_s: cf + af,
-            backward_s: cb + ab,
-            optimizer_s: co + ao + lap(&mut mark),
-            critic_half_s: critic_half.span,
-            actor_half_s: actor_half.span,
-            wait_s: critic_half.waited + actor_half.waited,
-        }
+        let after = clock.lap();
+        critic_half.stats(actor_half, lr_factor, after)
     }
 
     /// The critic targets of step 1 on `batch`, `[N, T]`, without gradient, as [`Agent::update`] forms
@@ -397,10 +258,9 @@ impl Agent {
     /// values too; the mask removes them from every loss.
     pub fn targets(&mut self, batch: &Batch) -> Tensor {
         let noise = self.target_noise(&batch.prev_action.size());
-        let second = self.twin.as_ref().map(|tw| &tw.target);
         let b = Histories::of(batch);
-        let a_next = next_actions(&self.target_actor, &b, noise.as_ref());
-        critic_targets(&self.target_critic, second, &b, self.config.gamma, &a_next)
+        let a_next = next_actions(&self.actor.target, &b, noise.as_ref());
+        critic_targets(&self.critics, &b, self.config.gamma, &a_next)
     }
 
     /// The critic loss on `batch` without updating anything (the mean of both critics' with
@@ -415,31 +275,28 @@ impl Agent {
     pub fn critic_losses(&mut self, batch: &Batch) -> Vec<f64> {
         let y = self.targets(batch);
         let b = Histories::of(batch);
-        let critics = std::iter::once(&self.critic).chain(self.twin.as_ref().map(|tw| &tw.net));
         tch::no_grad(|| {
-            critics.map(|c| critic_loss(c, &c.features(&b.obs, &b.prev), None, &b, &y).0.double_value(&[])).collect()
+            let loss = |c: &Critic| critic_loss(c, &c.features(&b.obs, &b.prev), &b, &y).0.double_value(&[]);
+            self.critics.iter().map(|c| loss(&c.net)).collect()
         })
     }
 
     /// The actor loss of step 3 on `batch` without updating anything, from [`actor_loss`], the function
     /// the update uses (with a fresh `nu` for RSVG(0)).
     pub fn actor_loss(&mut self, batch: &Batch) -> f64 {
-        let nu = match self.config.output() {
-            OutputKind::Gaussian => Some(self.normal(&batch.action.size())),
-            OutputKind::Deterministic => None,
-        };
+        let nu = self.policy_noise(batch);
         let b = Histories::of(batch);
-        let frozen = self.critic.frozen_head();
+        let critic = &self.critics[0].net;
         tch::no_grad(|| {
-            let (a_pi, pre) = self.actor.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
-            let h = self.critic.features(&b.obs, &b.prev);
-            actor_loss(&frozen, &h, &a_pi, &pre, &b.mask, self.config.action_reg).double_value(&[])
+            let (a_pi, pre) = self.actor.net.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
+            let h = critic.features(&b.obs, &b.prev);
+            actor_loss(&critic.frozen_head(), &h, &a_pi, &pre, &b.mask, self.config.action_reg).double_value(&[])
         })
     }
 
     /// The current policy as a snapshot for the actors.
     pub fn snapshot(&self, version: u64) -> PolicySnapshot {
-        self.actor.snapshot(&self.actor_vs, version, self.updates)
+        self.actor.net.snapshot(&self.actor.vs, version, self.updates)
     }
 
     /// Changes both learning rates from the next update on (the optimiser state is kept; a `lr_decay`
@@ -450,24 +307,208 @@ impl Agent {
     }
 
     pub fn actor(&self) -> &Actor {
-        &self.actor
+        &self.actor.net
     }
 
     pub fn critic(&self) -> &Critic {
-        &self.critic
+        &self.critics[0].net
     }
 
     /// The second critic, with `twin_critics`.
     pub fn twin_critic(&self) -> Option<&Critic> {
-        self.twin.as_ref().map(|t| &t.net)
+        self.critics.get(1).map(|c| &c.net)
     }
 
     pub fn actor_vs(&self) -> &nn::VarStore {
-        &self.actor_vs
+        &self.actor.vs
     }
 
     pub fn critic_vs(&self) -> &nn::VarStore {
-        &self.critic_vs
+        &self.critics[0].vs
+    }
+}
+
+/// The critic's half of an update: steps 1, 2 and the critics' part of 4. It sends the first critic's
+/// history features `h_t` to the actor's half, and takes the target policy's trunk features from it.
+fn critic_half(
+    critics: &mut [Trained<Critic>],
+    target_head: &ActorHead,
+    b: Histories,
+    target_noise: Option<Tensor>,
+    cross: CriticEnd,
+    k: Constants,
+) -> Half {
+    let mut clock = Clock::start();
+    let features: Vec<Tensor> = critics.iter().map(|c| c.net.features(&b.obs, &b.prev)).collect();
+    let _ = cross.features_tx.send(features[0].detach());
+    // 1. y_t = r_t + gamma * not_done_t * min_i Q'_i(h_{t+1}, a'_{t+1}), from the target networks.
+    let next =
+        clock.wait(|| cross.next_rx.recv().expect("the target policy's features are sent before either half waits"));
+    let a_next = tch::no_grad(|| target_policy(target_head, &next, target_noise.as_ref()));
+    let y = critic_targets(critics, &b, k.gamma, &a_next);
+    // 2. The masked mean of (Q_i(h_t, a_t) - y_t)^2, summed over the critics.
+    let (mut loss, q) = critic_loss(&critics[0].net, &features[0], &b, &y);
+    for (critic, h) in critics.iter().zip(&features).skip(1) {
+        loss = loss + critic_loss(&critic.net, h, &b, &y).0;
+    }
+    let q_mean = tch::no_grad(|| (&q * &b.mask).sum(Kind::Float) / b.mask.sum(Kind::Float));
+    clock.forward_done();
+    loss.backward();
+    clock.backward_done();
+    // 4. Adam on every critic, then its soft target update.
+    let grad_norms = critics
+        .iter_mut()
+        .map(|critic| {
+            let norm = critic.step(k.clip);
+            critic.move_target(k.tau);
+            norm
+        })
+        .collect();
+    clock.optimizer_done();
+    Half { loss: loss / critics.len() as f64, q_mean: Some(q_mean), grad_norms, clock: clock.stop() }
+}
+
+/// The actor's half of an update: step 3 and the actor's part of 4 (its target moves after both halves),
+/// and, with the halves side by side, the target policy's trunk of step 1 for the critic's half.
+fn actor_half(
+    actor: &mut Trained<Actor>,
+    critic: &FrozenQ,
+    b: Histories,
+    nu: Option<Tensor>,
+    cross: ActorEnd,
+    k: Constants,
+) -> Half {
+    let mut clock = Clock::start();
+    if cross.sends_target_features {
+        let _ = cross.next_tx.send(target_features(&actor.target, &b));
+    }
+    // 3. -Q(h_t, mu(h_t)) through the critic's fixed features and head, BPTT through the actor.
+    let (a_pi, pre) = actor.net.act_and_preactivation(&b.obs, &b.prev, nu.as_ref());
+    let h = clock.wait(|| cross.features_rx.recv().expect("the critic's half sends its features before anything else"));
+    let loss = actor_loss(critic, &h, &a_pi, &pre, &b.mask, k.action_reg);
+    clock.forward_done();
+    loss.backward();
+    clock.backward_done();
+    // 4. Adam on the actor.
+    let grad_norms = vec![actor.step(k.clip)];
+    clock.optimizer_done();
+    Half { loss, q_mean: None, grad_norms, clock: clock.stop() }
+}
+
+/// The critic's ends of the two channels between the halves.
+struct CriticEnd {
+    features_tx: Sender<Tensor>,
+    next_rx: Receiver<Tensor>,
+}
+
+/// The actor's ends: it takes the critic's features, and sends the target policy's trunk features when
+/// the halves run side by side (otherwise [`Agent::update`] sends them before both).
+struct ActorEnd {
+    features_rx: Receiver<Tensor>,
+    next_tx: Sender<Tensor>,
+    sends_target_features: bool,
+}
+
+/// The two channels between the halves: the critic's history features `h_t` (critic to actor) and the
+/// target policy's trunk features over `h_1 .. h_{T+1}` (actor, or the caller, to critic).
+fn crossing(side_by_side: bool) -> (CriticEnd, ActorEnd) {
+    let (features_tx, features_rx) = channel();
+    let (next_tx, next_rx) = channel();
+    (CriticEnd { features_tx, next_rx }, ActorEnd { features_rx, next_tx, sends_target_features: side_by_side })
+}
+
+/// What each half of an update hands back.
+struct Half {
+    loss: Tensor,
+    /// The first critic's mean `Q(h_t, a_t)`, from the critic's half.
+    q_mean: Option<Tensor>,
+    /// Each network's gradient norm before clipping (the critics', or the actor's).
+    grad_norms: Vec<f64>,
+    clock: HalfTimes,
+}
+
+impl Half {
+    /// The update's stats from the critic's half (`self`) and the actor's, with `after` seconds spent
+    /// after both.
+    fn stats(self, actor: Half, lr_factor: f64, after: f64) -> UpdateStats {
+        let (c, a) = (self.clock, actor.clock);
+        UpdateStats {
+            critic_loss: self.loss.double_value(&[]),
+            actor_loss: actor.loss.double_value(&[]),
+            q_mean: self.q_mean.map_or(f64::NAN, |q| q.double_value(&[])),
+            critic_grad_norm: self.grad_norms[0],
+            actor_grad_norm: actor.grad_norms[0],
+            critic2_grad_norm: self.grad_norms.get(1).copied(),
+            lr_factor,
+            forward_s: c.forward + a.forward,
+            backward_s: c.backward + a.backward,
+            optimizer_s: c.optimizer + a.optimizer + after,
+            critic_half_s: c.span,
+            actor_half_s: a.span,
+            wait_s: c.waited + a.waited,
+        }
+    }
+}
+
+/// A half's seconds in forward passes and losses (waits included), backward, the optimiser, waiting for
+/// the other half, and from its start to its end.
+#[derive(Clone, Copy)]
+struct HalfTimes {
+    forward: f64,
+    backward: f64,
+    optimizer: f64,
+    waited: f64,
+    span: f64,
+}
+
+/// Times a half's phases, so that the formulas carry only a mark at each phase's end.
+struct Clock {
+    start: Instant,
+    mark: Instant,
+    times: HalfTimes,
+}
+
+impl Clock {
+    fn start() -> Self {
+        let now = Instant::now();
+        Clock {
+            start: now,
+            mark: now,
+            times: HalfTimes { forward: 0.0, backward: 0.0, optimizer: 0.0, waited: 0.0, span: 0.0 },
+        }
+    }
+
+    /// Seconds since the last mark, moving the mark to now.
+    fn lap(&mut self) -> f64 {
+        let now = Instant::now();
+        let s = (now - self.mark).as_secs_f64();
+        self.mark = now;
+        s
+    }
+
+    /// Runs `f`, counting its time as waiting for the other half.
+    fn wait<T>(&mut self, f: impl FnOnce() -> T) -> T {
+        let start = Instant::now();
+        let value = f();
+        self.times.waited += start.elapsed().as_secs_f64();
+        value
+    }
+
+    fn forward_done(&mut self) {
+        self.times.forward = self.lap();
+    }
+
+    fn backward_done(&mut self) {
+        self.times.backward = self.lap();
+    }
+
+    fn optimizer_done(&mut self) {
+        self.times.optimizer = self.lap();
+    }
+
+    fn stop(mut self) -> HalfTimes {
+        self.times.span = self.start.elapsed().as_secs_f64();
+        self.times
     }
 }
 
@@ -514,38 +555,23 @@ fn target_features(target_actor: &Actor, b: &Histories) -> Tensor {
 
 /// Step 1, the critic targets `y_t = r_t + gamma * not_done_t * Q'(h_{t+1}, a'_{t+1})`, `[N, T]`, without
 /// gradient: `a_next` are the target policy's actions ([`next_actions`]), `Q'` the target critic's value
-/// or, with a `second` target critic, the smaller of the two. `not_done` is 0 after a terminated step
-/// only: a truncated one bootstraps.
-fn critic_targets(
-    target_critic: &Critic,
-    second: Option<&Critic>,
-    b: &Histories,
-    gamma: f64,
-    a_next: &Tensor,
-) -> Tensor {
+/// or, with twin critics, the smaller of the two target critics' values. `not_done` is 0 after a
+/// terminated step only: a truncated one bootstraps.
+fn critic_targets(critics: &[Trained<Critic>], b: &Histories, gamma: f64, a_next: &Tensor) -> Tensor {
     let t = b.full_obs.size()[1] - 1;
     let q_next = tch::no_grad(|| {
         let value = |c: &Critic| c.q(&c.features(&b.full_obs, &b.full_prev), a_next).narrow(1, 1, t);
-        let q = value(target_critic);
-        match second {
-            Some(c) => q.minimum(&value(c)),
-            None => q,
-        }
+        let first = value(&critics[0].target);
+        critics[1..].iter().fold(first, |q, c| q.minimum(&value(&c.target)))
     });
     &b.reward + gamma * &b.not_done * q_next
 }
 
-/// Step 2, the critic loss: the mean over the real steps (the mask) of `(Q(h_t, a_t) - y_t)^2` with the
-/// critic's history features `h`, plus the same for a `second` critic (twin critics). Returns the loss
-/// and the first critic's `Q(h_t, a_t)`.
-fn critic_loss(critic: &Critic, h: &Tensor, second: Option<&Critic>, b: &Histories, y: &Tensor) -> (Tensor, Tensor) {
-    let n_real = b.mask.sum(Kind::Float);
-    let squared_error = |q: &Tensor| (q - y).square().multiply(&b.mask).sum(Kind::Float) / &n_real;
+/// Step 2, one critic's loss: the mean over the real steps (the mask) of `(Q(h_t, a_t) - y_t)^2` with the
+/// critic's history features `h`. Returns the loss and `Q(h_t, a_t)`.
+fn critic_loss(critic: &Critic, h: &Tensor, b: &Histories, y: &Tensor) -> (Tensor, Tensor) {
     let q = critic.q(h, &b.action);
-    let mut loss = squared_error(&q);
-    if let Some(c) = second {
-        loss = loss + squared_error(&c.q(&c.features(&b.obs, &b.prev), &b.action));
-    }
+    let loss = (&q - y).square().multiply(&b.mask).sum(Kind::Float) / b.mask.sum(Kind::Float);
     (loss, q)
 }
 

@@ -91,30 +91,22 @@ pub struct CheckpointState {
 }
 
 impl Agent {
-    /// Every network of the agent with the prefix its tensors carry in the checkpoint.
-    fn var_stores(&self) -> Vec<(&'static str, &tch::nn::VarStore)> {
-        let mut stores = vec![
-            ("actor.", &self.actor_vs),
-            ("critic.", &self.critic_vs),
-            ("target_actor.", &self.target_actor_vs),
-            ("target_critic.", &self.target_critic_vs),
-        ];
-        if let Some(twin) = &self.twin {
-            stores.extend([("critic2.", &twin.vs), ("target_critic2.", &twin.target_vs)]);
+    /// Every network of the agent, and each one's target, with the prefix its tensors carry in the
+    /// checkpoint (`actor.`, `target_actor.`, `critic.`, ...; the file holds them sorted by name).
+    fn var_stores(&self) -> Vec<(String, &tch::nn::VarStore)> {
+        let mut all = self.actor.stores().to_vec();
+        for critic in &self.critics {
+            all.extend(critic.stores());
         }
-        stores
+        all
     }
 
     /// Every optimiser of the agent with its prefix in the checkpoint and its step in [`CheckpointState`].
-    fn optimizers<'a>(&'a mut self, state: &CheckpointState) -> Vec<(&'static str, &'a mut Adam, u64)> {
-        let mut opts = vec![
-            ("opt_actor.", &mut self.actor_opt, state.actor_opt_step),
-            ("opt_critic.", &mut self.critic_opt, state.critic_opt_step),
-        ];
-        if let Some(twin) = &mut self.twin {
-            opts.push(("opt_critic2.", &mut twin.opt, state.twin_opt_step));
-        }
-        opts
+    fn optimizers<'a>(&'a mut self, state: &CheckpointState) -> Vec<(String, &'a mut Adam, u64)> {
+        let steps = [state.actor_opt_step, state.critic_opt_step, state.twin_opt_step];
+        let trained = std::iter::once((self.actor.name, &mut self.actor.opt))
+            .chain(self.critics.iter_mut().map(|c| (c.name, &mut c.opt)));
+        trained.zip(steps).map(|((name, opt), step)| (format!("opt_{name}."), opt, step)).collect()
     }
 
     /// Writes a checkpoint for the current state into `dir` (atomically, see the module docs).
@@ -142,9 +134,10 @@ impl Agent {
                 tensors.push((format!("{prefix}{name}"), t.detach().to_device(tch::Device::Cpu)));
             }
         }
-        let mut opts = vec![("opt_actor.", &self.actor_opt), ("opt_critic.", &self.critic_opt)];
-        opts.extend(self.twin.as_ref().map(|twin| ("opt_critic2.", &twin.opt)));
-        for (prefix, opt) in opts {
+        let opts =
+            std::iter::once(&self.actor).map(|a| (a.name, &a.opt)).chain(self.critics.iter().map(|c| (c.name, &c.opt)));
+        for (name, opt) in opts {
+            let prefix = format!("opt_{name}.");
             for (name, t) in opt.state() {
                 tensors.push((format!("{prefix}{name}"), t.to_device(tch::Device::Cpu)));
             }
@@ -156,9 +149,9 @@ impl Agent {
         let state = CheckpointState {
             format_version: FORMAT_VERSION,
             updates: self.updates,
-            actor_opt_step: self.actor_opt.step,
-            critic_opt_step: self.critic_opt.step,
-            twin_opt_step: self.twin.as_ref().map_or(0, |twin| twin.opt.step),
+            actor_opt_step: self.actor.opt.step,
+            critic_opt_step: self.critics[0].opt.step,
+            twin_opt_step: self.critics.get(1).map_or(0, |twin| twin.opt.step),
             noise_rng: self.noise_rng.state(),
             agent: serde_json::to_value(&self.config).unwrap_or_default(),
             run: run.clone(),
@@ -225,7 +218,7 @@ impl Agent {
         for (prefix, opt, step) in self.optimizers(&state) {
             let own: Vec<(String, Tensor)> = tensors
                 .iter()
-                .filter_map(|(n, t)| n.strip_prefix(prefix).map(|rest| (rest.to_owned(), t.shallow_clone())))
+                .filter_map(|(n, t)| n.strip_prefix(prefix.as_str()).map(|rest| (rest.to_owned(), t.shallow_clone())))
                 .collect();
             opt.load_state(step, &own).map_err(invalid)?;
         }

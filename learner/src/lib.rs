@@ -38,3 +38,4 @@ pub mod probe;
 pub mod run;
 pub mod service;
 pub mod tensorboard;
+mod trained;

@@ -94,3 +94,17 @@ fn one_run_lifecycle_serves_both_modes() {
     assert_eq!(sources_containing("cli/src", "Run::open("), ["cli/src/train.rs"]);
     assert_eq!(sources_containing("learner/src/service.rs", "Run::open("), ["learner/src/service.rs"]);
 }
+
+#[test]
+fn each_network_travels_with_its_target_and_optimiser() {
+    // Only `learner::trained::Trained` builds an optimiser or moves a target network: the update and the
+    // checkpoints see each network, its target and its Adam as one value, the twin critic as a second.
+    for (needle, home) in [
+        ("Adam::new(", vec!["learner/src/adam.rs", "learner/src/trained.rs"]),
+        ("soft_update(", vec!["learner/src/adam.rs", "learner/src/trained.rs"]),
+        ("TwinCritic", vec![]),
+    ] {
+        let found = sources_containing("learner/src", needle);
+        assert_eq!(found, home, "{needle} outside learner/src/trained.rs");
+    }
+}
