@@ -50,6 +50,8 @@ def main() -> None:
     ap.add_argument("--run-dir", required=True, help="a new folder for the run")
     ap.add_argument("--actors", type=int, default=1, help="actor processes")
     ap.add_argument("--samples-per-insert", type=float, default=800.0, help="replay's rate limiter")
+    ap.add_argument("--insert-unit", choices=["episodes", "steps"], default="episodes",
+                    help="what the limiter counts as one insert (steps: for episodes that terminate)")
     ap.add_argument("--test-episodes", type=int, default=100)
     ap.add_argument("--bin-dir", default=str(ROOT / "target" / "release"))
     ap.add_argument("--timeout", type=float, default=7200.0, help="seconds the training may take")
@@ -65,6 +67,7 @@ def main() -> None:
         run_dir,
         overrides=[f"run.seed={args.seed}"],
         samples_per_insert=args.samples_per_insert,
+        insert_unit=args.insert_unit,
         bin_dir=args.bin_dir,
         torch_threads=1,
     )

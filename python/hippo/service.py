@@ -72,6 +72,9 @@ class LocalService:
         samples_per_insert: replay's rate limiter, sampled episodes per inserted episode (0: off). The
             default 800 is the presets' one update per 4 environment steps at 16-episode batches of
             200-step episodes (updates per step x batch x episode length).
+        insert_unit: what that ratio counts as one insert, ``"episodes"`` or ``"steps"`` (for environments
+            whose episodes vary in length: then ``samples_per_insert`` is sampled episodes per inserted step,
+            updates per step x batch).
         bin_dir: where ``hippo-replay`` and ``hippo-learner`` are (see ``find_binary``).
         torch_threads: the learner's libtorch threads (``run.torch_threads``); 0 keeps the config's.
     """
@@ -83,6 +86,7 @@ class LocalService:
         *,
         overrides: list[str] | None = None,
         samples_per_insert: float = 800.0,
+        insert_unit: str = "episodes",
         bin_dir: str | os.PathLike[str] | None = None,
         torch_threads: int = 0,
     ) -> None:
@@ -97,6 +101,9 @@ class LocalService:
         if samples_per_insert < 0:
             raise ValueError(f"samples_per_insert must not be negative, got {samples_per_insert}")
         self.samples_per_insert = samples_per_insert
+        if insert_unit not in ("episodes", "steps"):
+            raise ValueError(f"insert_unit must be 'episodes' or 'steps', got {insert_unit!r}")
+        self.insert_unit = insert_unit
         self.replay_bin = find_binary("hippo-replay", bin_dir)
         self.learner_bin = find_binary("hippo-learner", bin_dir)
         self.token = secrets.token_hex(16)
@@ -121,6 +128,7 @@ class LocalService:
             "--listen", "127.0.0.1:0",
             "--data-dir", str(self.run_dir / "replay"),
             "--samples-per-insert", str(self.samples_per_insert),
+            "--insert-unit", self.insert_unit,
             "--no-ipc",
         ]  # fmt: skip
         self.replay_url = "http://" + self._spawn("replay", replay_args, env)

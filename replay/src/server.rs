@@ -48,9 +48,14 @@ pub struct ReplayConfig {
     pub capacity_steps: usize,
     /// Episodes stored before `Sample` answers. Default 1.
     pub min_episodes: usize,
-    /// Sampled episodes per inserted episode that the rate limiter keeps (both ways: samples wait when
-    /// ahead, inserts when behind); 0 turns the ratio off. Default 0.
+    /// Sampled episodes per inserted episode (per inserted step with `insert_unit = "steps"`) that the
+    /// rate limiter keeps (both ways: samples wait when ahead, inserts when behind); 0 turns the ratio
+    /// off. Default 0.
     pub samples_per_insert: f64,
+    /// What the ratio counts as one insert: `"episodes"` (default), or `"steps"` for environments whose
+    /// episodes vary in length (ones that terminate), so that the learner's updates keep pace with the
+    /// steps the actors take rather than with their episodes.
+    pub insert_unit: InsertUnit,
     /// How far (in sampled episodes) sampling may run ahead of or behind the ratio; at least
     /// `samples_per_insert`. Default 1000.
     pub spi_tolerance: f64,
@@ -80,6 +85,42 @@ pub struct ReplayConfig {
     pub metrics_listen: Option<SocketAddr>,
 }
 
+/// What the rate limiter's ratio counts as one insert ([`ReplayConfig::insert_unit`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum InsertUnit {
+    /// One stored episode.
+    #[default]
+    Episodes,
+    /// One stored step.
+    Steps,
+}
+
+impl InsertUnit {
+    /// `episode` measured in this unit.
+    fn of(self, episode: &Episode) -> u64 {
+        match self {
+            InsertUnit::Episodes => 1,
+            InsertUnit::Steps => episode.len() as u64,
+        }
+    }
+
+    /// What `buffer` has stored over its log's life, in this unit.
+    fn inserted(self, buffer: &EpisodeBuffer) -> u64 {
+        match self {
+            InsertUnit::Episodes => buffer.inserted_episodes(),
+            InsertUnit::Steps => buffer.inserted_steps(),
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            InsertUnit::Episodes => "episode",
+            InsertUnit::Steps => "step",
+        }
+    }
+}
+
 impl Default for ReplayConfig {
     fn default() -> Self {
         ReplayConfig {
@@ -88,6 +129,7 @@ impl Default for ReplayConfig {
             capacity_steps: 1_000_000,
             min_episodes: 1,
             samples_per_insert: 0.0,
+            insert_unit: InsertUnit::Episodes,
             spi_tolerance: 1000.0,
             insert_timeout_ms: 30_000,
             max_message_bytes: 64 << 20,
@@ -376,7 +418,7 @@ impl ReplayService {
         // The rate limiter balances what arrives from this start on: the recovered episodes count as
         // sampled at the ratio already. (Counting none as sampled would hold every insert back after a
         // restart until the learner had drawn `samples_per_insert` times the whole log again.)
-        let sampled_episodes = (config.samples_per_insert * buffer.inserted_episodes() as f64).ceil() as u64;
+        let sampled_episodes = (config.samples_per_insert * config.insert_unit.inserted(&buffer) as f64).ceil() as u64;
         let state = State {
             buffer,
             log,
@@ -454,16 +496,21 @@ impl ReplayService {
         // Which episodes go into the log (indices into `episodes`), checked one by one exactly as alone.
         let mut take: Vec<usize> = Vec::new();
         let spi = self.config.samples_per_insert;
-        // `pending`: episodes of this group taken but not inserted yet, counted as inserted.
-        let behind = |st: &State, pending: usize| {
+        let unit = self.config.insert_unit;
+        // `pending`: the episodes of this group taken but not inserted yet, counted as inserted. In
+        // episodes the one asking counts too; in steps it does not, so that a long episode never waits on
+        // a sampler that waits for it (the two sides' conditions exclude each other, as in `try_sample`).
+        let behind = |st: &State, pending: &[usize]| {
+            let pending_units: u64 = pending.iter().map(|&j| unit.of(&episodes[j])).sum();
+            let own = u64::from(unit == InsertUnit::Episodes);
             spi > 0.0
-                && st.buffer.len() + pending >= self.config.min_episodes
-                && (st.buffer.inserted_episodes() + pending as u64 + 1) as f64 * spi - st.sampled_episodes as f64
+                && st.buffer.len() + pending.len() >= self.config.min_episodes
+                && (unit.inserted(&st.buffer) + pending_units + own) as f64 * spi - st.sampled_episodes as f64
                     > self.config.spi_tolerance
         };
         // Whether `actor`'s episode must wait: the limiter is closed, or it is open but another actor
         // that is waiting has the turn ([`Turns`]). A waiting actor is noted in line.
-        let held = |st: &mut State, pending: usize, actor: u64| {
+        let held = |st: &mut State, pending: &[usize], actor: u64| {
             if spi <= 0.0 {
                 return false;
             }
@@ -512,26 +559,28 @@ impl ReplayService {
             // The samples-per-insert limiter: while the sampler lags too far behind, or another actor
             // has the turn, wait (unlocked) — but first let the episodes before this one be committed
             // and answered.
-            if held(&mut st, take.len(), actor_id) && !answers.is_empty() {
+            if held(&mut st, &take, actor_id) && !answers.is_empty() {
                 rest_from = i;
                 break;
             }
             let mut verdict = None;
             let start = std::time::Instant::now();
             let timeout = hold;
-            while held(&mut st, take.len(), actor_id) {
+            while held(&mut st, &take, actor_id) {
                 if *self.closing.borrow() {
                     verdict = Some(Err(Refusal::RateLimited("replay is shutting down".into())));
                     break;
                 }
                 if start.elapsed() >= timeout {
                     verdict = Some(Err(Refusal::RateLimited(format!(
-                        "insert held back {} ms: the sampler is more than {} episodes behind {} samples per insert ({} sampled for {} inserted)",
+                        "insert held back {} ms: the sampler is more than {} episodes behind {} samples per inserted {} ({} sampled for {} {}s inserted)",
                         timeout.as_millis(),
                         self.config.spi_tolerance,
                         spi,
+                        unit.name(),
                         st.sampled_episodes,
-                        st.buffer.inserted_episodes()
+                        unit.inserted(&st.buffer),
+                        unit.name()
                     ))));
                     break;
                 }
@@ -713,7 +762,8 @@ impl ReplayService {
         // sampled so far, not with this batch, so that with tolerance >= ratio the two sides never both
         // wait.)
         if spi > 0.0
-            && st.sampled_episodes as f64 > spi * st.buffer.inserted_episodes() as f64 + self.config.spi_tolerance
+            && st.sampled_episodes as f64
+                > spi * self.config.insert_unit.inserted(&st.buffer) as f64 + self.config.spi_tolerance
         {
             return Ok(None);
         }

@@ -265,6 +265,39 @@ async fn the_samples_per_insert_ratio_holds_inserts_back_until_the_learner_sampl
     std::fs::remove_dir_all(&data).ok();
 }
 
+#[tokio::test]
+async fn in_steps_the_ratio_counts_each_episode_by_its_length() {
+    // 0.1 sampled episodes per inserted step, 2 episodes' tolerance: what episodes of 10 and 30 steps owe
+    // is 4 sampled episodes, so the third waits; counted in episodes (0.2 owed) it never would.
+    let data = temp_dir("replay-spi-steps");
+    let flags = ["--min-episodes", "1", "--samples-per-insert", "0.1", "--insert-unit", "steps", "--spi-tolerance", "2"];
+    let p = server(&data, &flags);
+    let mut c = client(&p).await;
+    let (tx, rx) = tokio::sync::mpsc::channel(8);
+    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    for (seq, len) in [(0, 10), (1, 30), (2, 10)] {
+        tx.send(episode(5, seq, len)).await.unwrap();
+    }
+    let mut acks = c.insert(req).await.unwrap().into_inner();
+    for seq in 0..2 {
+        assert_eq!(acks.message().await.unwrap().unwrap().seq, seq);
+    }
+    let held = tokio::time::timeout(std::time::Duration::from_millis(700), acks.message()).await;
+    assert!(held.is_err(), "the third insert should wait for the sampler, got {held:?}");
+    assert_eq!(stored(&mut c).await, 2, "a held-back episode is not stored");
+    // One sample of one episode is not enough (3 owed > 2); a second makes it 2, within the tolerance.
+    c.sample(SampleRequest { batch: 1, timeout_ms: 1000 }).await.unwrap();
+    let still = tokio::time::timeout(std::time::Duration::from_millis(500), acks.message()).await;
+    assert!(still.is_err(), "one sampled episode should not release it, got {still:?}");
+    c.sample(SampleRequest { batch: 1, timeout_ms: 1000 }).await.unwrap();
+    let ack = tokio::time::timeout(std::time::Duration::from_secs(5), acks.message()).await;
+    assert_eq!(ack.expect("released").unwrap().unwrap().seq, 2);
+    assert_eq!(stored(&mut c).await, 3);
+    drop(tx);
+    std::fs::remove_dir_all(&data).ok();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tls_serves_https_checked_against_the_ca_and_refuses_plain_text() {
     let dir = temp_dir("replay-tls");

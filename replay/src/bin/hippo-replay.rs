@@ -41,10 +41,16 @@ struct Cli {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     min_episodes: Option<usize>,
-    /// Sampled episodes per inserted episode the rate limiter keeps, both ways (default 0: off).
+    /// Sampled episodes per inserted episode (or step, --insert-unit) the rate limiter keeps, both ways
+    /// (default 0: off).
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     samples_per_insert: Option<f64>,
+    /// What the ratio counts as one insert: an episode, or a step, for environments whose episodes vary
+    /// in length (default episodes).
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    insert_unit: Option<replay::server::InsertUnit>,
     /// How far sampling may run ahead of or behind that ratio, in episodes (default 1000).
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
