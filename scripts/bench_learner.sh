@@ -10,8 +10,8 @@
 #
 # BATCH (episodes of 200 steps per update) other than 16 measures the batch lever: the lines then also give
 # the samples (episode steps) per second.
-# PyTorch comes from PyPI (torch==2.11.0, the libtorch that tch links, with its CUDA wheels: a few GB, once)
-# into a virtual environment under target/bench-venv.
+# PyTorch is the project's Python environment's (scripts/python_env.sh: torch==2.11.0, the libtorch that tch
+# links).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 rounds=${1:-3}
@@ -19,13 +19,8 @@ threads=${2:-2}
 updates=${3:-40}
 batch=${4:-16}
 
-venv=target/bench-venv
-if ! "$venv/bin/python" -c "import torch" 2>/dev/null; then
-  echo "[bench_learner] installing torch==2.11.0 into $venv (once; a few GB from PyPI)" >&2
-  python3 -m venv "$venv"
-  "$venv/bin/pip" install --quiet torch==2.11.0 numpy
-fi
 scripts/setup.sh
+python=$(scripts/python_env.sh)
 cargo build --release --locked --quiet -p cli --bin hippo
 
 rate() { grep '^updates/s' | awk '{print $2}'; }
@@ -34,8 +29,8 @@ rate() { grep '^updates/s' | awk '{print $2}'; }
 torch_env=(env MALLOC_MMAP_THRESHOLD_=268435456 MALLOC_TRIM_THRESHOLD_=1073741824 MALLOC_TOP_PAD_=67108864)
 py=() pyo=() serial=() split=()
 for r in $(seq "$rounds"); do
-  py+=("$("${torch_env[@]}" "$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --batch "$batch" | rate)")
-  pyo+=("$("${torch_env[@]}" "$venv/bin/python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --batch "$batch" --overlap | rate)")
+  py+=("$("${torch_env[@]}" "$python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --batch "$batch" | rate)")
+  pyo+=("$("${torch_env[@]}" "$python" scripts/bench_learner_torch.py --threads "$threads" --updates "$updates" --batch "$batch" --overlap | rate)")
   out=$(target/release/hippo bench-learner --threads "$threads" --updates "$updates" --batch "$batch")
   rates=$(rate <<<"$out")
   serial+=("$(sed -n 1p <<<"$rates")")
@@ -44,7 +39,7 @@ for r in $(seq "$rounds"); do
     "hippo ${serial[-1]}, ${split[-1]:-n/a}"
 done
 grep -m1 '^machine' <<<"$out"
-peak=$("$venv/bin/python" - "$threads" <<'PY'
+peak=$("$python" - "$threads" <<'PY'
 import sys, time, torch
 torch.set_num_threads(int(sys.argv[1]))
 n = 2048

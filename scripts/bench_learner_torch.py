@@ -9,22 +9,22 @@ it reaches the critic; gradient clipping, Adam on both, soft target updates).
 Two schedules, as hippo has:
 - serial: every operation in turn on one Python thread, with --threads intra-op threads;
 - overlap (--overlap): the critic's half (the target policy's head, the target critic, critic loss, its
-  backward and Adam step, its target update) and the actor's half (the target policy's trunk, its own
-  forward, loss, backward and Adam step) on two Python threads, each with half the intra-op threads;
+  backward and Adam step, its target update) on the calling thread and the actor's half (the target
+  policy's trunk, its own forward, loss, backward and Adam step) on one `threading.Thread` started for
+  the update, with half the intra-op threads each (`torch.set_num_threads` before either starts);
   PyTorch's eager ops and autograd release the GIL, so the halves run at once. As in hippo, the actor's
   half runs the target policy's trunk and hands its features to the critic's half, which applies the
-  target policy's head to them; the critic's half hands its history features to the actor's half.
+  target policy's head to them; the critic's half hands its history features to the actor's half (each
+  through a `Handoff`: an event and a slot).
 
 Usage: python scripts/bench_learner_torch.py [--batch 16] [--steps 200] [--updates 50] [--threads 2] [--overlap]
-(scripts/bench_learner.sh installs PyTorch into target/bench-venv and runs this beside `hippo bench-learner`, in rounds.)
+(scripts/bench_learner.sh runs this with the project's Python environment beside `hippo bench-learner`, in rounds.)
 """
 import argparse
 import copy
 import platform
-import queue
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import torch
 import torch.nn as nn
@@ -85,6 +85,22 @@ class FrozenHead:
         return z.squeeze(2)
 
 
+class Handoff:
+    """One value passed from one half of the update to the other."""
+
+    def __init__(self):
+        self._ready = threading.Event()
+        self._value = None
+
+    def put(self, value):
+        self._value = value
+        self._ready.set()
+
+    def get(self):
+        self._ready.wait()
+        return self._value
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=16)
@@ -93,7 +109,9 @@ def main():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--overlap", action="store_true", help="the critic's and the actor's halves on two threads")
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
+    # With the halves side by side each gets half the intra-op threads; a thread started later inherits
+    # the setting.
+    torch.set_num_threads(max(1, args.threads // 2) if args.overlap else args.threads)
     torch.manual_seed(0)
     n, t = args.batch, args.steps
     actor, critic = Actor(2, 1), Critic(2, 1)
@@ -162,9 +180,6 @@ def main():
         actor_opt.step()
         add((t1 - t0, t2 - t1, time.perf_counter() - t2))
 
-    each = max(1, args.threads // 2)
-    pool = ThreadPoolExecutor(2, initializer=torch.set_num_threads, initargs=(each,)) if args.overlap else None
-
     def update():
         idx = torch.randint(0, episodes, (n,))
         obs, act, rew = data_obs[idx], data_act[idx], data_rew[idx]
@@ -172,16 +187,16 @@ def main():
         mask = torch.ones(n, t)
         not_done = torch.ones(n, t)
         frozen = FrozenHead(critic.head)
-        features, nexts = queue.Queue(), queue.Queue()
-        if pool is None:
+        features, nexts = Handoff(), Handoff()
+        if not args.overlap:
             target_pass(obs, prev, nexts)
             critic_half(obs, prev, act, rew, mask, not_done, features, nexts)
             actor_half(obs, prev, mask, frozen, features)
         else:
-            c = pool.submit(critic_half, obs, prev, act, rew, mask, not_done, features, nexts)
-            a = pool.submit(actor_half, obs, prev, mask, frozen, features, nexts)
-            c.result()
-            a.result()
+            actor_thread = threading.Thread(target=actor_half, args=(obs, prev, mask, frozen, features, nexts))
+            actor_thread.start()
+            critic_half(obs, prev, act, rew, mask, not_done, features, nexts)
+            actor_thread.join()
         # The actor's target moves after both halves: the critic's half reads it.
         soft_update(target_actor, actor)
 
@@ -193,7 +208,7 @@ def main():
         update()
     total = time.perf_counter() - start
     u = args.updates
-    how = "critic and actor halves on two threads" if pool else "one half after the other"
+    how = "critic and actor halves on two threads" if args.overlap else "one half after the other"
     print(f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}")
     print(f"pytorch learner update, batch {n} episodes x {t} steps, {args.threads} threads, {how}")
     print(f"updates/s: {u / total:.1f}")
@@ -201,8 +216,6 @@ def main():
         f"per update (ms): forward {1e3 * phases[0] / u:.2f}, backward {1e3 * phases[1] / u:.2f}, "
         f"optimizer {1e3 * phases[2] / u:.2f} (summed over both halves), wall total {1e3 * total / u:.2f}"
     )
-    if pool:
-        pool.shutdown()
 
 
 if __name__ == "__main__":
