@@ -108,3 +108,16 @@ fn each_network_travels_with_its_target_and_optimiser() {
         assert_eq!(found, home, "{needle} outside learner/src/trained.rs");
     }
 }
+
+#[test]
+fn the_front_doors_only_parse_and_dispatch() {
+    // hippo-actor's main.rs holds the argument types' enum and one call per subcommand; the work is in
+    // the subcommands' modules.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let main = std::fs::read_to_string(root.join("actor/src/bin/hippo-actor/main.rs")).unwrap();
+    let body = &main[main.find("fn main()").expect("fn main")..];
+    assert!(body.lines().count() <= 15, "hippo-actor's main is {} lines:\n{body}", body.lines().count());
+    for module in ["run", "demo", "trace", "bench", "select"] {
+        assert!(main.contains(&format!("mod {module};")), "hippo-actor lacks its {module} module");
+    }
+}

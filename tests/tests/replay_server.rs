@@ -270,7 +270,8 @@ async fn in_steps_the_ratio_counts_each_episode_by_its_length() {
     // 0.1 sampled episodes per inserted step, 2 episodes' tolerance: what episodes of 10 and 30 steps owe
     // is 4 sampled episodes, so the third waits; counted in episodes (0.2 owed) it never would.
     let data = temp_dir("replay-spi-steps");
-    let flags = ["--min-episodes", "1", "--samples-per-insert", "0.1", "--insert-unit", "steps", "--spi-tolerance", "2"];
+    let flags =
+        ["--min-episodes", "1", "--samples-per-insert", "0.1", "--insert-unit", "steps", "--spi-tolerance", "2"];
     let p = server(&data, &flags);
     let mut c = client(&p).await;
     let (tx, rx) = tokio::sync::mpsc::channel(8);
