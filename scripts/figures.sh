@@ -115,6 +115,11 @@ for s in 1 2 3; do gym+=("DDPG=$Q/pendulum-p-ddpg-seed$s.eval.csv"); done
 for f in $Q/sb3-recurrent-ppo-seed*.eval.csv; do [[ -f $f ]] && gym+=("SB3 RecurrentPPO=$f"); done
 plot "${gym[@]}" --band range --title "Gymnasium Pendulum-v1, cos and sin only (Python actors): evaluation return" \
   --out "$out/gym-pendulum/pendulum-p.png"
+gym=()
+for s in 1 2 3; do gym+=("RDPG-LSTM=$Q/pendulum-v-rdpg-seed$s.eval.csv"); done
+for s in 1 2 3; do gym+=("DDPG=$Q/pendulum-v-ddpg-seed$s.eval.csv"); done
+plot "${gym[@]}" --band range --title "Pendulum-v1, velocity only: eval return (band: range over seeds)" \
+  --out "$out/gym-pendulum/pendulum-v.png"
 
 # The chaos soak's timeline (docs/chaos.md), from its committed CSVs.
 python3 scripts/chaos_timeline.py results/chaos "$out/chaos/timeline.svg"
