@@ -35,6 +35,7 @@ pub mod metrics;
 pub mod nets;
 pub mod plot;
 pub mod probe;
+pub mod reports;
 pub mod run;
 pub mod service;
 pub mod tensorboard;

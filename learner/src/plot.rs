@@ -197,7 +197,7 @@ const PLATFORM_COLOUR: [u8; 3] = [190, 228, 190];
 
 /// Water-maze episodes as the paper's figure 3 draws them: per episode the tank, the hidden platform and
 /// the path of each attempt, a dot where each starts. Up to six episodes, three to a row.
-pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::eval::MazeTrajectory]) -> Result<()> {
+pub fn maze_trajectories(path: &Path, title: &str, episodes: &[crate::reports::MazeTrajectory]) -> Result<()> {
     use tasks::watermaze::{PLATFORM_RADIUS, TANK_RADIUS};
     let mut c = Canvas::new();
     let (cols, top) = (3usize, 60.0);

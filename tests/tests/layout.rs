@@ -110,6 +110,20 @@ fn each_network_travels_with_its_target_and_optimiser() {
 }
 
 #[test]
+fn the_evaluation_protocol_is_apart_from_hippo_eval_s_reports() {
+    // learner::eval is what both modes record; the files only `hippo eval` writes are learner::reports'.
+    for (needle, home) in [
+        ("fn greedy_episodes(", "learner/src/eval.rs"),
+        ("fn csv_row(", "learner/src/eval.rs"),
+        ("fn watermaze_trajectories(", "learner/src/reports.rs"),
+        ("fn steps_csv_rows(", "learner/src/reports.rs"),
+        ("fn episode_scenes(", "learner/src/reports.rs"),
+    ] {
+        assert_eq!(sources_containing("learner/src", needle), [home], "{needle}");
+    }
+}
+
+#[test]
 fn the_front_doors_only_parse_and_dispatch() {
     // hippo-actor's main.rs holds the argument types' enum and one call per subcommand; the work is in
     // the subcommands' modules.

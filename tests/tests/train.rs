@@ -317,7 +317,7 @@ updates_per_env_step = 0.25
     let text = std::fs::read_to_string(&per_episode).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 3, "{text}");
-    assert_eq!(lines[0], learner::eval::EPISODES_CSV_HEADER);
+    assert_eq!(lines[0], learner::reports::EPISODES_CSV_HEADER);
     let returns: Vec<f64> = lines[1..].iter().map(|l| l.split(',').nth(3).unwrap().parse().unwrap()).collect();
     let newest = rows.last().unwrap().return_mean;
     assert!((returns.iter().sum::<f64>() / 2.0 - newest).abs() < 1e-9, "{returns:?} against {newest}");

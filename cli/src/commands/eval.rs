@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use contract::Episode;
 use learner::agent::Agent;
 use learner::config::TrainConfig;
-use learner::{checkpoint, eval, plot};
+use learner::{checkpoint, eval, plot, reports};
 use policy::rollout::EpisodeInfo;
 
 use super::print_eval;
@@ -137,11 +137,15 @@ pub fn run(args: Args) -> Result<()> {
     // Every checkpoint was evaluated (there is at least one); the reports read the last one's episodes.
     let Some((env_steps, runs)) = last else { return Ok(()) };
     if let Some(path) = &args.episodes_csv {
-        write_csv(path, eval::EPISODES_CSV_HEADER, eval::episodes_csv_rows(&runs[..episodes]))?;
+        write_csv(path, reports::EPISODES_CSV_HEADER, reports::episodes_csv_rows(&runs[..episodes]))?;
         println!("episodes {}", path.display());
     }
     if let Some(path) = &args.steps_csv {
-        write_csv(path, &eval::steps_csv_header(spec.obs_dim, spec.act_dim), eval::steps_csv_rows(&runs[..episodes]))?;
+        write_csv(
+            path,
+            &reports::steps_csv_header(spec.obs_dim, spec.act_dim),
+            reports::steps_csv_rows(&runs[..episodes]),
+        )?;
         println!("steps {}", path.display());
     }
     if args.attempts_csv.is_some() || drawn {
@@ -229,10 +233,10 @@ fn create_csv<'a>(csv: Option<&'a Path>, run_dir: &Path) -> Result<Option<(File,
 /// The water maze's reports on the last checkpoint's episodes: `--attempts-csv` (of the --episodes),
 /// `--trajectories` and `--trajectories-csv` (of the first six).
 fn watermaze_reports(args: &Args, config: &TrainConfig, env_steps: u64, runs: &Runs) -> Result<()> {
-    let paths = eval::watermaze_trajectories(config.task("hippo eval")?, runs)?;
+    let paths = reports::watermaze_trajectories(config.task("hippo eval")?, runs)?;
     if let Some(path) = &args.attempts_csv {
-        let rows = eval::attempts_csv_rows(&paths[..args.episodes.min(paths.len())]);
-        write_csv(path, eval::ATTEMPTS_CSV_HEADER, rows)?;
+        let rows = reports::attempts_csv_rows(&paths[..args.episodes.min(paths.len())]);
+        write_csv(path, reports::ATTEMPTS_CSV_HEADER, rows)?;
         println!("attempts {}", path.display());
     }
     if let Some(png) = &args.trajectories {
@@ -241,7 +245,11 @@ fn watermaze_reports(args: &Args, config: &TrainConfig, env_steps: u64, runs: &R
         println!("trajectories {}", png.display());
     }
     if let Some(path) = &args.trajectories_csv {
-        write_csv(path, eval::TRAJECTORIES_CSV_HEADER, eval::trajectories_csv_rows(&paths[..6.min(paths.len())]))?;
+        write_csv(
+            path,
+            reports::TRAJECTORIES_CSV_HEADER,
+            reports::trajectories_csv_rows(&paths[..6.min(paths.len())]),
+        )?;
         println!("trajectories {}", path.display());
     }
     Ok(())
@@ -271,10 +279,10 @@ fn frame_strip(
     let title = format!("{}: greedy episode at {env_steps} env steps ({outcome}return {ret:.1})", spec.name);
     let per_row = if n <= 8 { n } else { n.div_ceil(2) };
     if let Some(shape) = spec.frame {
-        let pixels = eval::episode_frames(spec, episode, &steps).map_err(anyhow::Error::msg)?;
+        let pixels = reports::episode_frames(spec, episode, &steps).map_err(anyhow::Error::msg)?;
         plot::pixel_strip(png, &title, shape, &labels.zip(pixels).collect::<Vec<_>>(), per_row)?;
     } else {
-        let scenes = eval::episode_scenes(config.task("hippo eval")?, episode, info.seed, &steps)?;
+        let scenes = reports::episode_scenes(config.task("hippo eval")?, episode, info.seed, &steps)?;
         plot::frame_strip(png, &title, &labels.zip(scenes).collect::<Vec<_>>(), per_row)?;
     }
     println!("frames {}", png.display());

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use learner::{eval, plot};
+use learner::{plot, reports};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -19,7 +19,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let Args { csv, out, title } = args;
-    let paths = eval::read_trajectories_csv(&csv)?;
+    let paths = reports::read_trajectories_csv(&csv)?;
     if paths.is_empty() {
         bail!("{}: no episode in it", csv.display());
     }
