@@ -10,7 +10,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 hippo=${1:?usage: scripts/figures.sh HIPPO_BINARY [OUT_DIR]}
 out=${2:-results}
 mkdir -p "$out/watermaze" "$out/cartpole" "$out/reacher" "$out/gripper" "$out/chaos" "$out/pixel-pendulum" "$out/pixel-reacher" \
-  "$out/gym-pendulum"
+  "$out/gym-pendulum" "$out/gym-mujoco"
 plot() { "$hippo" plot "$@" | sed 's/^/  /'; }
 
 P=results/pendulum
@@ -120,6 +120,13 @@ for s in 1 2 3; do gym+=("RDPG-LSTM=$Q/pendulum-v-rdpg-seed$s.eval.csv"); done
 for s in 1 2 3; do gym+=("DDPG=$Q/pendulum-v-ddpg-seed$s.eval.csv"); done
 plot "${gym[@]}" --band range --title "Pendulum-v1, velocity only: eval return (band: range over seeds)" \
   --out "$out/gym-pendulum/pendulum-v.png"
+
+# Gymnasium's InvertedDoublePendulum-v5 from positions only, through Python actors: episodes that terminate.
+M=results/gym-mujoco
+plot "RDPG-LSTM, 1 update / 4 steps=$M/idp-p-rdpg-seed1.eval.csv" "DDPG, 1 update / 4 steps=$M/idp-p-ddpg-seed1.eval.csv" \
+  "RDPG-LSTM, 1 update / 20 steps=$M/idp-p-rdpg-u20-seed1.eval.csv" "DDPG, 1 update / 20 steps=$M/idp-p-ddpg-u20-seed1.eval.csv" \
+  --title "InvertedDoublePendulum-v5, positions only (band: std over 20 episodes)" \
+  --out "$out/gym-mujoco/inverted-double-pendulum-p.png"
 
 # The chaos soak's timeline (docs/chaos.md), from its committed CSVs.
 python3 scripts/chaos_timeline.py results/chaos "$out/chaos/timeline.svg"
