@@ -236,14 +236,20 @@ async fn health_and_reflection_answer() {
     std::fs::remove_dir_all(&data).ok();
 }
 
+/// An actor's `Insert` stream of the episodes sent into `rx`, with the write token.
+fn token_stream(rx: tokio::sync::mpsc::Receiver<Episode>) -> Request<tokio_stream::wrappers::ReceiverStream<Episode>> {
+    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    req
+}
+
 #[tokio::test]
 async fn the_samples_per_insert_ratio_holds_inserts_back_until_the_learner_samples() {
     let data = temp_dir("replay-spi");
     let p = server(&data, &["--min-episodes", "1", "--samples-per-insert", "1", "--spi-tolerance", "2"]);
     let mut c = client(&p).await;
     let (tx, rx) = tokio::sync::mpsc::channel(8);
-    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    let req = token_stream(rx);
     for seq in 0..3 {
         tx.send(episode(5, seq, 10)).await.unwrap();
     }
@@ -275,8 +281,7 @@ async fn in_steps_the_ratio_counts_each_episode_by_its_length() {
     let p = server(&data, &flags);
     let mut c = client(&p).await;
     let (tx, rx) = tokio::sync::mpsc::channel(8);
-    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    let req = token_stream(rx);
     for (seq, len) in [(0, 10), (1, 30), (2, 10)] {
         tx.send(episode(5, seq, len)).await.unwrap();
     }
@@ -310,8 +315,7 @@ async fn tls_serves_https_checked_against_the_ca_and_refuses_plain_text() {
     let mut c = ReplayClient::new(channel);
     // An actor's stream: episodes go in, each acknowledgement comes back while the stream stays open.
     let (tx, rx) = tokio::sync::mpsc::channel(4);
-    let mut req = Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-    req.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().unwrap());
+    let req = token_stream(rx);
     tx.send(episode(1, 0, 5)).await.unwrap();
     let mut acks = c.insert(req).await.unwrap().into_inner();
     let ack = tokio::time::timeout(std::time::Duration::from_secs(5), acks.message()).await;
