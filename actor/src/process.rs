@@ -19,8 +19,8 @@ use proto::v1::{self, PolicyRequest};
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
 use tokio_stream::StreamExt;
-use tonic::Request;
 use tonic::transport::Channel;
+use tonic::{Request, Streaming};
 
 use net::{Backoff, CancellationToken};
 
@@ -186,18 +186,7 @@ pub async fn run_tasks(
     if task_name == tasks::TaskName::External
         && let Some(url) = &config.learner
     {
-        let snapshot = first_snapshot(&config, url, &stop).await?;
-        let a = &snapshot.arch;
-        if (a.obs_dim, a.act_dim) != (spec.obs_dim, spec.act_dim) {
-            anyhow::bail!(
-                "the learner trains episodes of {} observation and {} action values; this environment's have {} \
-                 and {}",
-                a.obs_dim,
-                a.act_dim,
-                spec.obs_dim,
-                spec.act_dim
-            );
-        }
+        let snapshot = confirmed_snapshot(&config, url, &spec, &stop).await?;
         if let Ok(mut l) = latest.lock() {
             *l = Some(Arc::new(snapshot));
         }
@@ -240,30 +229,7 @@ pub async fn run_tasks(
         }
     };
     let start = Instant::now();
-    let mut uploader = uploader;
-    let mut last = (Instant::now(), 0u64);
-    let mut throughput = tokio::time::interval(Duration::from_secs(10));
-    throughput.tick().await;
-    let upload_result = loop {
-        tokio::select! {
-            r = &mut uploader => break r,
-            // The uploader sees the cancellation too, and returns.
-            () = stop.cancelled() => break uploader.await,
-            _ = throughput.tick() => {
-            let steps = stats.steps.load(Ordering::Relaxed);
-            tracing::info!(
-                actor_id,
-                steps,
-                episodes = stats.episodes.load(Ordering::Relaxed),
-                acked = stats.acked.load(Ordering::Relaxed),
-                policy_version = stats.policy_version.load(Ordering::Relaxed),
-                steps_per_s = format!("{:.0}", (steps - last.1) as f64 / last.0.elapsed().as_secs_f64()),
-                "throughput"
-            );
-            last = (Instant::now(), steps);
-            }
-        }
-    };
+    let upload_result = log_throughput(uploader, &stop, &stats, actor_id).await;
     stop.cancel();
     match stepper.join() {
         Ok(r) => r?,
@@ -276,6 +242,61 @@ pub async fn run_tasks(
     upload_result??;
     tracing::info!(seconds = start.elapsed().as_secs_f64(), "actor stopped");
     Ok(stats)
+}
+
+/// The learner's first snapshot, for an external environment's instances: refused unless it trains
+/// episodes of `spec`'s observation and action sizes.
+async fn confirmed_snapshot(
+    config: &ActorConfig,
+    url: &str,
+    spec: &tasks::TaskSpec,
+    stop: &CancellationToken,
+) -> anyhow::Result<PolicySnapshot> {
+    let snapshot = first_snapshot(config, url, stop).await?;
+    let a = &snapshot.arch;
+    if (a.obs_dim, a.act_dim) != (spec.obs_dim, spec.act_dim) {
+        anyhow::bail!(
+            "the learner trains episodes of {} observation and {} action values; this environment's have {} \
+             and {}",
+            a.obs_dim,
+            a.act_dim,
+            spec.obs_dim,
+            spec.act_dim
+        );
+    }
+    Ok(snapshot)
+}
+
+/// Logs the actor's throughput every 10 s until the uploader returns (it sees `stop` too), and gives
+/// back what it returned.
+async fn log_throughput(
+    mut uploader: tokio::task::JoinHandle<anyhow::Result<()>>,
+    stop: &CancellationToken,
+    stats: &ActorStats,
+    actor_id: u64,
+) -> Result<anyhow::Result<()>, tokio::task::JoinError> {
+    let mut last = (Instant::now(), 0u64);
+    let mut throughput = tokio::time::interval(Duration::from_secs(10));
+    throughput.tick().await;
+    loop {
+        tokio::select! {
+            r = &mut uploader => return r,
+            () = stop.cancelled() => return uploader.await,
+            _ = throughput.tick() => {
+                let steps = stats.steps.load(Ordering::Relaxed);
+                tracing::info!(
+                    actor_id,
+                    steps,
+                    episodes = stats.episodes.load(Ordering::Relaxed),
+                    acked = stats.acked.load(Ordering::Relaxed),
+                    policy_version = stats.policy_version.load(Ordering::Relaxed),
+                    steps_per_s = format!("{:.0}", (steps - last.1) as f64 / last.0.elapsed().as_secs_f64()),
+                    "throughput"
+                );
+                last = (Instant::now(), steps);
+            }
+        }
+    }
 }
 
 /// The actor process's [`Wiring`]: the newest snapshot the learner streamed, warm-up counted over this
@@ -464,42 +485,88 @@ const IN_FLIGHT: usize = 4;
 /// Streams episodes to the replay server, resending the unacknowledged ones after every reconnect.
 async fn upload(
     config: ActorConfig,
-    mut episodes: mpsc::Receiver<contract::Episode>,
+    episodes: mpsc::Receiver<contract::Episode>,
     stats: Arc<ActorStats>,
-    mut ack_log: AckLog,
+    ack_log: AckLog,
     stop: CancellationToken,
 ) -> anyhow::Result<()> {
-    let mut unacked: VecDeque<v1::Episode> = VecDeque::new();
-    let mut backoff = Backoff::default();
-    let mut closed = false;
+    let mut upload = Upload {
+        config,
+        episodes,
+        stats,
+        ack_log,
+        stop,
+        unacked: VecDeque::new(),
+        backoff: Backoff::default(),
+        closed: false,
+    };
     loop {
-        if stop.is_cancelled() || (closed && unacked.is_empty()) {
+        if upload.stop.is_cancelled() || (upload.closed && upload.unacked.is_empty()) {
             return Ok(());
         }
-        let client = match connect(&config).await {
+        let client = match connect(&upload.config).await {
             Ok(c) => c,
             Err(e) => {
-                let wait = backoff.next_delay();
-                tracing::warn!(error = %e, retry_in_ms = wait.as_millis() as u64, "replay unreachable");
-                tokio::time::sleep(wait).await;
-                // Keep accepting finished episodes while disconnected, up to a bound; past it the stepping
-                // thread waits on its channel instead of the memory growing for as long as replay is away.
-                while unacked.len() < MAX_UNACKED
-                    && let Ok(e) = episodes.try_recv()
-                {
-                    unacked.push_back(v1::Episode::from(&e));
-                }
+                upload.unreachable(e).await;
                 continue;
             }
         };
-        let mut client = client;
-        // The stream opens with every unacknowledged episode, then carries new ones as they finish. (The
-        // resends are part of the stream itself: queueing them into the channel before the call would
-        // wait forever once more than the channel holds were outstanding.)
+        let Some((sender, acks)) = upload.open(client).await? else { continue };
+        if upload.stream(sender, acks).await? == StreamEnd::Done {
+            return Ok(());
+        }
+    }
+}
+
+/// The gRPC uploader's state across its streams: what is sent but not acknowledged, and whether the
+/// stepping thread's channel has closed.
+struct Upload {
+    config: ActorConfig,
+    episodes: mpsc::Receiver<contract::Episode>,
+    stats: Arc<ActorStats>,
+    ack_log: AckLog,
+    stop: CancellationToken,
+    unacked: VecDeque<v1::Episode>,
+    backoff: Backoff,
+    closed: bool,
+}
+
+/// How one insert stream ended.
+#[derive(Debug, PartialEq, Eq)]
+enum StreamEnd {
+    /// Stopped, or every episode is acknowledged and no more will come.
+    Done,
+    /// Broken, stalled or closed by replay: the unacknowledged episodes go again on a new stream.
+    Reconnect,
+}
+
+impl Upload {
+    /// Replay could not be reached: waits out the backoff, then takes in finished episodes while
+    /// disconnected, up to a bound; past it the stepping thread waits on its channel instead of the memory
+    /// growing for as long as replay is away.
+    async fn unreachable(&mut self, error: anyhow::Error) {
+        let wait = self.backoff.next_delay();
+        tracing::warn!(error = %error, retry_in_ms = wait.as_millis() as u64, "replay unreachable");
+        tokio::time::sleep(wait).await;
+        while self.unacked.len() < MAX_UNACKED
+            && let Ok(e) = self.episodes.try_recv()
+        {
+            self.unacked.push_back(v1::Episode::from(&e));
+        }
+    }
+
+    /// Opens an insert stream that starts with every unacknowledged episode and then carries what the
+    /// returned sender sends, with the write token. The resends are part of the stream itself: queueing
+    /// them into the channel before the call would wait forever once more than the channel holds were
+    /// outstanding. `None`: the call failed, after a backoff; an error: the token was refused.
+    async fn open(
+        &mut self,
+        mut client: ReplayClient<Channel>,
+    ) -> anyhow::Result<Option<(mpsc::Sender<v1::Episode>, Streaming<v1::InsertAck>)>> {
         let (stream_tx, stream_rx) = mpsc::channel::<v1::Episode>(64);
-        let resend = tokio_stream::iter(unacked.iter().cloned().collect::<Vec<_>>());
+        let resend = tokio_stream::iter(self.unacked.iter().cloned().collect::<Vec<_>>());
         let mut req = Request::new(resend.chain(tokio_stream::wrappers::ReceiverStream::new(stream_rx)));
-        if let Some(t) = &config.token {
+        if let Some(t) = &self.config.token {
             match format!("Bearer {t}").parse() {
                 Ok(v) => {
                     req.metadata_mut().insert("authorization", v);
@@ -507,59 +574,67 @@ async fn upload(
                 Err(_) => anyhow::bail!("the token contains characters not allowed in a header"),
             }
         }
-        let mut acks = match client.insert(req).await {
-            Ok(r) => r.into_inner(),
+        match client.insert(req).await {
+            Ok(r) => Ok(Some((stream_tx, r.into_inner()))),
             Err(status) if status.code() == tonic::Code::Unauthenticated => {
                 anyhow::bail!("replay refused the write token: {}", status.message())
             }
             Err(status) => {
                 tracing::warn!(%status, "insert stream failed; reconnecting");
-                tokio::time::sleep(backoff.next_delay()).await;
-                continue;
+                tokio::time::sleep(self.backoff.next_delay()).await;
+                Ok(None)
             }
-        };
-        let sender = stream_tx;
+        }
+    }
+
+    /// Sends new episodes on one stream and takes in its acknowledgements until it breaks, stalls, or the
+    /// work is done. An error: replay refused an episode, or the ack log could not be written.
+    async fn stream(
+        &mut self,
+        sender: mpsc::Sender<v1::Episode>,
+        mut acks: Streaming<v1::InsertAck>,
+    ) -> anyhow::Result<StreamEnd> {
         let mut last_ack = Instant::now();
         loop {
             tokio::select! {
                 // Stopped: what is not acknowledged is not kept (as for a killed actor); acknowledgements
                 // that arrive faster than the stall check's tick must not keep the stop waiting.
-                () = stop.cancelled() => return Ok(()),
+                () = self.stop.cancelled() => return Ok(StreamEnd::Done),
                 // A new episode only while the stream has room for it, so that it is queued without
                 // waiting: a send that waited for replay to read (replay reads on once the episodes
                 // before it are stored, which the rate limiter may spread over minutes) would leave the
                 // acknowledgements unread and the stall check unchecked all that while. And only while
                 // fewer than IN_FLIGHT wait for their acknowledgement.
-                next = episodes.recv(), if !closed && sender.capacity() > 0 && unacked.len() < IN_FLIGHT => match next.map(|e| v1::Episode::from(&e)) {
+                next = self.episodes.recv(), if !self.closed && sender.capacity() > 0 && self.unacked.len() < IN_FLIGHT => match next.map(|e| v1::Episode::from(&e)) {
                     Some(e) => {
-                        if unacked.is_empty() {
+                        if self.unacked.is_empty() {
                             last_ack = Instant::now(); // the wait for an answer starts now
                         }
-                        unacked.push_back(e.clone());
+                        self.unacked.push_back(e.clone());
                         // This task is the only sender and saw room: the episode is queued at once.
                         if sender.try_send(e).is_err() {
-                            break;
+                            return Ok(StreamEnd::Reconnect);
                         }
                     }
                     None => {
-                        closed = true;
-                        if unacked.is_empty() { return Ok(()); }
+                        self.closed = true;
+                        if self.unacked.is_empty() { return Ok(StreamEnd::Done); }
                     }
                 },
                 ack = acks.message() => match ack {
                     Ok(Some(ack)) => {
                         last_ack = Instant::now();
-                        backoff.reset();
-                        if let Some(pos) = unacked.iter().position(|e| e.actor_id == ack.actor_id && e.seq == ack.seq) {
-                            unacked.remove(pos);
+                        self.backoff.reset();
+                        if let Some(pos) = self.unacked.iter().position(|e| e.actor_id == ack.actor_id && e.seq == ack.seq) {
+                            self.unacked.remove(pos);
                         }
-                        stats.acked.fetch_add(1, Ordering::Relaxed);
-                        ack_log.acked(ack.actor_id, ack.seq)?;
-                        if closed && unacked.is_empty() {
-                            return Ok(());
+                        self.stats.acked.fetch_add(1, Ordering::Relaxed);
+                        self.ack_log.acked(ack.actor_id, ack.seq)?;
+                        if self.closed && self.unacked.is_empty() {
+                            return Ok(StreamEnd::Done);
                         }
                     }
-                    Ok(None) => break,
+                    Ok(None) => return Ok(StreamEnd::Reconnect),
                     Err(status) if matches!(status.code(), tonic::Code::InvalidArgument | tonic::Code::FailedPrecondition) => {
                         anyhow::bail!("replay refused an episode: {}", status.message());
                     }
@@ -567,19 +642,19 @@ async fn upload(
                         // A full disk (RESOURCE_EXHAUSTED), a restarting server, a failing write: the
                         // unacknowledged episodes go again on a new stream, after a backoff that only
                         // an acknowledgement resets.
-                        let wait = backoff.next_delay();
-                        tracing::warn!(%status, unacked = unacked.len(), retry_in_ms = wait.as_millis() as u64, "insert stream broke; resending on a new one");
+                        let wait = self.backoff.next_delay();
+                        tracing::warn!(%status, unacked = self.unacked.len(), retry_in_ms = wait.as_millis() as u64, "insert stream broke; resending on a new one");
                         tokio::time::sleep(wait).await;
-                        break;
+                        return Ok(StreamEnd::Reconnect);
                     }
                 },
                 _ = tokio::time::sleep(Duration::from_millis(200)) => {
-                    if stop.is_cancelled() { return Ok(()); }
+                    if self.stop.is_cancelled() { return Ok(StreamEnd::Done); }
                     // Replay answers within its insert timeout (or within seconds while it compacts); a
                     // stream silent for longer than that with episodes outstanding is broken.
-                    if !unacked.is_empty() && last_ack.elapsed() > ACK_STALL {
-                        tracing::warn!(unacked = unacked.len(), seconds = ACK_STALL.as_secs(), "no acknowledgement; reconnecting and resending");
-                        break;
+                    if !self.unacked.is_empty() && last_ack.elapsed() > ACK_STALL {
+                        tracing::warn!(unacked = self.unacked.len(), seconds = ACK_STALL.as_secs(), "no acknowledgement; reconnecting and resending");
+                        return Ok(StreamEnd::Reconnect);
                     }
                 }
             }

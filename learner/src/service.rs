@@ -313,17 +313,16 @@ pub async fn run(
     let mut run = Run::open(&config, &spec, &options.run_dir, Start::Resume, device)?;
     run.learner.state.snapshot_version += 1;
     let learner = &run.learner;
-    let stats = Stats {
+    let first = Arc::new(v1::PolicySnapshot::from(&learner.snapshot()));
+    let (policy_tx, policy_rx) = watch::channel(first);
+    let stats = Arc::new(Mutex::new(Stats {
         updates: learner.agent.updates,
         env_steps: learner.state.env_steps,
         snapshot_version: learner.state.snapshot_version,
         sampled_steps: learner.state.sampled_steps,
         last_checkpoint_updates: learner.agent.updates,
         ..Stats::default()
-    };
-    let first = Arc::new(v1::PolicySnapshot::from(&learner.snapshot()));
-    let (policy_tx, policy_rx) = watch::channel(first);
-    let stats = Arc::new(Mutex::new(stats));
+    }));
     let (ckpt_tx, ckpt_rx) = std::sync::mpsc::channel::<CheckpointReq>();
 
     // Prefetch: sample from replay ahead of the update thread.
@@ -386,6 +385,22 @@ pub async fn run(
         recorder: eval_tx,
     };
     tokio::spawn(serve_metrics(metrics, Arc::clone(&stats), evals, stop.clone()));
+    serve_grpc(service, grpc, &options, &stop).await?;
+    stop.cancel();
+    prefetch.await??;
+    match updater.join() {
+        Ok(r) => r,
+        Err(_) => anyhow::bail!("the update thread panicked"),
+    }
+}
+
+/// Serves the learner's gRPC API (with health and reflection) on `grpc` until `stop`.
+async fn serve_grpc(
+    service: LearnerService,
+    grpc: TcpListener,
+    options: &LearnerOptions,
+    stop: &CancellationToken,
+) -> Result<()> {
     let tls = net::tls_pair(options.tls_cert.as_deref(), options.tls_key.as_deref()).map_err(anyhow::Error::msg)?;
     let mut builder = net::server(tls).map_err(anyhow::Error::msg)?;
     let router = net::with_health_and_reflection::<LearnerServer<LearnerService>>(&mut builder)
@@ -396,12 +411,7 @@ pub async fn run(
         .add_service(LearnerServer::new(service).max_encoding_message_size(limit).max_decoding_message_size(limit))
         .serve_with_incoming_shutdown(net::nodelay(grpc), stop.clone().cancelled_owned())
         .await?;
-    stop.cancel();
-    prefetch.await??;
-    match updater.join() {
-        Ok(r) => r,
-        Err(_) => anyhow::bail!("the update thread panicked"),
-    }
+    Ok(())
 }
 
 /// The learner service's update thread: the run and what it talks to — the prefetched batches, the

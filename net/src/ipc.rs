@@ -310,6 +310,8 @@ fn create_node() -> Result<Node<ipc::Service>, String> {
 
 /// A request the server holds until it answers it.
 type Active = iceoryx2::active_request::ActiveRequest<ipc::Service, [u8], (), [u8], ()>;
+
+type Server = iceoryx2::port::server::Server<ipc::Service, [u8], (), [u8], ()>;
 /// A request's token and episodes, read from its payload ([`decode_request`]).
 type Read<'a> = (&'a [u8], Vec<&'a [u8]>);
 
@@ -377,34 +379,12 @@ pub fn serve<P: Send>(
                 committing = Some((group, shape));
                 progress = true;
             }
-            if ready.is_none() {
-                let mut group = Vec::new();
-                while group.len() < MAX_GROUP {
-                    match server.receive() {
-                        Ok(Some(active)) => group.push(active),
-                        Ok(None) => break,
-                        // Every client's window of requests is held here, waiting for its commit: take
-                        // no more until those are answered.
-                        Err(iceoryx2::port::ReceiveError::ExceedsMaxBorrows) => break,
-                        Err(e) => return Err(format!("iceoryx2 receive: {e:?}")),
-                    }
-                }
-                if !group.is_empty() {
-                    let (shape, work) = {
-                        let decoded: Vec<Option<Read>> =
-                            group.iter().map(|active| decode_request(active.payload())).collect();
-                        let pairs: Vec<(&[u8], &[u8])> = decoded
-                            .iter()
-                            .flatten()
-                            .flat_map(|(token, episodes)| episodes.iter().map(move |e| (*token, *e)))
-                            .collect();
-                        let shape = decoded.iter().map(|d| d.as_ref().map(|(_, e)| e.len())).collect();
-                        (shape, prepare(&pairs))
-                    };
-                    ready = Some((group, shape, work));
-                    last_request = Instant::now();
-                    progress = true;
-                }
+            if ready.is_none()
+                && let Some(taken) = take_group(&server, &mut prepare)?
+            {
+                ready = Some(taken);
+                last_request = Instant::now();
+                progress = true;
             }
             if !progress && ready.is_some() {
                 // Both stages are full: nothing to do until the commit answers.
@@ -424,6 +404,37 @@ pub fn serve<P: Send>(
         }
         Ok(())
     })
+}
+
+/// The requests waiting on `server` (up to [`MAX_GROUP`]), decoded and handed to `prepare` as one
+/// group: the requests, per request the number of episodes it carries (`None`: unreadable), and what
+/// `prepare` made of their `(token, episode bytes)` pairs. `None`: no request waits.
+fn take_group<P>(
+    server: &Server,
+    prepare: &mut impl FnMut(&[(&[u8], &[u8])]) -> P,
+) -> Result<Option<(Vec<Active>, Vec<Option<usize>>, P)>, String> {
+    let mut group = Vec::new();
+    while group.len() < MAX_GROUP {
+        match server.receive() {
+            Ok(Some(active)) => group.push(active),
+            Ok(None) => break,
+            // Every client's window of requests is held here, waiting for its commit: take no more until
+            // those are answered.
+            Err(iceoryx2::port::ReceiveError::ExceedsMaxBorrows) => break,
+            Err(e) => return Err(format!("iceoryx2 receive: {e:?}")),
+        }
+    }
+    if group.is_empty() {
+        return Ok(None);
+    }
+    let (shape, work) = {
+        let decoded: Vec<Option<Read>> = group.iter().map(|active| decode_request(active.payload())).collect();
+        let pairs: Vec<(&[u8], &[u8])> =
+            decoded.iter().flatten().flat_map(|(token, episodes)| episodes.iter().map(move |e| (*token, *e))).collect();
+        let shape = decoded.iter().map(|d| d.as_ref().map(|(_, e)| e.len())).collect();
+        (shape, prepare(&pairs))
+    };
+    Ok(Some((group, shape, work)))
 }
 
 /// Sends each request of `group` its episodes' answers from `answers`, in order.

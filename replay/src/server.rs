@@ -20,7 +20,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 use proto::v1::replay_server::{Replay, ReplayServer};
@@ -377,6 +377,91 @@ pub struct ReplayService {
     counters: Arc<Counters>,
 }
 
+/// What [`ReplayService::admit`] decided for a group commit's episodes.
+struct Admitted {
+    /// One per episode up to `rest_from`, in order; `None` for those taken (answered once committed) and
+    /// for repeats.
+    answers: Vec<Option<Result<InsertAck, Refusal>>>,
+    /// The episodes that go into the log, as indices into the group.
+    take: Vec<usize>,
+    /// Episodes that repeat one taken before them in the group, `(i, j)`: answered as `j` is, once it is
+    /// committed (a duplicate of an episode that then fails is not stored either).
+    repeats: Vec<(usize, usize)>,
+    /// The first episode the rate limiter held back behind the others: it and those after it are offered
+    /// again.
+    rest_from: usize,
+}
+
+/// The samples-per-insert limiter's view of one group commit.
+struct Limiter<'a> {
+    config: &'a ReplayConfig,
+    episodes: &'a [Episode],
+}
+
+impl Limiter<'_> {
+    fn on(&self) -> bool {
+        self.config.samples_per_insert > 0.0
+    }
+
+    /// Whether the sampler lags too far behind. `pending`: the episodes of this group taken but not
+    /// inserted yet, counted as inserted. In episodes the one asking counts too; in steps it does not, so
+    /// that a long episode never waits on a sampler that waits for it (the two sides' conditions exclude
+    /// each other, as in `try_sample`).
+    fn behind(&self, st: &State, pending: &[usize]) -> bool {
+        let unit = self.config.insert_unit;
+        let pending_units: u64 = pending.iter().map(|&j| unit.of(&self.episodes[j])).sum();
+        let own = u64::from(unit == InsertUnit::Episodes);
+        self.on()
+            && st.buffer.len() + pending.len() >= self.config.min_episodes
+            && (unit.inserted(&st.buffer) + pending_units + own) as f64 * self.config.samples_per_insert
+                - st.sampled_episodes as f64
+                > self.config.spi_tolerance
+    }
+
+    /// Whether `actor`'s episode must wait: the limiter is closed, or it is open but another actor that is
+    /// waiting has the turn ([`Turns`]). A waiting actor is noted in line.
+    fn held(&self, st: &mut State, pending: &[usize], actor: u64) -> bool {
+        if !self.on() {
+            return false;
+        }
+        let now = std::time::Instant::now();
+        let closed = self.behind(st, pending);
+        let turn = st.turns.may_go(actor, now);
+        if closed {
+            st.turns.waits(actor, now);
+        }
+        closed || !turn
+    }
+
+    /// The refusal's message for an episode held back `hold`.
+    fn why_held(&self, st: &State, hold: Duration) -> String {
+        let unit = self.config.insert_unit;
+        format!(
+            "insert held back {} ms: the sampler is more than {} episodes behind {} samples per inserted {} ({} sampled for {} {}s inserted)",
+            hold.as_millis(),
+            self.config.spi_tolerance,
+            self.config.samples_per_insert,
+            unit.name(),
+            st.sampled_episodes,
+            unit.inserted(&st.buffer),
+            unit.name()
+        )
+    }
+}
+
+/// Compacts the log if it is due, after a write (or a failed one).
+fn compact_if_due(st: &mut State) {
+    let State { log, buffer, next_seq, storage, .. } = st;
+    match log.maybe_compact(buffer, next_seq) {
+        Ok(Compaction::Done) => tracing::info!(bytes = log.len_bytes(), "episode log compacted"),
+        Ok(Compaction::NotDue) => {}
+        Ok(Compaction::NoRoom { free, needed }) => storage.no_room(free, needed),
+        // The episodes are durable in the old log (the failed copy is deleted); the next write tries
+        // again.
+        Err(e) => tracing::error!(error = %e, "episode log compaction failed"),
+    }
+}
+
 impl std::fmt::Debug for ReplayService {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ReplayService").field("config", &self.config).finish_non_exhaustive()
@@ -481,61 +566,77 @@ impl ReplayService {
         self.insert_validated_within(episodes, validity, hold)
     }
 
-    /// [`Self::insert_durable_within`] with each episode's [`Episode::validate`] already done.
+    /// [`Self::insert_durable_within`] with each episode's [`Episode::validate`] already done: admits the
+    /// group's episodes one by one under the lock ([`Self::admit`]), writes the admitted ones to the log
+    /// with one fsync and then stores them ([`Self::commit`]), and answers every episode in order.
     fn insert_validated_within(
         &self,
         mut episodes: Vec<Episode>,
-        mut validity: Vec<Result<(), EpisodeError>>,
+        validity: Vec<Result<(), EpisodeError>>,
         hold: Duration,
     ) -> (Vec<Result<InsertAck, Refusal>>, Vec<Episode>) {
-        let mut answers: Vec<Option<Result<InsertAck, Refusal>>> = Vec::with_capacity(episodes.len());
-        let mut st = match self.state.lock() {
-            Ok(st) => st,
-            Err(_) => return (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new()),
-        };
-        // Which episodes go into the log (indices into `episodes`), checked one by one exactly as alone.
-        let mut take: Vec<usize> = Vec::new();
-        let spi = self.config.samples_per_insert;
-        let unit = self.config.insert_unit;
-        // `pending`: the episodes of this group taken but not inserted yet, counted as inserted. In
-        // episodes the one asking counts too; in steps it does not, so that a long episode never waits on
-        // a sampler that waits for it (the two sides' conditions exclude each other, as in `try_sample`).
-        let behind = |st: &State, pending: &[usize]| {
-            let pending_units: u64 = pending.iter().map(|&j| unit.of(&episodes[j])).sum();
-            let own = u64::from(unit == InsertUnit::Episodes);
-            spi > 0.0
-                && st.buffer.len() + pending.len() >= self.config.min_episodes
-                && (unit.inserted(&st.buffer) + pending_units + own) as f64 * spi - st.sampled_episodes as f64
-                    > self.config.spi_tolerance
-        };
-        // Whether `actor`'s episode must wait: the limiter is closed, or it is open but another actor
-        // that is waiting has the turn ([`Turns`]). A waiting actor is noted in line.
-        let held = |st: &mut State, pending: &[usize], actor: u64| {
-            if spi <= 0.0 {
-                return false;
+        let poisoned = |episodes: &[Episode]| (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new());
+        let Ok(st) = self.state.lock() else { return poisoned(&episodes) };
+        // Nothing of this group is stored yet when admitting fails: refuse all of it.
+        let Some((mut st, admitted)) = self.admit(st, &episodes, validity, hold) else { return poisoned(&episodes) };
+        let Admitted { mut answers, mut take, repeats, rest_from } = admitted;
+        let rest = episodes.split_off(rest_from);
+        // Whether the log was written to (or tried): then it may be due for compaction.
+        let wrote = !take.is_empty();
+        self.commit(&mut st, episodes, &mut take, &mut answers);
+        for (i, j) in repeats {
+            answers[i] = match &answers[j] {
+                Some(Ok(ack)) => Some(Ok(InsertAck { duplicate: true, ..*ack })),
+                Some(Err(e)) => Some(Err(e.again())),
+                None => None,
+            };
+        }
+        // Also after a failed write: a full disk may be one whose evicted episodes a compaction frees.
+        if wrote {
+            compact_if_due(&mut st);
+        }
+        drop(st);
+        if !take.is_empty() {
+            self.inserted.notify_waiters();
+            // The actor next in line may go now, if the limiter is open.
+            if self.config.samples_per_insert > 0.0 {
+                self.sampled.notify_all();
             }
-            let now = std::time::Instant::now();
-            let closed = behind(st, pending);
-            let turn = st.turns.may_go(actor, now);
-            if closed {
-                st.turns.waits(actor, now);
-            }
-            closed || !turn
+        }
+        self.counters.answered(&answers);
+        (answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect(), rest)
+    }
+
+    /// Checks the group's episodes one by one exactly as if each came alone, and decides for each: refused
+    /// (invalid, a shape other than the buffer's or the group's), stored already, a repeat of one taken
+    /// before it in the group, or taken into the log. When the rate limiter holds an episode back, the
+    /// ones before it go on to be committed and answered, and it and those after it come back to be
+    /// offered again; the group's first one waits (unlocked) at most `hold`. `None`: the lock was poisoned
+    /// while the first one waited.
+    fn admit<'a>(
+        &self,
+        mut st: MutexGuard<'a, State>,
+        episodes: &[Episode],
+        mut validity: Vec<Result<(), EpisodeError>>,
+        hold: Duration,
+    ) -> Option<(MutexGuard<'a, State>, Admitted)> {
+        let limiter = Limiter { config: &self.config, episodes };
+        let mut admitted = Admitted {
+            answers: Vec::with_capacity(episodes.len()),
+            take: Vec::new(),
+            repeats: Vec::new(),
+            rest_from: episodes.len(),
         };
-        let mut rest_from = episodes.len();
-        // Episodes of this group that repeat one taken before them in it, `(i, j)`: answered as `j` is,
-        // once it is committed (a duplicate of an episode that then fails is not stored either).
-        let mut repeats: Vec<(usize, usize)> = Vec::new();
+        let Admitted { answers, take, repeats, rest_from } = &mut admitted;
         for (i, episode) in episodes.iter().enumerate() {
             let (actor_id, seq) = (episode.actor_id, episode.seq);
             let invalid = |source| Refusal::Invalid { actor_id, seq, source };
-            let stored = InsertAck { actor_id, seq, duplicate: true };
             if let Err(e) = std::mem::replace(&mut validity[i], Ok(())) {
                 answers.push(Some(Err(invalid(e))));
                 continue;
             }
             if st.buffer.contains(actor_id, seq) {
-                answers.push(Some(Ok(stored)));
+                answers.push(Some(Ok(InsertAck { actor_id, seq, duplicate: true })));
                 continue;
             }
             if let Some(&j) = take.iter().find(|&&j| episodes[j].actor_id == actor_id && episodes[j].seq == seq) {
@@ -559,67 +660,78 @@ impl ReplayService {
             // The samples-per-insert limiter: while the sampler lags too far behind, or another actor
             // has the turn, wait (unlocked) — but first let the episodes before this one be committed
             // and answered.
-            if held(&mut st, &take, actor_id) && !answers.is_empty() {
-                rest_from = i;
+            if limiter.held(&mut st, take, actor_id) && !answers.is_empty() {
+                *rest_from = i;
                 break;
             }
-            let mut verdict = None;
-            let start = std::time::Instant::now();
-            let timeout = hold;
-            while held(&mut st, &take, actor_id) {
-                if *self.closing.borrow() {
-                    verdict = Some(Err(Refusal::RateLimited("replay is shutting down".into())));
-                    break;
-                }
-                if start.elapsed() >= timeout {
-                    verdict = Some(Err(Refusal::RateLimited(format!(
-                        "insert held back {} ms: the sampler is more than {} episodes behind {} samples per inserted {} ({} sampled for {} {}s inserted)",
-                        timeout.as_millis(),
-                        self.config.spi_tolerance,
-                        spi,
-                        unit.name(),
-                        st.sampled_episodes,
-                        unit.inserted(&st.buffer),
-                        unit.name()
-                    ))));
-                    break;
-                }
-                st = match self.sampled.wait_timeout(st, Duration::from_millis(200)) {
-                    Ok((st, _)) => st,
-                    // Nothing of this group is stored yet (this is its first episode): refuse all of it.
-                    Err(_) => return (episodes.iter().map(|_| Err(Refusal::Poisoned)).collect(), Vec::new()),
-                };
-                if st.buffer.contains(actor_id, seq) {
-                    verdict = Some(Ok(stored));
-                    break;
-                }
-            }
+            let (guard, verdict) = self.wait_for_turn(st, &limiter, take, episode, hold)?;
+            st = guard;
             if verdict.is_none() {
-                if spi > 0.0 {
+                if limiter.on() {
                     st.turns.went(actor_id);
                 }
                 take.push(i);
             }
             answers.push(verdict);
         }
-        let rest = episodes.split_off(rest_from);
-        // Whether the log was written to (or tried): then it may be due for compaction.
-        let wrote = !take.is_empty();
-        if wrote {
-            let batch: Vec<&Episode> = take.iter().map(|&i| &episodes[i]).collect();
-            if let Err(e) = st.log.append_all(&batch, self.config.fsync) {
-                let msg = e.to_string();
-                for &i in &take {
-                    answers[i] = Some(Err(Refusal::storage(std::io::Error::new(e.kind(), msg.clone()))));
-                }
-                st.storage.failed(&e, take.len());
-                take.clear();
-            } else {
-                st.storage.succeeded();
+        Some((st, admitted))
+    }
+
+    /// Waits, unlocked, while the rate limiter holds `episode` back, at most `hold`: `None` once it may go
+    /// into the log; an answer if replay began shutting down, the wait ran out, or another request
+    /// stored the same episode meanwhile. `None` (the outer one): the lock was poisoned while it waited.
+    fn wait_for_turn<'a>(
+        &self,
+        mut st: MutexGuard<'a, State>,
+        limiter: &Limiter<'_>,
+        pending: &[usize],
+        episode: &Episode,
+        hold: Duration,
+    ) -> Option<(MutexGuard<'a, State>, Option<Result<InsertAck, Refusal>>)> {
+        let (actor_id, seq) = (episode.actor_id, episode.seq);
+        let start = std::time::Instant::now();
+        while limiter.held(&mut st, pending, actor_id) {
+            if *self.closing.borrow() {
+                return Some((st, Some(Err(Refusal::RateLimited("replay is shutting down".into())))));
+            }
+            if start.elapsed() >= hold {
+                let why = limiter.why_held(&st, hold);
+                return Some((st, Some(Err(Refusal::RateLimited(why)))));
+            }
+            st = self.sampled.wait_timeout(st, Duration::from_millis(200)).ok()?.0;
+            if st.buffer.contains(actor_id, seq) {
+                return Some((st, Some(Ok(InsertAck { actor_id, seq, duplicate: true }))));
             }
         }
+        Some((st, None))
+    }
+
+    /// Writes the episodes `take` (indices into `episodes`) to the log as one append with one fsync, then
+    /// inserts them into the buffer and answers each. A failed write refuses all of them, stores none,
+    /// and clears `take`.
+    fn commit(
+        &self,
+        st: &mut State,
+        episodes: Vec<Episode>,
+        take: &mut Vec<usize>,
+        answers: &mut [Option<Result<InsertAck, Refusal>>],
+    ) {
+        if take.is_empty() {
+            return;
+        }
+        let batch: Vec<&Episode> = take.iter().map(|&i| &episodes[i]).collect();
+        if let Err(e) = st.log.append_all(&batch, self.config.fsync) {
+            let msg = e.to_string();
+            for &i in take.iter() {
+                answers[i] = Some(Err(Refusal::storage(std::io::Error::new(e.kind(), msg.clone()))));
+            }
+            st.storage.failed(&e, take.len());
+            take.clear();
+            return;
+        }
+        st.storage.succeeded();
         let mut episodes: Vec<Option<Episode>> = episodes.into_iter().map(Some).collect();
-        for &i in &take {
+        for &i in take.iter() {
             let Some(episode) = episodes[i].take() else { continue };
             let (actor_id, seq) = (episode.actor_id, episode.seq);
             answers[i] = Some(match st.buffer.insert(episode) {
@@ -630,35 +742,6 @@ impl ReplayService {
                 Err(e) => Err(Refusal::Invalid { actor_id, seq, source: e }),
             });
         }
-        for (i, j) in repeats {
-            answers[i] = match &answers[j] {
-                Some(Ok(ack)) => Some(Ok(InsertAck { duplicate: true, ..*ack })),
-                Some(Err(e)) => Some(Err(e.again())),
-                None => None,
-            };
-        }
-        // Also after a failed write: a full disk may be one whose evicted episodes a compaction frees.
-        if wrote {
-            let State { log, buffer, next_seq, storage, .. } = &mut *st;
-            match log.maybe_compact(buffer, next_seq) {
-                Ok(Compaction::Done) => tracing::info!(bytes = log.len_bytes(), "episode log compacted"),
-                Ok(Compaction::NotDue) => {}
-                Ok(Compaction::NoRoom { free, needed }) => storage.no_room(free, needed),
-                // The episodes are durable in the old log (the failed copy is deleted); the next write
-                // tries again.
-                Err(e) => tracing::error!(error = %e, "episode log compaction failed"),
-            }
-        }
-        drop(st);
-        if !take.is_empty() {
-            self.inserted.notify_waiters();
-            // The actor next in line may go now, if the limiter is open.
-            if spi > 0.0 {
-                self.sampled.notify_all();
-            }
-        }
-        self.counters.answered(&answers);
-        (answers.into_iter().map(|a| a.unwrap_or(Err(Refusal::Poisoned))).collect(), rest)
     }
 
     /// Answers iceoryx2 insert requests on this thread until `stop` is set (see [`net::ipc::serve`]): the

@@ -135,3 +135,181 @@ fn the_front_doors_only_parse_and_dispatch() {
         assert!(main.contains(&format!("mod {module};")), "hippo-actor lacks its {module} module");
     }
 }
+
+/// The longest a function outside tests may be, in lines, unless its doc comment says why it is longer
+/// (a line that starts with "Long:").
+const MAX_FUNCTION_LINES: usize = 105;
+
+/// The functions of one Rust source longer than [`MAX_FUNCTION_LINES`] without a "Long:" reason, as
+/// `(name, first line, lines)`. Everything from the first `#[cfg(test)]` on is a test module and is not
+/// read. Comments, strings and character literals are skipped, so their braces do not count.
+fn long_functions(text: &str) -> Vec<(String, usize, usize)> {
+    let text = &text[..text.find("#[cfg(test)]").unwrap_or(text.len())];
+    let source_lines: Vec<&str> = text.lines().collect();
+    // What the scanner keeps: `(line, token)` for identifiers and the punctuation that shapes items.
+    let mut tokens: Vec<(usize, String)> = Vec::new();
+    let chars: Vec<char> = text.chars().collect();
+    let (mut i, mut line) = (0, 1);
+    while i < chars.len() {
+        let c = chars[i];
+        let next = chars.get(i + 1).copied();
+        if c == '\n' {
+            line += 1;
+            i += 1;
+        } else if c == '/' && next == Some('/') {
+            while i < chars.len() && chars[i] != '\n' {
+                i += 1;
+            }
+        } else if c == '/' && next == Some('*') {
+            i += 2;
+            while i + 1 < chars.len() && !(chars[i] == '*' && chars[i + 1] == '/') {
+                line += usize::from(chars[i] == '\n');
+                i += 1;
+            }
+            i += 2;
+        } else if c == '"' || (c == 'r' && matches!(next, Some('"' | '#')) && raw_start(&chars[i..])) {
+            // A string, plain or raw (r"..", r#".."#): skipped to its end.
+            let hashes = if c == 'r' {
+                i += 1;
+                let h = chars[i..].iter().take_while(|&&h| h == '#').count();
+                i += h;
+                Some(h)
+            } else {
+                None
+            };
+            i += 1;
+            while i < chars.len() {
+                match (chars[i], hashes) {
+                    ('\\', None) => i += 1,
+                    ('"', None) => break,
+                    ('"', Some(h)) if chars[i + 1..].iter().take(h).filter(|&&x| x == '#').count() == h => {
+                        i += h;
+                        break;
+                    }
+                    ('\n', _) => line += 1,
+                    _ => {}
+                }
+                i += 1;
+            }
+            i += 1;
+        } else if c == '\'' && (chars.get(i + 2) == Some(&'\'') || next == Some('\\')) {
+            // A character literal ('{', '\n', '\u{7b}'); a lifetime has no closing quote.
+            i += 1;
+            while i < chars.len() && chars[i] != '\'' {
+                i += if chars[i] == '\\' { 2 } else { 1 };
+            }
+            i += 1;
+        } else if c.is_alphanumeric() || c == '_' {
+            let start = i;
+            while i < chars.len() && (chars[i].is_alphanumeric() || chars[i] == '_') {
+                i += 1;
+            }
+            tokens.push((line, chars[start..i].iter().collect()));
+        } else {
+            if "{}()[];".contains(c) {
+                tokens.push((line, c.to_string()));
+            }
+            i += 1;
+        }
+    }
+    let mut long = Vec::new();
+    for (k, (fn_line, token)) in tokens.iter().enumerate() {
+        if token != "fn" {
+            continue;
+        }
+        // `fn` in a function-pointer type (`fn(u8) -> u8`) names nothing.
+        let Some((_, name)) = tokens.get(k + 1).filter(|(_, n)| n.chars().all(|c| c.is_alphanumeric() || c == '_'))
+        else {
+            continue;
+        };
+        // The body: the first `{` outside the signature's brackets (a `;` there first: no body).
+        let (mut nesting, mut body) = (0i64, None);
+        for (j, (_, t)) in tokens.iter().enumerate().skip(k + 2) {
+            match t.as_str() {
+                "(" | "[" => nesting += 1,
+                ")" | "]" => nesting -= 1,
+                ";" if nesting == 0 => break,
+                "{" if nesting == 0 => {
+                    body = Some(j);
+                    break;
+                }
+                _ => {}
+            }
+        }
+        let Some(open) = body else { continue };
+        let mut depth = 0i64;
+        let Some((end_line, _)) = tokens[open..].iter().find(|(_, t)| {
+            depth += match t.as_str() {
+                "{" => 1,
+                "}" => -1,
+                _ => 0,
+            };
+            depth == 0
+        }) else {
+            continue;
+        };
+        let lines = end_line - fn_line + 1;
+        // Its doc comment: the comment lines right above it (attributes may sit between).
+        let above = source_lines[..fn_line - 1]
+            .iter()
+            .rev()
+            .take_while(|l| l.trim_start().starts_with("//") || l.trim_start().starts_with("#["));
+        let reason =
+            above.into_iter().any(|l| l.trim_start().trim_start_matches('/').trim_start().starts_with("Long:"));
+        if lines > MAX_FUNCTION_LINES && !reason {
+            long.push((name.clone(), *fn_line, lines));
+        }
+    }
+    long
+}
+
+/// Whether `chars` (at an `r`) starts a raw string: `r"` or `r#..#"`.
+fn raw_start(chars: &[char]) -> bool {
+    let hashes = chars[1..].iter().take_while(|&&h| h == '#').count();
+    chars.get(1 + hashes) == Some(&'"')
+}
+
+#[test]
+fn the_length_check_sees_through_strings_comments_and_signatures() {
+    let body = "    let x = 1;\n".repeat(MAX_FUNCTION_LINES);
+    let long =
+        format!("/// Doc.\npub fn long(a: [u8; 4]) -> Vec<u8> {{\n{body}}}\nfn short() {{ let s = \"}}}}\"; }}\n");
+    assert_eq!(long_functions(&long), [("long".to_string(), 2, MAX_FUNCTION_LINES + 2)]);
+    let braces = format!("fn f() {{\n    let c = '{{';\n    // }}\n    let s = r#\"}}\"#;\n{body}}}\n");
+    assert_eq!(long_functions(&braces).len(), 1, "braces in literals and comments counted");
+    let reasoned = format!("/// Long: one match over every message kind.\n#[inline]\nfn long() {{\n{body}}}\n");
+    assert!(long_functions(&reasoned).is_empty());
+    let declared = format!("trait T {{ fn f(&self); }}\nfn g(cb: fn(u8) -> u8) {{\n{body}}}\n");
+    assert_eq!(long_functions(&declared), [("g".to_string(), 2, MAX_FUNCTION_LINES + 2)]);
+    let tested = format!("fn a() {{}}\n#[cfg(test)]\nmod tests {{\n    fn long() {{\n{body}    }}\n}}\n");
+    assert!(long_functions(&tested).is_empty());
+}
+
+#[test]
+fn no_function_outside_tests_runs_past_about_a_hundred_lines() {
+    // Every crate's sources (not its tests/ or benches, not build output): a function longer than
+    // MAX_FUNCTION_LINES says in its doc comment why, on a line that starts with "Long:".
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let skip = ["target", ".deps", "tests", "benches", ".git", "node_modules"];
+    let mut found = Vec::new();
+    let mut stack = vec![root.clone()];
+    while let Some(p) = stack.pop() {
+        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if p.is_dir() {
+            if p != root && (skip.contains(&name.as_str()) || name.starts_with('.')) {
+                continue;
+            }
+            stack.extend(std::fs::read_dir(&p).unwrap().map(|e| e.unwrap().path()));
+        } else if name.ends_with(".rs") {
+            let text = std::fs::read_to_string(&p).unwrap();
+            for (f, line, lines) in long_functions(&text) {
+                found.push(format!("{}:{line} fn {f}: {lines} lines", p.strip_prefix(&root).unwrap().display()));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "functions over {MAX_FUNCTION_LINES} lines with no \"Long:\" reason:\n{}",
+        found.join("\n")
+    );
+}

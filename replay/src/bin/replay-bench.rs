@@ -139,100 +139,116 @@ async fn ingest(cli: &Cli, fsync: bool, transport: &str, steps: usize, obs: usiz
         .map(|k| (0..cli.episodes).filter(|s| s % cli.actors == k).map(|s| episode(k + 1, s, steps, obs)).collect())
         .collect();
     let seconds = if transport == "grpc" {
-        let mut streams = Vec::new();
-        for share in &shares {
-            let c = connect(&url).await?;
-            let wire: Vec<v1::Episode> = share.iter().map(v1::Episode::from).collect();
-            streams.push((c, wire));
-        }
-        let start = Instant::now();
-        let mut tasks = Vec::new();
-        for (mut c, wire) in streams {
-            tasks.push(tokio::spawn(async move {
-                let n = wire.len();
-                let mut req = tonic::Request::new(tokio_stream::iter(wire));
-                req.metadata_mut().insert("authorization", "Bearer bench".parse()?);
-                let mut acks = c.insert(req).await?.into_inner();
-                let mut got = 0;
-                while acks.message().await?.is_some() {
-                    got += 1;
-                }
-                anyhow::ensure!(got == n, "only {got} acks of {n}");
-                Ok(())
-            }));
-        }
-        for t in tasks {
-            t.await??;
-        }
-        start.elapsed().as_secs_f64()
+        ingest_grpc(&url, shares).await?
     } else {
-        // Each actor on its own thread (each is its own process in the service), connected and its first
-        // request answered before all start together.
-        let gate = std::sync::Arc::new(std::sync::Barrier::new(shares.len() + 1));
-        let finish = std::sync::Arc::new(std::sync::Barrier::new(shares.len()));
-        let threads: Vec<_> = shares
-            .into_iter()
-            .map(|share| {
-                let (gate, finish, service) = (gate.clone(), finish.clone(), ipc_service.clone());
-                std::thread::spawn(move || -> Result<Instant> {
-                    let ready = || -> Result<IpcClient> {
-                        let client = IpcClient::connect(&service, "bench").map_err(anyhow::Error::msg)?;
-                        // Wait for the server's port to exist (it starts with the gRPC server).
-                        let probe = episode(999 + share[0].actor_id, 0, 1, obs);
-                        while client.insert(&probe, Duration::from_millis(50)).map_err(anyhow::Error::msg)?.is_none() {}
-                        Ok(client)
-                    };
-                    let client = ready();
-                    gate.wait();
-                    let sent = client.and_then(|c| {
-                        let answers = c.insert_all(&share, Duration::from_secs(30)).map_err(anyhow::Error::msg)?;
-                        Ok((Instant::now(), answers, c))
-                    });
-                    // Timed to the last answer. Every client stays connected until all are done: a port's
-                    // teardown costs the server milliseconds, which a real actor pays once, not per run.
-                    finish.wait();
-                    let (done, answers, _client) = sent?;
-                    if let Some(other) = answers.iter().find(|a| **a != Some(Answer::Stored)) {
-                        anyhow::bail!("unexpected answer {other:?}");
-                    }
-                    Ok(done)
-                })
-            })
-            .collect();
-        tokio::task::spawn_blocking(move || -> Result<f64> {
-            gate.wait();
-            let start = Instant::now();
-            let mut last = start;
-            for t in threads {
-                last = last.max(t.join().map_err(|_| anyhow::anyhow!("an actor thread panicked"))??);
-            }
-            Ok((last - start).as_secs_f64())
-        })
-        .await??
+        ingest_ipc(&ipc_service, shares, obs).await?
     };
     if transport == "grpc" && obs == 2 && !fsync {
-        // Sample latency on the pendulum-sized buffer: batches of 16 x 200.
-        let mut c = connect(&url).await?;
-        let mut lat = Vec::with_capacity(cli.samples);
-        for _ in 0..cli.samples {
-            let t = Instant::now();
-            let b = c.sample(SampleRequest { batch: 16, timeout_ms: 1000 }).await?.into_inner();
-            lat.push(t.elapsed().as_secs_f64() * 1e3);
-            anyhow::ensure!(b.episodes.len() == 16);
-        }
-        lat.sort_by(f64::total_cmp);
-        let pct = |p: f64| lat[((lat.len() as f64 - 1.0) * p) as usize];
-        println!(
-            "{:<34} p50 {:.3} ms, p99 {:.3} ms (gRPC Sample, batch 16 x 200, client to client)",
-            "sample latency",
-            pct(0.5),
-            pct(0.99)
-        );
+        sample_latency(&url, cli.samples).await?;
     }
     stop.cancel();
     server.await?.map_err(anyhow::Error::msg)?;
     std::fs::remove_dir_all(&dir).with_context(|| format!("removing {}", dir.display()))?;
     Ok(cli.episodes as f64 / seconds)
+}
+
+/// Seconds for each share of episodes to be stored over its own gRPC stream, all at once, to the last
+/// acknowledgement.
+async fn ingest_grpc(url: &str, shares: Vec<Vec<Episode>>) -> Result<f64> {
+    let mut streams = Vec::new();
+    for share in &shares {
+        let c = connect(url).await?;
+        let wire: Vec<v1::Episode> = share.iter().map(v1::Episode::from).collect();
+        streams.push((c, wire));
+    }
+    let start = Instant::now();
+    let mut tasks = Vec::new();
+    for (mut c, wire) in streams {
+        tasks.push(tokio::spawn(async move {
+            let n = wire.len();
+            let mut req = tonic::Request::new(tokio_stream::iter(wire));
+            req.metadata_mut().insert("authorization", "Bearer bench".parse()?);
+            let mut acks = c.insert(req).await?.into_inner();
+            let mut got = 0;
+            while acks.message().await?.is_some() {
+                got += 1;
+            }
+            anyhow::ensure!(got == n, "only {got} acks of {n}");
+            Ok(())
+        }));
+    }
+    for t in tasks {
+        t.await??;
+    }
+    Ok(start.elapsed().as_secs_f64())
+}
+
+/// Seconds for each share of episodes to be stored over iceoryx2, each actor on its own thread (each is
+/// its own process in the service), connected and its first request answered before all start together;
+/// timed to the last answer.
+async fn ingest_ipc(ipc_service: &str, shares: Vec<Vec<Episode>>, obs: usize) -> Result<f64> {
+    let gate = std::sync::Arc::new(std::sync::Barrier::new(shares.len() + 1));
+    let finish = std::sync::Arc::new(std::sync::Barrier::new(shares.len()));
+    let threads: Vec<_> = shares
+        .into_iter()
+        .map(|share| {
+            let (gate, finish, service) = (gate.clone(), finish.clone(), ipc_service.to_owned());
+            std::thread::spawn(move || -> Result<Instant> {
+                let ready = || -> Result<IpcClient> {
+                    let client = IpcClient::connect(&service, "bench").map_err(anyhow::Error::msg)?;
+                    // Wait for the server's port to exist (it starts with the gRPC server).
+                    let probe = episode(999 + share[0].actor_id, 0, 1, obs);
+                    while client.insert(&probe, Duration::from_millis(50)).map_err(anyhow::Error::msg)?.is_none() {}
+                    Ok(client)
+                };
+                let client = ready();
+                gate.wait();
+                let sent = client.and_then(|c| {
+                    let answers = c.insert_all(&share, Duration::from_secs(30)).map_err(anyhow::Error::msg)?;
+                    Ok((Instant::now(), answers, c))
+                });
+                // Timed to the last answer. Every client stays connected until all are done: a port's
+                // teardown costs the server milliseconds, which a real actor pays once, not per run.
+                finish.wait();
+                let (done, answers, _client) = sent?;
+                if let Some(other) = answers.iter().find(|a| **a != Some(Answer::Stored)) {
+                    anyhow::bail!("unexpected answer {other:?}");
+                }
+                Ok(done)
+            })
+        })
+        .collect();
+    tokio::task::spawn_blocking(move || -> Result<f64> {
+        gate.wait();
+        let start = Instant::now();
+        let mut last = start;
+        for t in threads {
+            last = last.max(t.join().map_err(|_| anyhow::anyhow!("an actor thread panicked"))??);
+        }
+        Ok((last - start).as_secs_f64())
+    })
+    .await?
+}
+
+/// Prints the latency of gRPC `Sample` calls of 16 episodes on the pendulum-sized buffer.
+async fn sample_latency(url: &str, samples: usize) -> Result<()> {
+    let mut c = connect(url).await?;
+    let mut lat = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        let t = Instant::now();
+        let b = c.sample(SampleRequest { batch: 16, timeout_ms: 1000 }).await?.into_inner();
+        lat.push(t.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(b.episodes.len() == 16);
+    }
+    lat.sort_by(f64::total_cmp);
+    let pct = |p: f64| lat[((lat.len() as f64 - 1.0) * p) as usize];
+    println!(
+        "{:<34} p50 {:.3} ms, p99 {:.3} ms (gRPC Sample, batch 16 x 200, client to client)",
+        "sample latency",
+        pct(0.5),
+        pct(0.99)
+    );
+    Ok(())
 }
 
 async fn connect(url: &str) -> Result<ReplayClient<tonic::transport::Channel>> {
