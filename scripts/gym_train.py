@@ -53,6 +53,9 @@ def main() -> None:
     ap.add_argument("--insert-unit", choices=["episodes", "steps"], default="episodes",
                     help="what the limiter counts as one insert (steps: for episodes that terminate)")
     ap.add_argument("--test-episodes", type=int, default=100)
+    ap.add_argument("--torch-threads", type=int, default=1, help="the learner's libtorch threads (run.torch_threads)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a field of the learner's config, e.g. agent.critic_lr=1e-4 (repeatable)")
     ap.add_argument("--bin-dir", default=str(ROOT / "target" / "release"))
     ap.add_argument("--timeout", type=float, default=7200.0, help="seconds the training may take")
     args = ap.parse_args()
@@ -65,11 +68,11 @@ def main() -> None:
     service = LocalService(
         args.config,
         run_dir,
-        overrides=[f"run.seed={args.seed}"],
+        overrides=[f"run.seed={args.seed}", *args.set],
         samples_per_insert=args.samples_per_insert,
         insert_unit=args.insert_unit,
         bin_dir=args.bin_dir,
-        torch_threads=1,
+        torch_threads=args.torch_threads,
     )
     run_dir.mkdir(parents=True, exist_ok=True)
     times = open(run_dir / "times.csv", "w", newline="")

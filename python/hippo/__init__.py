@@ -19,14 +19,28 @@ Every task takes actions in [-1, 1] per dimension and ends every episode ``trunc
 the same seed and actions give the same episode on every machine. ``docs/python.md`` documents each class.
 """
 
+from typing import TYPE_CHECKING
+
 from hippo._hippo import EVAL_SEED_BASE, TEST_SEED_BASE, Task, TaskBatch, __version__, task_names
-from hippo import actor, envs, vector, wrappers
-from hippo.actor import Actor
+from hippo import envs, vector, wrappers
 from hippo.envs import ENV_IDS, HippoEnv, register_envs
 from hippo.vector import HippoVectorEnv
 from hippo.wrappers import KeepObservation
 
+if TYPE_CHECKING:
+    from hippo.actor import Actor
+
 register_envs()
+
+
+def __getattr__(name: str) -> object:
+    # hippo.actor is imported on first use, so that ``python -m hippo.actor`` runs it as a fresh module.
+    if name in ("Actor", "actor"):
+        import importlib
+
+        module = importlib.import_module("hippo.actor")
+        return module if name == "actor" else module.Actor
+    raise AttributeError(f"module 'hippo' has no attribute {name!r}")
 
 __all__ = [
     "Actor",

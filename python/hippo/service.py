@@ -71,7 +71,9 @@ class LocalService:
         overrides: ``KEY=VALUE`` settings over the config, as ``hippo-learner --set`` (e.g. ``run.seed=2``).
         samples_per_insert: replay's rate limiter, sampled episodes per inserted episode (0: off). The
             default 800 is the presets' one update per 4 environment steps at 16-episode batches of
-            200-step episodes (updates per step x batch x episode length).
+            200-step episodes (updates per step x batch x episode length). Replay's ``spi_tolerance`` is
+            the larger of its default 1000 and this ratio (a tolerance below the ratio could hold inserts
+            and samples against each other).
         insert_unit: what that ratio counts as one insert, ``"episodes"`` or ``"steps"`` (for environments
             whose episodes vary in length: then ``samples_per_insert`` is sampled episodes per inserted step,
             updates per step x batch).
@@ -129,6 +131,7 @@ class LocalService:
             "--data-dir", str(self.run_dir / "replay"),
             "--samples-per-insert", str(self.samples_per_insert),
             "--insert-unit", self.insert_unit,
+            "--spi-tolerance", str(max(1000.0, self.samples_per_insert)),
             "--no-ipc",
         ]  # fmt: skip
         self.replay_url = "http://" + self._spawn("replay", replay_args, env)
