@@ -1,6 +1,6 @@
-# One Dockerfile for the three roles: deploy/build-images.sh stages each role's files (binaries, the
-# shared libraries they load, folders) into a build context of its own, copies this file there and appends
-# the role's ENTRYPOINT.
+# One Dockerfile for every role: deploy/build-images.sh stages each role's files (binaries or the Python
+# actor's interpreter and packages, the shared libraries they load, folders) into a build context of its
+# own, copies this file there and appends the role's ENTRYPOINT.
 ARG BASE=scratch
 FROM ${BASE}
 COPY rootfs/ /

@@ -1,6 +1,6 @@
 # hippo as a service: the replay server, the learner and any number of actors.
 #
-#   ./hippo images                                      # build hippo/{replay,learner,actor}:local (no registry)
+#   ./hippo images                                      # build hippo/{replay,learner,actor,python-actor}:local
 #   cp deploy/env.example deploy/.env                   # then put a token of your own in it
 #   docker-compose -f deploy/docker-compose.yml up -d   # or: docker compose -f ... up -d
 #   docker-compose -f deploy/docker-compose.yml up -d --scale actor=3
@@ -9,7 +9,8 @@
 # Networks: `backend` is internal (no route out); the learner and replay also sit on `frontend` only so
 # that their ports can be published, and they are published on the host's loopback only.
 # Same-host actors (`actor`) send episodes over iceoryx2 through the shared `shm` (/dev/shm) and
-# /tmp/iceoryx2 volumes; `actor-grpc` shows an actor sending over gRPC, as one on another host would.
+# /tmp/iceoryx2 volumes; `actor-grpc` shows an actor sending over gRPC, as one on another host would;
+# `actor-python` is a Python actor of a Gymnasium environment, over gRPC.
 # Every variable below has a default; deploy/.env (see env.example) sets the token and may set the rest.
 
 x-service: &service
@@ -116,6 +117,17 @@ services:
       RUST_LOG: ${RUST_LOG:-info}
       HIPPO_TASK: ${HIPPO_TASK:-pendulum}
       HIPPO_TRANSPORT: grpc
+      HIPPO_REPLAY_URL: http://replay:50051
+      HIPPO_LEARNER_URL: http://learner:50052
+
+  # Any Gymnasium environment as an actor (python -m hippo.actor, gRPC), here hippo's own pendulum as a
+  # Gymnasium environment; scales like the others (--scale actor-python=N). HIPPO_GYM_ENV names another
+  # id of the image's packages (for an [episode] learner config, one of its shape).
+  actor-python:
+    <<: *actor
+    image: hippo/python-actor:${HIPPO_TAG:-local}
+    command: ["--env", "${HIPPO_GYM_ENV:-hippo/Pendulum-v0}"]
+    environment:
       HIPPO_REPLAY_URL: http://replay:50051
       HIPPO_LEARNER_URL: http://learner:50052
 

@@ -94,7 +94,8 @@ class Actor:
         warmup_episodes: episodes of random actions first (and until a snapshot arrives).
         max_episodes: stop once this many episodes are acknowledged (0: run until stopped).
         envs: environment instances, stepped side by side with one batched policy step.
-        max_episode_steps: the horizon T (default the environment's ``spec.max_episode_steps``).
+        max_episode_steps: the horizon T (default the environment's ``spec.max_episode_steps``, else the
+            ``horizon`` of a hippo task's environment).
         ack_log: a file (or directory) to append every acknowledgement to, as hippo-actor's ``--ack-log``.
         evaluate: also run this actor's share of the learner's evaluations, on an instance of its own
             (``make_env`` is called once more): greedy episodes of the snapshot the learner names, on
@@ -134,6 +135,9 @@ class Actor:
         self.obs_dim, self.act_dim = sizes.pop()
         env = self.envs[0]
         horizon = max_episode_steps if max_episode_steps is not None else getattr(env.spec, "max_episode_steps", None)
+        if horizon is None:
+            # hippo's own tasks truncate at their horizon themselves (their ids register none).
+            horizon = getattr(env.unwrapped, "horizon", None)
         if horizon is None or int(horizon) < 1:
             raise ValueError("give max_episode_steps: the environment's spec names no horizon")
         self.horizon = int(horizon)

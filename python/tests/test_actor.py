@@ -102,6 +102,14 @@ def test_terminal_steps_end_episodes_and_actions_are_mapped_onto_the_bounds(repl
     assert ((0.0 <= a) & (a <= 2.0)).all() and (a > 1.0).any() and (a < 1.0).any(), a
 
 
+def test_a_hippo_task_brings_its_own_horizon():
+    # hippo's ids register no max_episode_steps (each task truncates at its horizon itself): the actor
+    # takes the task's, as the compose stack's Python actor of hippo/Pendulum-v0 does.
+    for env_id, task in [("hippo/Pendulum-v0", "pendulum"), ("hippo/WaterMaze-v0", "watermaze")]:
+        actor = hippo.Actor(lambda: gym.make(env_id), replay="http://127.0.0.1:9", token=TOKEN)
+        assert actor.horizon == hippo.Task(task).spec["horizon"], env_id
+
+
 def test_bad_environments_and_a_wrong_token_are_refused_and_store_nothing(replay, tmp_path):
     url, data = replay
     with pytest.raises(TypeError, match="Box action space"):

@@ -406,7 +406,7 @@ pub mod docker {
 
     /// Removes the images [`build_images`] made (each test rebuilds them; no layers are left behind).
     pub fn remove_images(tag: &str) {
-        let images = ["replay", "learner", "actor"].map(|r| format!("hippo/{r}:{tag}"));
+        let images = ["replay", "learner", "actor", "python-actor"].map(|r| format!("hippo/{r}:{tag}"));
         let _ = Command::new("docker").arg("rmi").args(&images).output();
     }
 

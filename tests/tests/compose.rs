@@ -1,9 +1,10 @@
-//! The compose deployment against real containers: `deploy/build-images.sh` builds the three images (from
-//! the debug binaries the test command already built, FROM scratch: no registry) and replay refuses the
-//! example token of `deploy/env.example`; then the stack starts from `deploy/docker-compose.yml` with its
-//! own defaults (the rate limiter on) under a project name of its own. The test waits for health, sees the
-//! learner's step and the replay size rise, scales the iceoryx2 actors from 1 to 3 and sees their ids in
-//! replay, kills an actor container and sees training go on, kills replay with SIGKILL and restarts it and
+//! The compose deployment against real containers: `deploy/build-images.sh` builds the four images (from
+//! the debug binaries the test command already built and the project's Python package, FROM scratch: no
+//! registry) and replay refuses the example token of `deploy/env.example`; then the stack starts from
+//! `deploy/docker-compose.yml` with its own defaults (the rate limiter on) under a project name of its
+//! own. The test waits for health and for episodes from all three kinds of actor (iceoryx2, gRPC, the
+//! Python actor of a Gymnasium environment), sees the learner's step and the replay size rise, scales the
+//! iceoryx2 actors from 1 to 3 and the Python actors from 1 to 2 and sees their ids in replay, kills an actor container and sees training go on, kills replay with SIGKILL and restarts it and
 //! finds every episode it held and both transports delivering again, queries the learner from the host
 //! with `hippo status`, waits for an evaluation well above the first, reads the Prometheus endpoint, and
 //! tears the stack down (volumes too), also when an assertion fails.
@@ -154,20 +155,33 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
     run(&mut stack.compose(&["up", "-d"]));
     // Once the first actor's episodes are in, the rate limiter admits one episode per 50 updates (the
     // preset's 0.25 per step): on a slow host the second actor's first episode can wait minutes.
+    // Three actors, one of each kind (iceoryx2, gRPC, the Python actor of a Gymnasium environment), each
+    // storing under an id of its own: three ids from three containers that never restarted.
     let first = eventually("replay fills from the first actors", Duration::from_secs(300), || async {
-        stack.replay_info().await.filter(|i| i.episodes >= 4 && i.actor_ids.len() >= 2)
+        stack.replay_info().await.filter(|i| i.episodes >= 4 && i.actor_ids.len() >= 3)
     })
     .await;
+    for service in ["actor", "actor-grpc", "actor-python"] {
+        for container in stack.containers(service) {
+            let state =
+                run(Command::new("docker").args(["inspect", "-f", "{{.RestartCount}} {{.State.Running}}", &container]));
+            assert_eq!(String::from_utf8_lossy(&state.stdout).trim(), "0 true", "{service} container {container}");
+        }
+    }
     stack.updates_rise("after start").await;
 
-    // Scale the iceoryx2 actors 1 -> 3: replay sees their ids (plus the gRPC actor's).
-    run(&mut stack.compose(&["up", "-d", "--no-recreate", "--scale", "actor=3"]));
+    // Scale the iceoryx2 actors 1 -> 3 and the Python actors 1 -> 2: replay sees their ids (plus the gRPC
+    // actor's).
+    run(&mut stack.compose(&["up", "-d", "--no-recreate", "--scale", "actor=3", "--scale", "actor-python=2"]));
     assert_eq!(stack.containers("actor").len(), 3, "three actor containers");
-    let scaled = eventually("replay sees 3 iceoryx2 actors and the gRPC actor", Duration::from_secs(240), || async {
-        stack.replay_info().await.filter(|i| i.actor_ids.len() >= first.actor_ids.len() + 2)
-    })
+    assert_eq!(stack.containers("actor-python").len(), 2, "two Python actor containers");
+    let scaled = eventually(
+        "replay sees 3 iceoryx2 actors, 2 Python actors and the gRPC actor",
+        Duration::from_secs(300),
+        || async { stack.replay_info().await.filter(|i| i.actor_ids.len() >= first.actor_ids.len() + 3) },
+    )
     .await;
-    assert!(scaled.actor_ids.len() >= 4, "actor ids {:?}", scaled.actor_ids);
+    assert!(scaled.actor_ids.len() >= 6, "actor ids {:?}", scaled.actor_ids);
 
     // Kill one actor container: training goes on.
     let victim = stack.containers("actor")[0].clone();
@@ -176,7 +190,7 @@ async fn compose_stack_trains_scales_and_survives_restarts() {
 
     // Scale down, then SIGKILL replay and start it again: every episode it held is still there (each
     // stored episode was acknowledged only after its fsync), under every actor's numbering.
-    run(&mut stack.compose(&["up", "-d", "--no-recreate", "--scale", "actor=1"]));
+    run(&mut stack.compose(&["up", "-d", "--no-recreate", "--scale", "actor=1", "--scale", "actor-python=1"]));
     let replay = stack.containers("replay");
     let before = stack.replay_info().await.expect("replay info before the restart");
     let mut next_before = BTreeMap::new();
