@@ -107,10 +107,11 @@ plot "${reacher[@]}" --band range --metric success --title "pixel reacher: the r
   --out "$out/pixel-reacher/success.png"
 
 # Gymnasium's Pendulum-v1 through Python actors (scripts/gym_train.py), cos and sin only; the runs of
-# scripts/sb3_pendulum.py beside them where committed.
+# configs/gym/pendulum-p-rdpg-decay.toml and of scripts/sb3_pendulum.py beside them where committed.
 Q=results/gym-pendulum
 gym=()
 for s in 1 2 3; do gym+=("RDPG-LSTM=$Q/pendulum-p-rdpg-seed$s.eval.csv"); done
+for f in $Q/pendulum-p-rdpg-decay-seed*.eval.csv; do [[ -f $f ]] && gym+=("RDPG-LSTM, 2x updates + lr decay=$f"); done
 for s in 1 2 3; do gym+=("DDPG=$Q/pendulum-p-ddpg-seed$s.eval.csv"); done
 for f in $Q/sb3-recurrent-ppo-seed*.eval.csv; do [[ -f $f ]] && gym+=("SB3 RecurrentPPO=$f"); done
 plot "${gym[@]}" --band range --title "Gymnasium Pendulum-v1, cos and sin only (Python actors): evaluation return" \
