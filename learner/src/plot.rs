@@ -114,19 +114,54 @@ pub fn curves(path: &Path, title: &str, xlabel: &str, ylabel: &str, series: &[Se
         for p in &pts {
             c.disc(px(p.0), py(p.1), 3.5, col);
         }
-        let ly = TOP as f64 + 12.0 + 22.0 * k as f64;
-        if s.dashed {
-            c.line((LEFT + 15) as f64, ly + 7.0, (LEFT + 25) as f64, ly + 7.0, col, 3.0);
-            c.line((LEFT + 35) as f64, ly + 7.0, (LEFT + 45) as f64, ly + 7.0, col, 3.0);
-        } else {
-            c.line((LEFT + 15) as f64, ly + 7.0, (LEFT + 45) as f64, ly + 7.0, col, 3.0);
-        }
-        c.text((LEFT + 55) as f64, ly, &s.label, 2, [0; 3]);
     }
+    // Every curve's points, and points along its segments and band edges, in pixels: the legend goes
+    // where the fewest of them are.
+    let mut drawn = Vec::new();
+    for s in series {
+        let pts: Vec<_> = s.points.iter().filter(|p| p.1.is_finite()).collect();
+        for w in pts.windows(2) {
+            for i in 0..=16 {
+                let t = f64::from(i) / 16.0;
+                let x = w[0].0 + (w[1].0 - w[0].0) * t;
+                for (a, b) in [(w[0].1, w[1].1), (w[0].2, w[1].2), (w[0].3, w[1].3)] {
+                    if a.is_finite() && b.is_finite() {
+                        drawn.push((px(x), py(a + (b - a) * t)));
+                    }
+                }
+            }
+        }
+        drawn.extend(pts.iter().map(|p| (px(p.0), py(p.1))));
+    }
+    legend(&mut c, series, &drawn);
     c.text((W / 2) as f64 - text_width(title, 2) as f64 / 2.0, 16.0, title, 2, [0; 3]);
     c.text((W / 2) as f64 - text_width(xlabel, 2) as f64 / 2.0, (H - 35) as f64, xlabel, 2, [0; 3]);
     c.text_vertical(14.0, (H / 2) as f64 + text_width(ylabel, 2) as f64 / 2.0, ylabel, 2, [0; 3]);
     c.save(path)
+}
+
+/// The curves' legend in the plot's corner that the fewest of the `drawn` pixels fall in: top left
+/// unless a curve runs through it.
+fn legend(c: &mut Canvas, series: &[Series], drawn: &[(f64, f64)]) {
+    let widest = series.iter().map(|s| text_width(&s.label, 2)).max().unwrap_or(0);
+    let (lw, lh) = (65.0 + widest as f64, 12.0 + 22.0 * series.len() as f64);
+    let (l, r, t, b) = (LEFT as f64, (W - RIGHT) as f64, TOP as f64, (H - BOTTOM) as f64);
+    let corners = [(l, t), (r - lw, t), (l, b - lh), (r - lw, b - lh)];
+    let covered = |&(cx, cy): &(f64, f64)| {
+        drawn.iter().filter(|&&(x, y)| x >= cx && x <= cx + lw && y >= cy && y <= cy + lh).count()
+    };
+    let (lx, top) = corners.iter().copied().min_by_key(covered).unwrap_or((l, t));
+    for (k, s) in series.iter().enumerate() {
+        let col = COLOURS[k % COLOURS.len()];
+        let ly = top + 12.0 + 22.0 * k as f64;
+        if s.dashed {
+            c.line(lx + 15.0, ly + 7.0, lx + 25.0, ly + 7.0, col, 3.0);
+            c.line(lx + 35.0, ly + 7.0, lx + 45.0, ly + 7.0, col, 3.0);
+        } else {
+            c.line(lx + 15.0, ly + 7.0, lx + 45.0, ly + 7.0, col, 3.0);
+        }
+        c.text(lx + 55.0, ly, &s.label, 2, [0; 3]);
+    }
 }
 
 /// The paper's figure 3b: per agent, bars of the mean steps to the platform on attempts 1, 2 and 3, each
